@@ -1,0 +1,166 @@
+//! Command-line interface: argument parsing and the headless subcommands.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use cns_edit_engine::geometry::{export, import, pipeline, tsdf::TsdfParams};
+
+use crate::progress::Progress;
+
+/// CNS-Edit: edit 3D shapes in a learned shape space.
+///
+/// Without a subcommand, opens the editor window. Subcommands run headless.
+#[derive(Debug, Parser)]
+#[command(name = "cns-edit", version, about, long_about = None)]
+pub struct Cli {
+    /// Headless command to run; none opens the editor.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+/// The headless subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Convert a mesh or voxel file: import -> TSDF -> surface -> export.
+    Convert(ConvertArgs),
+    /// Print statistics of a mesh or voxel file.
+    Info(InfoArgs),
+}
+
+/// Arguments of `cns-edit convert`.
+#[derive(Debug, Args)]
+pub struct ConvertArgs {
+    /// Input file (.obj, .stl, .ply, .off, .binvox).
+    pub input: PathBuf,
+    /// Output file (.glb, .gltf, .obj, .stl).
+    pub output: PathBuf,
+    /// TSDF resolution (cells per axis).
+    #[arg(long, default_value_t = 64)]
+    pub res: usize,
+    /// Overwrite the output file if it exists.
+    #[arg(long)]
+    pub force: bool,
+    /// Write the output in the canonical frame instead of the input's.
+    #[arg(long)]
+    pub canonical: bool,
+}
+
+/// Arguments of `cns-edit info`.
+#[derive(Debug, Args)]
+pub struct InfoArgs {
+    /// Input file (.obj, .stl, .ply, .off, .binvox).
+    pub input: PathBuf,
+}
+
+/// Runs a headless subcommand.
+pub fn run(command: Command) -> Result<()> {
+    match command {
+        Command::Convert(args) => convert(&args),
+        Command::Info(args) => info(&args),
+    }
+}
+
+/// Parses `args` (including the program name) and runs the subcommand: the tests' entry point.
+pub fn run_args<I, T>(args: I) -> Result<()>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = Cli::try_parse_from(args)?;
+    let Some(command) = cli.command else {
+        bail!("no subcommand given (the editor only opens from the binary)");
+    };
+    run(command)
+}
+
+fn load(path: &Path) -> Result<import::LoadedShape> {
+    let start = Instant::now();
+    let shape = import::load_shape(path)?;
+    tracing::info!(path = %path.display(), secs = start.elapsed().as_secs_f32(), "loaded");
+    Ok(shape)
+}
+
+/// `cns-edit convert`.
+pub fn convert(args: &ConvertArgs) -> Result<()> {
+    if args.output.exists() && !args.force {
+        bail!(
+            "{}: file exists (use --force to overwrite)",
+            args.output.display()
+        );
+    }
+    // Fail on an unsupported output format before doing any work.
+    let out_ext = extension(&args.output);
+    if !export::export_extensions().contains(&out_ext.as_str()) {
+        bail!(
+            "{}: unknown output format (supported: {})",
+            args.output.display(),
+            export::export_extensions().join(", ")
+        );
+    }
+    let shape = load(&args.input)?;
+    let params = TsdfParams::with_resolution(args.res);
+    let progress = Progress::new("TSDF");
+    let tsdf = pipeline::shape_tsdf(&shape, &params, &|stage, f| progress.set(stage, f))
+        .with_context(|| format!("{}: building the TSDF failed", args.input.display()))?;
+    progress.finish();
+    let mesh = if args.canonical {
+        pipeline::surface(&tsdf.volume)
+    } else {
+        pipeline::surface_in_input_frame(&tsdf)
+    };
+    if mesh.is_empty() {
+        bail!(
+            "{}: the surface is empty at {}^3 (the shape is thinner than a voxel?)",
+            args.input.display(),
+            args.res
+        );
+    }
+    export::save_mesh(&mesh, &args.output, args.force)?;
+    let stats = mesh.stats();
+    println!(
+        "wrote {} ({} vertices, {} triangles, watertight: {})",
+        args.output.display(),
+        stats.vertices,
+        stats.triangles,
+        stats.watertight
+    );
+    Ok(())
+}
+
+/// `cns-edit info`.
+pub fn info(args: &InfoArgs) -> Result<()> {
+    match load(&args.input)? {
+        import::LoadedShape::Mesh(mesh) => {
+            let s = mesh.stats();
+            println!("file:               {}", args.input.display());
+            println!("kind:               triangle mesh");
+            println!("vertices:           {}", s.vertices);
+            println!("triangles:          {}", s.triangles);
+            println!("bounds min:         {:?}", s.bounds.0.to_array());
+            println!("bounds max:         {:?}", s.bounds.1.to_array());
+            println!("watertight:         {}", s.watertight);
+            println!("boundary edges:     {}", s.boundary_edges);
+            println!("non-manifold edges: {}", s.non_manifold_edges);
+            println!("duplicate faces:    {}", s.duplicate_faces);
+            println!("degenerate faces:   {}", s.degenerate_faces);
+        }
+        import::LoadedShape::Voxels(grid) => {
+            println!("file:               {}", args.input.display());
+            println!("kind:               voxel grid");
+            println!("dims:               {:?}", grid.dims);
+            println!("occupied voxels:    {}", grid.count());
+            println!("translate:          {:?}", grid.translate.to_array());
+            println!("scale:              {}", grid.scale);
+        }
+    }
+    Ok(())
+}
+
+fn extension(path: &Path) -> String {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase()
+}

@@ -1,0 +1,5 @@
+//! The cns-edit application: the command-line interface and the desktop editor.
+
+pub mod cli;
+pub mod editor;
+pub mod progress;

@@ -1,0 +1,2 @@
+//! Geometry benchmarks (placeholder until filled).
+fn main() {}

@@ -1,0 +1,62 @@
+//! The engine's error type: every failure names the file or input it concerns.
+
+use std::path::PathBuf;
+
+/// Result alias used throughout the engine.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Everything that can go wrong in the engine.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// Reading or writing a file failed at the OS level.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file concerned.
+        path: PathBuf,
+        /// The underlying OS error.
+        source: std::io::Error,
+    },
+    /// A file could be read but its contents are not a usable shape.
+    #[error("{path}: {reason}")]
+    Import {
+        /// The file concerned.
+        path: PathBuf,
+        /// What is wrong with it, in words.
+        reason: String,
+    },
+    /// The file's extension is not one of the supported formats.
+    #[error("{path}: unknown file format (supported: {supported})")]
+    UnknownFormat {
+        /// The file concerned.
+        path: PathBuf,
+        /// The supported extensions, comma separated.
+        supported: &'static str,
+    },
+    /// Refusing to overwrite an existing file.
+    #[error("{path}: file exists (use --force to overwrite)")]
+    Exists {
+        /// The file that already exists.
+        path: PathBuf,
+    },
+    /// An argument or input value is out of its valid range.
+    #[error("invalid input: {0}")]
+    Invalid(String),
+}
+
+impl Error {
+    /// Shorthand for an [`Error::Import`] about `path`.
+    pub fn import(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
+        Self::Import {
+            path: path.into(),
+            reason: reason.into(),
+        }
+    }
+
+    /// Shorthand for an [`Error::Io`] about `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}
