@@ -138,7 +138,6 @@ fn sync_parent(path: &Path) {
 }
 
 #[cfg(test)]
-#[expect(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
 mod tests {
     use super::*;
 

@@ -414,7 +414,6 @@ fn for_each_bit(mut bits: u64, w: usize, mut f: impl FnMut(usize)) {
 }
 
 #[cfg(test)]
-#[expect(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
 mod tests {
     use super::*;
     use rand::rngs::StdRng;

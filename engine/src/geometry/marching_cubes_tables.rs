@@ -287,7 +287,6 @@ pub(super) fn cases() -> &'static [Case; 256] {
 }
 
 #[cfg(test)]
-#[expect(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
 mod tests {
     use super::*;
     use std::collections::HashMap;

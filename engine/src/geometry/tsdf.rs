@@ -17,12 +17,15 @@ use super::bvh::MeshBvh;
 use super::edt::squared_distance_to;
 use super::frame::CanonicalFrame;
 use super::mesh::TriMesh;
-use super::voxelize::SolidGrid;
+use super::voxelize::{SolidGrid, VoxelState};
 use super::volume::Volume;
 use crate::{Error, Result};
 
 /// The truncation distance of DESIGN §3.
 pub const DEFAULT_TRUNCATION: f32 = 0.1;
+
+/// Half the thickness, in TSDF cells, of the slab an open sheet becomes.
+const SHEET_HALF_THICKNESS: f32 = 0.55;
 
 /// How to build a TSDF.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -32,7 +35,7 @@ pub struct TsdfParams {
     /// Distances are clamped to `[-truncation, truncation]`.
     pub truncation: f32,
     /// Voxels per axis of the solid voxelisation that decides the sign of mesh TSDFs;
-    /// `None` picks an odd multiple of `resolution` near 320 (see [`TsdfParams::solid_resolution`]).
+    /// `None` picks an odd multiple of `resolution` (see [`TsdfParams::solid_resolution`]).
     pub solid_resolution: Option<usize>,
 }
 
@@ -55,15 +58,20 @@ impl TsdfParams {
         }
     }
 
-    /// The solid voxelisation's resolution: an odd multiple of the TSDF resolution (so TSDF
-    /// samples fall on voxel centres, not faces) of at most 320, and at least the resolution.
+    /// The solid voxelisation's resolution: an odd multiple `k` of the TSDF resolution (so
+    /// TSDF samples fall on voxel centres, not faces), the largest with `k * n <= 192`, and
+    /// `k = 3` at least up to `n = 128` so the sign is decided at a third of a cell.
     pub fn solid_resolution(&self) -> usize {
         self.solid_resolution.unwrap_or_else(|| {
-            let mut k = (320 / self.resolution.max(1)).max(1);
-            if k % 2 == 0 {
+            let n = self.resolution.max(1);
+            let mut k = (192 / n).max(1);
+            if k.is_multiple_of(2) {
                 k -= 1;
             }
-            k * self.resolution
+            if n <= 128 {
+                k = k.max(3);
+            }
+            k * n
         })
     }
 
@@ -112,6 +120,13 @@ pub fn tsdf_from_mesh_with_progress(
     progress("voxelising", 0.1);
     let solid = SolidGrid::from_mesh(mesh, params.solid_resolution());
     progress("distances", 0.3);
+    // Every surface point lies in a cell holding a surface voxel, so a cell centre whose
+    // nearest such cell is farther than the band (less half a cell diagonal) needs no query.
+    let surface_cells = solid.surface_cells(n);
+    let cell_d2 = squared_distance_to(&surface_cells, [n; 3], true);
+    let h = 2.0 / n as f32;
+    let reach = trunc / h + 0.5 * 3f32.sqrt();
+    let skip_beyond = reach * reach;
     let mut volume = Volume::filled(n, trunc);
     let proto = Volume::filled(n, 0.0);
     let done = std::sync::atomic::AtomicUsize::new(0);
@@ -123,14 +138,51 @@ pub fn tsdf_from_mesh_with_progress(
             for j in 0..n {
                 for k in 0..n {
                     let p = proto.cell_center(i, j, k);
-                    let d = bvh.closest_point(p, trunc).map_or(trunc, |h| h.distance);
-                    slab[j * n + k] = if solid.is_inside(p) { -d } else { d };
+                    slab[j * n + k] = if cell_d2[(i * n + j) * n + k] > skip_beyond {
+                        if solid.is_inside(p) { -trunc } else { trunc }
+                    } else {
+                        signed_distance(&bvh, &solid, p, trunc, h)
+                    };
                 }
             }
             let finished = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             progress("distances", 0.3 + 0.7 * finished as f32 / n as f32);
         });
     Ok(volume)
+}
+
+/// Signed, truncated distance at `p`: the magnitude from the closest surface point, the sign
+/// from the solid voxelisation.
+///
+/// Voxels the surface passes through are ambiguous, so there the sign comes from probing the
+/// solid grid just off the closest surface point, on `p`'s side and on the far side, two solid
+/// voxels out (past the shell). Open sheets (a single-sided seat, an open box) are exterior on
+/// both sides: such a sheet becomes a closed slab a little over one TSDF cell (`h`) thick, by
+/// offsetting its distance by `0.55 h`, so it survives sampling wherever it lies between the
+/// samples (a sheet half-way between two layers is `h / 2` from both). Surfaces of closed solids
+/// stay exact.
+fn signed_distance(bvh: &MeshBvh, solid: &SolidGrid, p: Vec3, trunc: f32, h: f32) -> f32 {
+    let here = solid.state_at(p);
+    let Some(hit) = bvh.closest_point(p, trunc) else {
+        return if here == VoxelState::Exterior { trunc } else { -trunc };
+    };
+    let d = hit.distance;
+    if here == VoxelState::Interior {
+        return -d;
+    }
+    let Some(towards_p) = (p - hit.point).try_normalize() else {
+        // On the surface itself.
+        return 0.0;
+    };
+    let probe = 2.0 * solid.voxel_size();
+    let far_side_outside = !solid.is_inside(hit.point - towards_p * probe);
+    let near_side_outside = here == VoxelState::Exterior
+        || !solid.is_inside(hit.point + towards_p * probe);
+    match (near_side_outside, far_side_outside) {
+        (true, true) => (d - SHEET_HALF_THICKNESS * h).min(trunc),
+        (true, false) => d,
+        (false, _) => -d,
+    }
 }
 
 /// The canonical frame of a voxel grid: its occupied voxels' boxes fitted to [-0.9, 0.9]^3.
@@ -286,6 +338,30 @@ mod tests {
         let inside = v.inside_fraction();
         let expected = 1.0 / 8.0;
         assert!((inside - expected).abs() < 0.02, "inside fraction {inside}");
+    }
+
+    #[test]
+    fn open_sheet_becomes_a_thin_closed_slab() {
+        let sheet = TriMesh::new(
+            vec![
+                Vec3::new(-0.6, 0.013, -0.5),
+                Vec3::new(0.6, 0.013, -0.5),
+                Vec3::new(0.6, 0.013, 0.5),
+                Vec3::new(-0.6, 0.013, 0.5),
+            ],
+            vec![[0, 1, 2], [0, 2, 3]],
+        );
+        let n = 32;
+        let v = tsdf_from_mesh(&sheet, &TsdfParams::with_resolution(n)).expect("tsdf");
+        let h = 2.0 / n as f32;
+        // Negative within half a cell of the sheet, positive beyond.
+        assert!(v.sample(Vec3::new(0.0, 0.013, 0.0)) < 0.0);
+        assert!(v.sample(Vec3::new(0.0, 0.013 + 0.8 * h, 0.0)) > 0.0);
+        let mesh = crate::geometry::marching_cubes::extract(&v, 0.0);
+        assert!(mesh.stats().watertight);
+        let (lo, hi) = mesh.bounds().expect("slab has a surface");
+        assert!(hi.y - lo.y <= 1.5 * h, "slab thickness {}", hi.y - lo.y);
+        assert!(hi.x - lo.x > 1.1);
     }
 
     #[test]

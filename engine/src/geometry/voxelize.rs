@@ -21,6 +21,17 @@ const EXTERIOR: u8 = 2;
 /// X-slabs processed per parallel task while marking surface voxels.
 const SLAB: usize = 4;
 
+/// What a voxel of a [`SolidGrid`] is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VoxelState {
+    /// Reached by the flood from the border: outside the shape.
+    Exterior,
+    /// Touched by a triangle: the surface shell (counted as inside).
+    Surface,
+    /// Enclosed by the surface: inside the shape.
+    Interior,
+}
+
 /// A cubic grid of `m^3` voxels over [-1, 1]^3 telling inside (solid or shell) from outside.
 #[derive(Clone, Debug)]
 pub struct SolidGrid {
@@ -64,6 +75,40 @@ impl SolidGrid {
             return false;
         }
         self.is_inside_voxel(g.x as usize, g.y as usize, g.z as usize)
+    }
+
+    /// Which cells of an `n^3` grid over the same cube contain a surface voxel (x-major).
+    pub fn surface_cells(&self, n: usize) -> Vec<bool> {
+        let m = self.m;
+        let mut cells = vec![false; n * n * n];
+        let coarse = |i: usize| (i * n / m).min(n - 1);
+        for i in 0..m {
+            for j in 0..m {
+                let row = &self.state[(i * m + j) * m..(i * m + j + 1) * m];
+                let base = (coarse(i) * n + coarse(j)) * n;
+                for (k, &s) in row.iter().enumerate() {
+                    if s == SURFACE {
+                        cells[base + coarse(k)] = true;
+                    }
+                }
+            }
+        }
+        cells
+    }
+
+    /// The state of the voxel containing world point `p` (exterior outside the grid).
+    pub fn state_at(&self, p: Vec3) -> VoxelState {
+        let g = ((p + Vec3::ONE) / self.voxel_size()).floor();
+        let m = self.m as f32;
+        if g.min_element() < 0.0 || g.max_element() >= m {
+            return VoxelState::Exterior;
+        }
+        let (i, j, k) = (g.x as usize, g.y as usize, g.z as usize);
+        match self.state[(i * self.m + j) * self.m + k] {
+            EXTERIOR => VoxelState::Exterior,
+            SURFACE => VoxelState::Surface,
+            _ => VoxelState::Interior,
+        }
     }
 
     /// Fraction of voxels that are inside.

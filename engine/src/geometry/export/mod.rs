@@ -161,5 +161,4 @@ fn write_vec3(out: &mut dyn Write, v: Vec3) -> io::Result<()> {
 }
 
 #[cfg(test)]
-#[expect(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
 mod tests;
