@@ -27,6 +27,8 @@ pub enum Command {
     Convert(ConvertArgs),
     /// Print statistics of a mesh or voxel file.
     Info(InfoArgs),
+    /// Train the shape model (encoder + diffusion U-Net + detail decoder) on a category.
+    Train(crate::train_cmd::TrainArgs),
 }
 
 /// Arguments of `cns-edit convert`.
@@ -59,6 +61,7 @@ pub fn run(command: Command) -> Result<()> {
     match command {
         Command::Convert(args) => convert(&args),
         Command::Info(args) => info(&args),
+        Command::Train(args) => crate::train_cmd::train(&args),
     }
 }
 

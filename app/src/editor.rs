@@ -1,121 +1,122 @@
-//! The desktop editor window (eframe). For now a viewer of the default shape with an orbit
-//! camera, drawn with egui's painter; the wgpu SDF viewport and the editing tools come next.
+//! The desktop editor window (eframe): the default shape in the wgpu SDF viewport
+//! ([`crate::viewport`]) and a status bar. The editing tools come next.
+
+use std::sync::Arc;
 
 use anyhow::{Result, anyhow};
 use cns_edit_engine::geometry::{
-    TriMesh, pipeline, primitives, tsdf::{self, TsdfParams},
+    Volume, primitives,
+    tsdf::{self, TsdfParams},
 };
 use eframe::egui;
-use glam::{Mat3, Vec3};
+
+use crate::viewport::{SdfRenderer, SdfScene, Viewport, adapter};
+
+/// Resolution of the default shape's TSDF.
+pub const DEFAULT_RESOLUTION: usize = 64;
 
 /// Opens the editor window and blocks until it is closed.
 pub fn run() -> Result<()> {
-    let mesh = default_shape_mesh()?;
+    let volume = default_shape_volume()?;
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("cns-edit")
             .with_inner_size([1280.0, 800.0]),
+        renderer: eframe::Renderer::Wgpu,
+        wgpu_options: adapter::wgpu_configuration(),
         ..Default::default()
     };
     eframe::run_native(
         "cns-edit",
         options,
-        Box::new(move |_cc| Ok(Box::new(EditorApp::new(mesh)))),
+        Box::new(move |cc| Ok(Box::new(EditorApp::new(cc, volume)))),
     )
     .map_err(|e| anyhow!("could not open the editor window: {e}"))
 }
 
-/// The default shape's surface: the procedural demo bench through the TSDF pipeline.
-pub fn default_shape_mesh() -> Result<TriMesh> {
-    let volume = tsdf::tsdf_from_mesh(&primitives::demo_bench(), &TsdfParams::with_resolution(64))?;
-    let mut mesh = pipeline::surface(&volume);
-    mesh.compute_normals();
-    Ok(mesh)
+/// The default shape: the procedural demo bench as a 64^3 TSDF.
+pub fn default_shape_volume() -> Result<Volume> {
+    Ok(tsdf::tsdf_from_mesh(
+        &primitives::demo_bench(),
+        &TsdfParams::with_resolution(DEFAULT_RESOLUTION),
+    )?)
 }
 
 /// The editor's state.
 pub struct EditorApp {
-    mesh: TriMesh,
-    yaw: f32,
-    pitch: f32,
-    zoom: f32,
+    viewport: Viewport,
+    /// Why the viewport cannot draw, if it cannot.
+    viewport_error: Option<String>,
+    /// A notice about the adapter (CPU fallback), shown in the status bar.
+    adapter_notice: Option<String>,
 }
 
 impl EditorApp {
-    /// An editor showing `mesh`.
-    pub fn new(mesh: TriMesh) -> Self {
+    /// An editor showing `volume`, rendering through eframe's wgpu state in `cc`.
+    pub fn new(cc: &eframe::CreationContext<'_>, volume: Volume) -> Self {
+        let truncation = TsdfParams::default().truncation;
+        let scene = Arc::new(SdfScene::new(Arc::new(volume), truncation));
+        let (encode_srgb, viewport_error, adapter_notice) = match &cc.wgpu_render_state {
+            Some(render_state) => {
+                let notice = adapter::adapter_notice(&render_state.adapter.get_info());
+                match SdfRenderer::register(render_state) {
+                    Ok(()) => (!render_state.target_format.is_srgb(), None, notice),
+                    Err(e) => {
+                        tracing::error!("viewport renderer: {e:#}");
+                        (
+                            true,
+                            Some(format!("The 3D viewport failed to start: {e:#}")),
+                            notice,
+                        )
+                    }
+                }
+            }
+            None => (
+                true,
+                Some("The 3D viewport needs the wgpu renderer.".to_owned()),
+                None,
+            ),
+        };
+        let mut viewport = Viewport::new(encode_srgb);
+        if adapter_notice.is_some() {
+            // CPU rasteriser: half resolution per axis while the camera moves.
+            viewport.settings.moving_render_scale = 0.5;
+        }
+        viewport.set_scene(scene, true);
         Self {
-            mesh,
-            yaw: 0.6,
-            pitch: 0.35,
-            zoom: 1.0,
+            viewport,
+            viewport_error,
+            adapter_notice,
         }
     }
 
-    fn viewport_ui(&mut self, ui: &mut egui::Ui) {
-        let (rect, response) = ui.allocate_exact_size(ui.available_size(), egui::Sense::drag());
-        if response.dragged() {
-            let d = response.drag_delta();
-            self.yaw += d.x * 0.01;
-            self.pitch = (self.pitch + d.y * 0.01).clamp(-1.5, 1.5);
-        }
-        if response.hovered() {
-            let scroll = ui.input(|i| i.smooth_scroll_delta.y);
-            self.zoom = (self.zoom * (1.0 + scroll * 0.002)).clamp(0.2, 5.0);
-        }
-        let painter = ui.painter_at(rect);
-        painter.rect_filled(rect, 0.0, egui::Color32::from_gray(40));
-        let rot = Mat3::from_rotation_x(self.pitch) * Mat3::from_rotation_y(self.yaw);
-        let scale = 0.5 * rect.width().min(rect.height()) * self.zoom;
-        let light = Vec3::new(0.4, 0.7, 0.6).normalize();
-        let view: Vec<Vec3> = self.mesh.positions.iter().map(|&p| rot * p).collect();
-        let mut order: Vec<(f32, usize)> = self
-            .mesh
-            .triangles
-            .iter()
-            .enumerate()
-            .map(|(t, tri)| {
-                let z = tri.iter().map(|&i| view[i as usize].z).sum::<f32>();
-                (z, t)
-            })
-            .collect();
-        // Painter's algorithm: farthest (most negative z towards the viewer at +z) first.
-        order.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let mut out = egui::Mesh::default();
-        for (_, t) in order {
-            let tri = self.mesh.triangles[t];
-            let [a, b, c] = tri.map(|i| view[i as usize]);
-            let n = (b - a).cross(c - a);
-            if n.z <= 0.0 {
-                continue;
+    fn status_ui(&self, ui: &mut egui::Ui) {
+        ui.horizontal(|ui| {
+            if let Some(scene) = self.viewport.scene() {
+                let n = scene.volume.n;
+                ui.label(format!("Default shape: {n}³ TSDF."));
             }
-            let shade = 0.25 + 0.75 * n.normalize().dot(light).max(0.0);
-            let color = egui::Color32::from_rgb(
-                (200.0 * shade) as u8,
-                (170.0 * shade) as u8,
-                (130.0 * shade) as u8,
-            );
-            let base = out.vertices.len() as u32;
-            for p in [a, b, c] {
-                out.colored_vertex(
-                    egui::pos2(rect.center().x + p.x * scale, rect.center().y - p.y * scale),
-                    color,
-                );
+            ui.label("Drag: orbit · Shift+drag / right drag: pan · Wheel: zoom · F: frame");
+            if let Some(notice) = &self.adapter_notice {
+                ui.separator();
+                ui.colored_label(ui.visuals().warn_fg_color, notice);
             }
-            out.add_triangle(base, base + 1, base + 2);
-        }
-        painter.add(egui::Shape::mesh(out));
+        });
     }
 }
 
 impl eframe::App for EditorApp {
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
-        egui::Panel::bottom("status").show_inside(ui, |ui| {
-            ui.label(format!(
-                "Default shape: {} triangles. Drag to orbit, scroll to zoom. Editing tools are on the way.",
-                self.mesh.triangles.len()
-            ));
-        });
-        egui::CentralPanel::default().show_inside(ui, |ui| self.viewport_ui(ui));
+        egui::Panel::bottom("status").show(ui, |ui| self.status_ui(ui));
+        egui::CentralPanel::default()
+            .frame(egui::Frame::NONE)
+            .show(ui, |ui| match &self.viewport_error {
+                Some(error) => {
+                    ui.centered_and_justified(|ui| ui.label(error));
+                }
+                None => {
+                    self.viewport.viewport_ui(ui);
+                }
+            });
     }
 }

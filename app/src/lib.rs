@@ -3,3 +3,5 @@
 pub mod cli;
 pub mod editor;
 pub mod progress;
+pub mod train_cmd;
+pub mod viewport;

@@ -1,12 +1,23 @@
 //! The CNS-Edit engine: everything that is not UI.
 //!
 //! - [`geometry`]: meshes, import/export, the canonical frame, TSDF volumes, surface extraction.
+//! - [`nn`]: neural network layers candle lacks (3D convolution with backward, norms, resampling).
+//! - [`data`]: training datasets (binvox benches, npy chairs), caches and splits.
+//! - [`diffusion`]: noise schedules, DDPM/DDIM steps and inversion.
+//! - [`model`]: the z-conditioned U-Net, encoder and detail decoder.
+//! - [`train`]: the training loop, optimiser, EMA and checkpoints.
 //! - [`wavelet`]: separable 3D discrete wavelet transforms (bior6.8, Haar).
 //!
 //! The engine never depends on egui or eframe; the app talks to it through plain data.
 
+pub mod data;
+pub mod diffusion;
 pub mod error;
 pub mod geometry;
+pub mod model;
+pub mod nn;
+pub mod train;
 pub mod wavelet;
 
+pub use candle_core;
 pub use error::{Error, Result};

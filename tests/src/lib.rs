@@ -17,7 +17,10 @@ pub fn shared_data(test: &str) -> Option<PathBuf> {
         return Some(dir);
     }
     if std::env::var_os("CNS_REQUIRE_DATA").is_some() {
-        panic!("{test}: {} not found and CNS_REQUIRE_DATA is set", dir.display());
+        panic!(
+            "{test}: {} not found and CNS_REQUIRE_DATA is set",
+            dir.display()
+        );
     }
     eprintln!("skipped {test}: ../shared/data not found");
     None

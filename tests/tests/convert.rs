@@ -1,9 +1,7 @@
 //! End-to-end: `cns-edit convert` over the real meshes of `../shared/data/meshes` and a few
 //! ShapeNet benches, checking the output against the input and with the glTF validator.
 
-use cns_edit_engine::geometry::{
-    bvh::MeshBvh, import, pipeline, tsdf::TsdfParams, TriMesh,
-};
+use cns_edit_engine::geometry::{TriMesh, bvh::MeshBvh, import, pipeline, tsdf::TsdfParams};
 use cns_edit_tests::{shared_data, validate_gltf};
 use std::path::Path;
 
@@ -16,7 +14,9 @@ fn near_fraction(output: &TriMesh, input: &TriMesh, tolerance: f32) -> (f64, f32
     let mut near = 0usize;
     let mut worst = 0.0f32;
     for &p in &output.positions {
-        let d = bvh.closest_point(p, f32::INFINITY).map_or(f32::INFINITY, |h| h.distance);
+        let d = bvh
+            .closest_point(p, f32::INFINITY)
+            .map_or(f32::INFINITY, |h| h.distance);
         worst = worst.max(d);
         near += usize::from(d <= tolerance);
     }
@@ -58,8 +58,9 @@ fn every_shared_mesh_converts_or_fails_clearly() {
                     panic!("{name} is not a mesh");
                 };
                 let shape = import::LoadedShape::Mesh(input.clone());
-                let tsdf = pipeline::shape_tsdf(&shape, &TsdfParams::with_resolution(RES), &|_, _| {})
-                    .expect("tsdf");
+                let tsdf =
+                    pipeline::shape_tsdf(&shape, &TsdfParams::with_resolution(RES), &|_, _| {})
+                        .expect("tsdf");
                 let surface = pipeline::surface_in_input_frame(&tsdf);
                 let voxel = 2.0 / RES as f32 / tsdf.frame.scale;
                 let (frac, worst) = near_fraction(&surface, &input, voxel);
@@ -71,7 +72,10 @@ fn every_shared_mesh_converts_or_fails_clearly() {
                     worst / voxel
                 ));
                 assert!(watertight, "{name}: output not watertight");
-                assert!(frac >= 0.99, "{name}: only {frac} of the output within a voxel");
+                assert!(
+                    frac >= 0.99,
+                    "{name}: only {frac} of the output within a voxel"
+                );
                 if let Some((ok, text)) = validate_gltf(&out) {
                     assert!(ok, "{name}: validator: {text}");
                 }
@@ -79,7 +83,10 @@ fn every_shared_mesh_converts_or_fails_clearly() {
             Err(e) => {
                 let msg = format!("{e:#}");
                 report.push(format!("{name}: error: {msg}"));
-                assert!(msg.contains(name), "{name}: error does not name the file: {msg}");
+                assert!(
+                    msg.contains(name),
+                    "{name}: error does not name the file: {msg}"
+                );
             }
         }
     }
@@ -109,7 +116,10 @@ fn bench_binvox_converts_to_a_closed_bench() {
         // Canonical frame: fits [-0.9, 0.9]^3, and a bench is wider (x) than tall (y).
         let (lo, hi) = surface.bounds().expect("non-empty");
         let ext = hi - lo;
-        assert!(ext.max_element() > 1.6 && ext.max_element() < 1.9, "extent {ext}");
+        assert!(
+            ext.max_element() > 1.6 && ext.max_element() < 1.9,
+            "extent {ext}"
+        );
         assert!(ext.x > ext.y, "bench should be wider than tall: {ext}");
         if let Some((ok, text)) = validate_gltf(&out) {
             assert!(ok, "validator: {text}");

@@ -29,7 +29,11 @@ fn wgsl_files(dir: &Path) -> Vec<String> {
 
 fn entry_shaders() -> Vec<String> {
     let entries = wgsl_files(&shader_root());
-    assert!(!entries.is_empty(), "no entry shaders in {}", shader_root().display());
+    assert!(
+        !entries.is_empty(),
+        "no entry shaders in {}",
+        shader_root().display()
+    );
     entries
 }
 
@@ -43,11 +47,16 @@ fn parse(entry: &str) -> naga::Module {
 fn every_entry_shader_validates() {
     for entry in entry_shaders() {
         let module = parse(&entry);
-        assert!(!module.entry_points.is_empty(), "{entry} has no entry point");
+        assert!(
+            !module.entry_points.is_empty(),
+            "{entry} has no entry point"
+        );
         let source = shader_source::expand(&entry, load).expect("expands");
         Validator::new(ValidationFlags::all(), Capabilities::all())
             .validate(&module)
-            .unwrap_or_else(|e| panic!("{entry} does not validate:\n{}", e.emit_to_string(&source)));
+            .unwrap_or_else(|e| {
+                panic!("{entry} does not validate:\n{}", e.emit_to_string(&source))
+            });
         println!("{entry}: ok ({} entry points)", module.entry_points.len());
     }
 }
@@ -60,19 +69,30 @@ fn every_lib_piece_is_used_by_some_entry() {
     }
     for piece in wgsl_files(&shader_root().join("lib")) {
         let path = format!("lib/{piece}");
-        assert!(used.contains(&path), "{path} is not included by any entry shader, so no test validates it");
+        assert!(
+            used.contains(&path),
+            "{path} is not included by any entry shader, so no test validates it"
+        );
     }
 }
 
 #[test]
 fn embedded_sources_match_the_files() {
     for path in shader_source::embedded_paths() {
-        let on_disk = load(path).unwrap_or_else(|| panic!("{path} is embedded but not in shaders/"));
-        assert_eq!(shader_source::embedded(path), Some(on_disk.as_str()), "{path}");
+        let on_disk =
+            load(path).unwrap_or_else(|| panic!("{path} is embedded but not in shaders/"));
+        assert_eq!(
+            shader_source::embedded(path),
+            Some(on_disk.as_str()),
+            "{path}"
+        );
     }
     // Everything the app's entry shader includes is embedded.
     for path in shader_source::included_files(shader_source::RAYMARCH, load).expect("expands") {
-        assert!(shader_source::embedded(&path).is_some(), "{path} is not embedded in shader_source.rs");
+        assert!(
+            shader_source::embedded(&path).is_some(),
+            "{path} is not embedded in shader_source.rs"
+        );
     }
 }
 
@@ -95,12 +115,15 @@ fn uniform_block_matches_the_wgsl_layout() {
     let offsets: Vec<u32> = members.iter().map(|m| m.offset).collect();
     let rust = [
         std::mem::offset_of!(ViewUniforms, world_from_clip),
+        std::mem::offset_of!(ViewUniforms, clip_from_world),
         std::mem::offset_of!(ViewUniforms, eye),
         std::mem::offset_of!(ViewUniforms, key_light),
         std::mem::offset_of!(ViewUniforms, fill_light),
         std::mem::offset_of!(ViewUniforms, volume),
         std::mem::offset_of!(ViewUniforms, march),
         std::mem::offset_of!(ViewUniforms, flags),
+        std::mem::offset_of!(ViewUniforms, clip_min),
+        std::mem::offset_of!(ViewUniforms, clip_max),
     ];
     assert_eq!(offsets, rust.map(|o| o as u32));
 }

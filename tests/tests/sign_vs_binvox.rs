@@ -29,8 +29,8 @@ fn mesh_sign_agrees_with_binvox_solids() {
         };
         let reference = pipeline::shape_tsdf_in_frame(&solid, &frame, &params, &|_, _| {})
             .expect("binvox tsdf");
-        let ours = pipeline::shape_tsdf_in_frame(&mesh, &frame, &params, &|_, _| {})
-            .expect("mesh tsdf");
+        let ours =
+            pipeline::shape_tsdf_in_frame(&mesh, &frame, &params, &|_, _| {}).expect("mesh tsdf");
         let iou = ours.volume.occupancy_iou(&reference.volume);
         lines.push(format!(
             "{id}: IoU {iou:.3}, inside {:.2}% (mesh) vs {:.2}% (binvox)",
@@ -42,7 +42,10 @@ fn mesh_sign_agrees_with_binvox_solids() {
     println!("{}", lines.join("\n"));
     let mean = ious.iter().sum::<f64>() / ious.len() as f64;
     let worst = ious.iter().copied().fold(1.0, f64::min);
-    println!("mean IoU {mean:.3}, worst {worst:.3} over {} benches", ious.len());
+    println!(
+        "mean IoU {mean:.3}, worst {worst:.3} over {} benches",
+        ious.len()
+    );
     assert_eq!(ious.len(), 40);
     // Measured 0.645 (worst 0.27) when written; 64^3 vs 128^3 occupancy of the same benches
     // agree only about 0.64 (DESIGN §5), so thin parts dominate the disagreement.

@@ -2,9 +2,13 @@
 //! CI) and compared pixel by pixel with `viewport::cpu_reference`, the same algorithm in
 //! Rust: a sphere TSDF and the demo bench at 64^3, 256 x 192 pixels.
 //!
-//! Bound (per image): mean absolute RGB error < 2/255, at least 99% of pixels with every
-//! channel within 8/255, and the hit masks (alpha) agree on at least 99.5% of the pixels.
-//! Without an adapter the tests print "skipped: no wgpu adapter" and pass, unless
+//! Bound (per image, hardware-filtered sampling as the app uses it): mean absolute RGB error
+//! < 2/255, at least 99% of pixels with every channel within 8/255, and the hit masks (alpha)
+//! agree on at least 99.5% of the pixels. The exact sampling mode (the reference's trilinear
+//! arithmetic in the shader) must also reach mean < 0.25/255 and 99.9% mask agreement. On
+//! lavapipe both measure about 0.005/255 mean, 100% within 8/255, masks 99.998-100%. The
+//! reduced-resolution path (half size, stretched by the blit) is held against the reference
+//! at half size upsampled bilinearly: mean < 1/255. Without an adapter the tests print "skipped: no wgpu adapter" and pass, unless
 //! `CNS_REQUIRE_GPU` is set. Images go to a temp dir; with `UPDATE_SNAPSHOTS` the bench also
 //! goes to `tests/snapshots/viewport_bench.png`.
 //!
@@ -19,9 +23,12 @@ use cns_edit_app::viewport::{
     OffscreenTarget, OrbitCamera, SdfRenderer, SdfScene, ViewSettings, ViewUniforms,
     adapter::{self, HeadlessGpu},
     cpu_reference,
+    renderer::{VolumeSampling, wait_idle},
 };
 use cns_edit_engine::geometry::{
-    Volume, bvh::MeshBvh, primitives,
+    Volume,
+    bvh::MeshBvh,
+    primitives,
     tsdf::{self, TsdfParams},
 };
 use glam::{Vec2, Vec3};
@@ -32,7 +39,10 @@ const HEIGHT: u32 = 192;
 fn gpu(test: &str) -> Option<HeadlessGpu> {
     match adapter::headless_gpu(true).expect("wgpu device") {
         Some(gpu) => {
-            println!("{test}: adapter {}", adapter::describe(&gpu.adapter.get_info()));
+            println!(
+                "{test}: adapter {}",
+                adapter::describe(&gpu.adapter.get_info())
+            );
             Some(gpu)
         }
         None => {
@@ -68,11 +78,28 @@ fn framed_camera(scene: &SdfScene, width: u32, height: u32) -> OrbitCamera {
     camera
 }
 
-fn render_gpu(gpu: &HeadlessGpu, scene: &SdfScene, uniforms: &ViewUniforms, width: u32, height: u32) -> Vec<u8> {
-    let mut renderer = SdfRenderer::new(&gpu.device, OffscreenTarget::FORMAT).expect("pipeline");
+fn render_gpu(
+    gpu: &HeadlessGpu,
+    sampling: VolumeSampling,
+    scene: &SdfScene,
+    uniforms: &ViewUniforms,
+    width: u32,
+    height: u32,
+) -> Vec<u8> {
+    let mut renderer = SdfRenderer::with_sampling(&gpu.device, OffscreenTarget::FORMAT, sampling)
+        .expect("pipeline");
     let target = OffscreenTarget::new(&gpu.device, width, height);
-    target.render(&mut renderer, &gpu.device, &gpu.queue, Some(scene), uniforms);
-    target.read_rgba(&gpu.device, &gpu.queue).expect("read back")
+    target.render(
+        &mut renderer,
+        &gpu.device,
+        &gpu.queue,
+        Some(scene),
+        uniforms,
+        None,
+    );
+    target
+        .read_rgba(&gpu.device, &gpu.queue)
+        .expect("read back")
 }
 
 /// Comparison of a GPU image with the reference.
@@ -106,8 +133,32 @@ fn compare(gpu: &[u8], reference: &cpu_reference::ReferenceImage) -> Comparison 
     }
 }
 
+/// Renders `scene` on the GPU with both samplings and checks each against the reference;
+/// returns the hardware-sampled image (the app's default), its camera and uniforms.
 fn check_scene(name: &str, scene: &SdfScene) -> Option<(Vec<u8>, OrbitCamera, ViewUniforms)> {
     let gpu = gpu(name)?;
+    let (_, _, _, c) = check_sampling(&gpu, &format!("{name}_exact"), VolumeSampling::Exact, scene);
+    // The exact mode is the reference's arithmetic: only rounding differs.
+    assert!(
+        c.mean_abs < 0.25,
+        "{name}: exact mode mean abs error {:.3}/255",
+        c.mean_abs
+    );
+    assert!(
+        c.mask_agreement >= 0.999,
+        "{name}: exact mode masks agree on {:.3}%",
+        100.0 * c.mask_agreement
+    );
+    let (image, camera, uniforms, _) = check_sampling(&gpu, name, VolumeSampling::Hardware, scene);
+    Some((image, camera, uniforms))
+}
+
+fn check_sampling(
+    gpu: &HeadlessGpu,
+    name: &str,
+    sampling: VolumeSampling,
+    scene: &SdfScene,
+) -> (Vec<u8>, OrbitCamera, ViewUniforms, Comparison) {
     let camera = framed_camera(scene, WIDTH, HEIGHT);
     let uniforms = ViewUniforms::new(
         &camera,
@@ -119,7 +170,7 @@ fn check_scene(name: &str, scene: &SdfScene) -> Option<(Vec<u8>, OrbitCamera, Vi
     )
     .with_hit_mask_alpha();
     let started = Instant::now();
-    let image = render_gpu(&gpu, scene, &uniforms, WIDTH, HEIGHT);
+    let image = render_gpu(gpu, sampling, scene, &uniforms, WIDTH, HEIGHT);
     let gpu_secs = started.elapsed().as_secs_f64();
     let started = Instant::now();
     let reference = cpu_reference::render(Some(scene), &uniforms, WIDTH, HEIGHT);
@@ -127,7 +178,7 @@ fn check_scene(name: &str, scene: &SdfScene) -> Option<(Vec<u8>, OrbitCamera, Vi
     let hits = reference.hit.iter().filter(|&&h| h).count();
     let c = compare(&image, &reference);
     println!(
-        "{name}: gpu {gpu_secs:.2} s (incl. pipeline), cpu reference {cpu_secs:.2} s; {hits} hit \
+        "{name} ({sampling:?} sampling): gpu {gpu_secs:.2} s (incl. pipeline), cpu reference {cpu_secs:.2} s; {hits} hit \
          pixels; mean |err| {:.3}/255, {:.2}% within 8/255, max {}/255, masks agree {:.3}%",
         c.mean_abs,
         100.0 * c.within_8,
@@ -139,12 +190,33 @@ fn check_scene(name: &str, scene: &SdfScene) -> Option<(Vec<u8>, OrbitCamera, Vi
     let path = dir.path().join(format!("{name}.png"));
     write_png(&path, WIDTH, HEIGHT, &opaque).expect("write png");
     let reference_path = dir.path().join(format!("{name}_reference.png"));
-    write_png(&reference_path, WIDTH, HEIGHT, &with_opaque_alpha(&reference.rgba)).expect("write png");
-    println!("{name}: wrote {} and {}", path.display(), reference_path.display());
+    write_png(
+        &reference_path,
+        WIDTH,
+        HEIGHT,
+        &with_opaque_alpha(&reference.rgba),
+    )
+    .expect("write png");
+    println!(
+        "{name}: wrote {} and {}",
+        path.display(),
+        reference_path.display()
+    );
 
-    assert!(hits > (WIDTH * HEIGHT / 20) as usize, "{name}: the shape covers only {hits} pixels");
-    assert!(c.mean_abs < 2.0, "{name}: mean abs error {:.3}/255", c.mean_abs);
-    assert!(c.within_8 >= 0.99, "{name}: only {:.2}% of pixels within 8/255", 100.0 * c.within_8);
+    assert!(
+        hits > (WIDTH * HEIGHT / 20) as usize,
+        "{name}: the shape covers only {hits} pixels"
+    );
+    assert!(
+        c.mean_abs < 2.0,
+        "{name}: mean abs error {:.3}/255",
+        c.mean_abs
+    );
+    assert!(
+        c.within_8 >= 0.99,
+        "{name}: only {:.2}% of pixels within 8/255",
+        100.0 * c.within_8
+    );
     assert!(
         c.mask_agreement >= 0.995,
         "{name}: hit masks agree on only {:.3}%",
@@ -154,7 +226,7 @@ fn check_scene(name: &str, scene: &SdfScene) -> Option<(Vec<u8>, OrbitCamera, Vi
         let keep = dir.keep();
         println!("{name}: kept {}", keep.display());
     }
-    Some((image, camera, uniforms))
+    (image, camera, uniforms, c)
 }
 
 fn with_opaque_alpha(rgba: &[u8]) -> Vec<u8> {
@@ -208,7 +280,10 @@ fn bench_matches_cpu_reference_and_picking() {
     }
     println!("picking: {agreeing} of {checked} interior pixels agree with the mesh ray cast");
     assert!(checked > 200, "only {checked} interior pixels");
-    assert!(agreeing as f64 >= 0.97 * checked as f64, "{agreeing} of {checked}");
+    assert!(
+        agreeing as f64 >= 0.97 * checked as f64,
+        "{agreeing} of {checked}"
+    );
 }
 
 #[test]
@@ -218,16 +293,129 @@ fn uploads_only_on_a_new_generation() {
     };
     let scene = sphere_scene();
     let mut renderer = SdfRenderer::new(&gpu.device, OffscreenTarget::FORMAT).expect("pipeline");
+    println!("sampling: {:?}", renderer.sampling());
     assert_eq!(renderer.uploaded_generation(), None);
-    let uniforms = ViewUniforms::new(&OrbitCamera::default(), 8.0, 8.0, Some(&scene), &ViewSettings::default(), true);
-    renderer.prepare(&gpu.device, &gpu.queue, Some(&scene), &uniforms);
+    let uniforms = ViewUniforms::new(
+        &OrbitCamera::default(),
+        8.0,
+        8.0,
+        Some(&scene),
+        &ViewSettings::default(),
+        true,
+    );
+    let mut encoder = gpu.device.create_command_encoder(&Default::default());
+    renderer.prepare(
+        &gpu.device,
+        &gpu.queue,
+        &mut encoder,
+        Some(&scene),
+        &uniforms,
+        None,
+    );
     assert_eq!(renderer.uploaded_generation(), Some(scene.generation));
     let other = SdfScene::new(scene.volume.clone(), 0.1);
-    renderer.prepare(&gpu.device, &gpu.queue, Some(&other), &uniforms);
+    renderer.prepare(
+        &gpu.device,
+        &gpu.queue,
+        &mut encoder,
+        Some(&other),
+        &uniforms,
+        None,
+    );
     assert_eq!(renderer.uploaded_generation(), Some(other.generation));
     // No scene keeps what is uploaded; the shader is told by the uniforms' flag.
-    renderer.prepare(&gpu.device, &gpu.queue, None, &uniforms);
+    renderer.prepare(&gpu.device, &gpu.queue, &mut encoder, None, &uniforms, None);
     assert_eq!(renderer.uploaded_generation(), Some(other.generation));
+    gpu.queue.submit([encoder.finish()]);
+}
+
+#[test]
+fn reduced_resolution_is_stretched_over_the_target() {
+    let Some(gpu) = gpu("reduced_resolution_is_stretched_over_the_target") else {
+        return;
+    };
+    let scene = sphere_scene();
+    let camera = framed_camera(&scene, WIDTH, HEIGHT);
+    let settings = ViewSettings::default();
+    let half_size = [WIDTH / 2, HEIGHT / 2];
+    let half = ViewUniforms::new(
+        &camera,
+        half_size[0] as f32,
+        half_size[1] as f32,
+        Some(&scene),
+        &settings,
+        true,
+    )
+    .with_hit_mask_alpha();
+    let mut renderer = SdfRenderer::new(&gpu.device, OffscreenTarget::FORMAT).expect("pipeline");
+    let target = OffscreenTarget::new(&gpu.device, WIDTH, HEIGHT);
+    target.render(
+        &mut renderer,
+        &gpu.device,
+        &gpu.queue,
+        Some(&scene),
+        &half,
+        Some(half_size),
+    );
+    let stretched = target
+        .read_rgba(&gpu.device, &gpu.queue)
+        .expect("read back");
+    // Against the reference at half resolution, upsampled bilinearly like the blit (texel
+    // centres at half-integers, clamped at the edges): only filtering precision differs.
+    let small = cpu_reference::render(Some(&scene), &half, half_size[0], half_size[1]);
+    let reference = upsample_bilinear(&small, WIDTH, HEIGHT);
+    let c = compare(&stretched, &reference);
+    println!(
+        "half resolution stretched: mean |err| {:.3}/255, {:.2}% within 8/255, masks agree {:.3}%",
+        c.mean_abs,
+        100.0 * c.within_8,
+        100.0 * c.mask_agreement
+    );
+    assert!(c.mean_abs < 1.0, "mean abs error {:.3}/255", c.mean_abs);
+    assert!(
+        c.within_8 >= 0.99,
+        "only {:.2}% within 8/255",
+        100.0 * c.within_8
+    );
+    assert!(
+        c.mask_agreement >= 0.99,
+        "masks agree {:.3}%",
+        100.0 * c.mask_agreement
+    );
+}
+
+/// `image` resized to `width` x `height` by bilinear interpolation; the hit mask follows the
+/// interpolated alpha.
+fn upsample_bilinear(
+    image: &cpu_reference::ReferenceImage,
+    width: u32,
+    height: u32,
+) -> cpu_reference::ReferenceImage {
+    let (w, h) = (image.width as usize, image.height as usize);
+    let texel = |x: usize, y: usize, c: usize| f32::from(image.rgba[4 * (y * w + x) + c]);
+    let mut rgba = Vec::with_capacity((width * height * 4) as usize);
+    let mut hit = Vec::with_capacity((width * height) as usize);
+    for y in 0..height {
+        for x in 0..width {
+            let sx = ((x as f32 + 0.5) / width as f32 * w as f32 - 0.5).clamp(0.0, (w - 1) as f32);
+            let sy = ((y as f32 + 0.5) / height as f32 * h as f32 - 0.5).clamp(0.0, (h - 1) as f32);
+            let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
+            for c in 0..4 {
+                let top = texel(x0, y0, c) * (1.0 - fx) + texel(x1, y0, c) * fx;
+                let bottom = texel(x0, y1, c) * (1.0 - fx) + texel(x1, y1, c) * fx;
+                rgba.push((top * (1.0 - fy) + bottom * fy).round() as u8);
+            }
+            hit.push(rgba[rgba.len() - 1] > 127);
+        }
+    }
+    cpu_reference::ReferenceImage {
+        width,
+        height,
+        rgba,
+        hit,
+    }
 }
 
 #[test]
@@ -240,41 +428,83 @@ fn frame_time() {
     let frames = 30;
     let scene = bench_scene();
     let camera = framed_camera(&scene, width, height);
-    let mut renderer = SdfRenderer::new(&gpu.device, OffscreenTarget::FORMAT).expect("pipeline");
     let target = OffscreenTarget::new(&gpu.device, width, height);
-    let mut uniforms_at = |frame: u32| {
-        // Turn the camera a little every frame, as while orbiting.
-        let mut c = camera;
-        c.yaw += 0.01 * frame as f32;
-        let mut settings = ViewSettings::default();
-        let variant = std::env::var("VARIANT").unwrap_or_default();
-        settings.show_grid = !variant.contains("nogrid");
-        let mut u = ViewUniforms::new(&c, width as f32, height as f32, Some(&scene), &settings, true);
-        if variant.contains("novol") { u.flags[2] = 0; }
-        u
-    };
-    for frame in 0..2 {
-        target.render(&mut renderer, &gpu.device, &gpu.queue, Some(&scene), &uniforms_at(frame));
-        cns_edit_app::viewport::renderer::wait_idle(&gpu.device).expect("gpu");
+    for (sampling, scale) in [
+        (VolumeSampling::Hardware, 1.0),
+        (VolumeSampling::Hardware, 0.5),
+        (VolumeSampling::Exact, 1.0),
+    ] {
+        let mut renderer =
+            SdfRenderer::with_sampling(&gpu.device, OffscreenTarget::FORMAT, sampling)
+                .expect("pipeline");
+        let render_size = (scale < 1.0).then(|| {
+            [
+                (width as f32 * scale).ceil() as u32,
+                (height as f32 * scale).ceil() as u32,
+            ]
+        });
+        let [w, h] = render_size.unwrap_or([width, height]);
+        let uniforms_at = |frame: u32| {
+            // Turn the camera a little every frame, as while orbiting.
+            let mut c = camera;
+            c.yaw += 0.01 * frame as f32;
+            ViewUniforms::new(
+                &c,
+                w as f32,
+                h as f32,
+                Some(&scene),
+                &ViewSettings::default(),
+                true,
+            )
+        };
+        for frame in 0..2 {
+            target.render(
+                &mut renderer,
+                &gpu.device,
+                &gpu.queue,
+                Some(&scene),
+                &uniforms_at(frame),
+                render_size,
+            );
+            wait_idle(&gpu.device).expect("gpu");
+        }
+        // 30 frames in 5 rounds: the machine is shared, so the best round is the number to
+        // quote, the mean the one to distrust.
+        let rounds = 5;
+        let mut best_ms = f64::INFINITY;
+        let mut best_cpu_ms = f64::INFINITY;
+        let started_all = Instant::now();
+        for round in 0..rounds {
+            let cpu_started = process_cpu_secs();
+            let started = Instant::now();
+            for i in 0..frames / rounds {
+                let frame = round * (frames / rounds) + i;
+                target.render(
+                    &mut renderer,
+                    &gpu.device,
+                    &gpu.queue,
+                    Some(&scene),
+                    &uniforms_at(frame),
+                    render_size,
+                );
+                wait_idle(&gpu.device).expect("gpu");
+            }
+            let per = f64::from(frames / rounds);
+            best_ms = best_ms.min(started.elapsed().as_secs_f64() * 1e3 / per);
+            if let (Some(a), Some(b)) = (cpu_started, process_cpu_secs()) {
+                best_cpu_ms = best_cpu_ms.min((b - a) * 1e3 / per);
+            }
+        }
+        let mean_ms = started_all.elapsed().as_secs_f64() * 1e3 / f64::from(frames);
+        println!(
+            "frame_time: {width}x{height} (raymarch at {w}x{h}, {sampling:?} sampling) on {}: \
+             best round {best_ms:.1} ms/frame ({:.1} fps), mean {mean_ms:.1} ms over {frames} \
+             frames; best {best_cpu_ms:.1} CPU ms/frame ({} cores)",
+            adapter::describe(&gpu.adapter.get_info()),
+            1e3 / best_ms,
+            std::thread::available_parallelism().map_or(1, usize::from),
+        );
     }
-    let cpu_started = process_cpu_secs();
-    let started = Instant::now();
-    for frame in 0..frames {
-        target.render(&mut renderer, &gpu.device, &gpu.queue, Some(&scene), &uniforms_at(frame));
-        cns_edit_app::viewport::renderer::wait_idle(&gpu.device).expect("gpu");
-    }
-    let ms = started.elapsed().as_secs_f64() * 1e3 / f64::from(frames);
-    let cpu_ms = cpu_started
-        .zip(process_cpu_secs())
-        .map(|(a, b)| (b - a) * 1e3 / f64::from(frames));
-    println!(
-        "frame_time: {width}x{height}, {frames} frames on {}: {ms:.1} ms/frame ({:.1} fps), \
-         {} CPU ms/frame over {} cores",
-        adapter::describe(&gpu.adapter.get_info()),
-        1e3 / ms,
-        cpu_ms.map_or("?".to_owned(), |c| format!("{c:.1}")),
-        std::thread::available_parallelism().map_or(1, usize::from),
-    );
 }
 
 /// User + system CPU seconds of this process (all threads, llvmpipe's included), from
@@ -333,7 +563,11 @@ fn crc32(bytes: &[u8]) -> u32 {
     for &byte in bytes {
         crc ^= u32::from(byte);
         for _ in 0..8 {
-            crc = if crc & 1 == 1 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+            crc = if crc & 1 == 1 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
         }
     }
     !crc

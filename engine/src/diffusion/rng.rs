@@ -73,6 +73,16 @@ impl SeededRng {
             state: [next(), next(), next(), next()],
         }
     }
+
+    /// The generator's full state, to save in a checkpoint.
+    pub fn state(&self) -> [u64; 4] {
+        self.state
+    }
+
+    /// A generator continuing exactly from a saved [`SeededRng::state`].
+    pub fn from_state(state: [u64; 4]) -> Self {
+        Self { state }
+    }
 }
 
 impl RandomSource for SeededRng {

@@ -7,8 +7,9 @@
 //! query to each node's box.
 
 use glam::{Vec3, Vec3A};
-use obvhs::{BvhBuildParams, bvh2::Bvh2, bvh2::builder::build_bvh2_from_tris, ray::Ray,
-    triangle::Triangle};
+use obvhs::{
+    BvhBuildParams, bvh2::Bvh2, bvh2::builder::build_bvh2_from_tris, ray::Ray, triangle::Triangle,
+};
 
 use super::mesh::TriMesh;
 
@@ -233,7 +234,11 @@ pub fn closest_point_on_triangle(p: Vec3A, a: Vec3A, b: Vec3A, c: Vec3A) -> Vec3
         ];
         return candidates
             .into_iter()
-            .min_by(|x, y| (*x - p).length_squared().total_cmp(&(*y - p).length_squared()))
+            .min_by(|x, y| {
+                (*x - p)
+                    .length_squared()
+                    .total_cmp(&(*y - p).length_squared())
+            })
             .unwrap_or(a);
     }
     let v = vb / denom;
@@ -279,8 +284,13 @@ mod tests {
         for _ in 0..300 {
             let p = Vec3::new(rng.random(), rng.random(), rng.random()) * 2.4 - 1.2;
             let fast = bvh.closest_point(p, f32::INFINITY).expect("non-empty mesh");
-            let slow = bvh.closest_point_linear(p, f32::INFINITY).expect("non-empty");
-            assert!((fast.distance - slow.distance).abs() < 1e-5, "{fast:?} vs {slow:?}");
+            let slow = bvh
+                .closest_point_linear(p, f32::INFINITY)
+                .expect("non-empty");
+            assert!(
+                (fast.distance - slow.distance).abs() < 1e-5,
+                "{fast:?} vs {slow:?}"
+            );
         }
         // With a small radius, far points find nothing.
         assert!(bvh.closest_point(Vec3::splat(10.0), 0.5).is_none());
@@ -289,13 +299,17 @@ mod tests {
     #[test]
     fn closest_point_on_triangle_regions() {
         let (a, b, c) = (Vec3A::ZERO, Vec3A::X, Vec3A::Y);
-        assert_eq!(closest_point_on_triangle(Vec3A::new(-1.0, -1.0, 0.0), a, b, c), a);
+        assert_eq!(
+            closest_point_on_triangle(Vec3A::new(-1.0, -1.0, 0.0), a, b, c),
+            a
+        );
         let inside = closest_point_on_triangle(Vec3A::new(0.2, 0.2, 3.0), a, b, c);
         assert!((inside - Vec3A::new(0.2, 0.2, 0.0)).length() < 1e-6);
         let e = closest_point_on_triangle(Vec3A::new(1.0, 1.0, 0.0), a, b, c);
         assert!((e - Vec3A::new(0.5, 0.5, 0.0)).length() < 1e-6);
         // Degenerate (collinear) triangle.
-        let d = closest_point_on_triangle(Vec3A::new(0.5, 1.0, 0.0), a, b, Vec3A::new(2.0, 0.0, 0.0));
+        let d =
+            closest_point_on_triangle(Vec3A::new(0.5, 1.0, 0.0), a, b, Vec3A::new(2.0, 0.0, 0.0));
         assert!((d - Vec3A::new(0.5, 0.0, 0.0)).length() < 1e-6);
     }
 
@@ -318,6 +332,9 @@ mod tests {
             .expect("ray hits");
         assert_eq!(hit.triangle, 1);
         assert!((hit.t - 1.5).abs() < 1e-5);
-        assert!(bvh.ray_cast(Vec3::new(5.0, 0.0, 2.0), -Vec3::Z, 100.0).is_none());
+        assert!(
+            bvh.ray_cast(Vec3::new(5.0, 0.0, 2.0), -Vec3::Z, 100.0)
+                .is_none()
+        );
     }
 }

@@ -7,17 +7,19 @@ use rayon::prelude::*;
 /// mask value equals `target`. Voxels are x-major: `(x * dims[1] + y) * dims[2] + z`.
 /// Where no voxel equals `target`, every distance is `f32::INFINITY`.
 pub fn squared_distance_to(mask: &[bool], dims: [usize; 3], target: bool) -> Vec<f32> {
-    assert_eq!(mask.len(), dims[0] * dims[1] * dims[2], "mask size must match dims");
+    assert_eq!(
+        mask.len(),
+        dims[0] * dims[1] * dims[2],
+        "mask size must match dims"
+    );
     let mut d: Vec<f32> = mask
         .iter()
         .map(|&m| if m == target { 0.0 } else { f32::INFINITY })
         .collect();
     let [nx, ny, nz] = dims;
     // z lines are contiguous.
-    d.par_chunks_mut(nz).for_each_init(
-        || Scratch::new(nz),
-        |s, line| transform_line(line, s),
-    );
+    d.par_chunks_mut(nz)
+        .for_each_init(|| Scratch::new(nz), |s, line| transform_line(line, s));
     // y lines: for each x slab, gather columns.
     d.par_chunks_mut(ny * nz).for_each_init(
         || (Scratch::new(ny), vec![0.0f32; ny]),

@@ -52,7 +52,11 @@ impl TriMesh {
 
     /// Axis-aligned bounds over the vertices that triangles use, `None` when empty.
     pub fn bounds(&self) -> Option<(Vec3, Vec3)> {
-        let mut used = self.triangles.iter().flatten().map(|&i| self.positions[i as usize]);
+        let mut used = self
+            .triangles
+            .iter()
+            .flatten()
+            .map(|&i| self.positions[i as usize]);
         let first = used.next()?;
         Some(used.fold((first, first), |(lo, hi), p| (lo.min(p), hi.max(p))))
     }

@@ -13,8 +13,8 @@ pub mod mesh;
 pub mod pipeline;
 pub mod primitives;
 pub mod tsdf;
-pub mod voxelize;
 pub mod volume;
+pub mod voxelize;
 
 pub use frame::CanonicalFrame;
 pub use mesh::TriMesh;

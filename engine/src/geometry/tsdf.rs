@@ -17,8 +17,8 @@ use super::bvh::MeshBvh;
 use super::edt::squared_distance_to;
 use super::frame::CanonicalFrame;
 use super::mesh::TriMesh;
-use super::voxelize::{SolidGrid, VoxelState};
 use super::volume::Volume;
+use super::voxelize::{SolidGrid, VoxelState};
 use crate::{Error, Result};
 
 /// The truncation distance of DESIGN §3.
@@ -108,10 +108,14 @@ pub fn tsdf_from_mesh_with_progress(
 ) -> Result<Volume> {
     params.validate()?;
     if mesh.is_empty() {
-        return Err(Error::Invalid("cannot build a TSDF of an empty mesh".into()));
+        return Err(Error::Invalid(
+            "cannot build a TSDF of an empty mesh".into(),
+        ));
     }
     if mesh.positions.iter().any(|p| !p.is_finite()) {
-        return Err(Error::Invalid("mesh has non-finite vertex coordinates".into()));
+        return Err(Error::Invalid(
+            "mesh has non-finite vertex coordinates".into(),
+        ));
     }
     let n = params.resolution;
     let trunc = params.truncation;
@@ -164,7 +168,11 @@ pub fn tsdf_from_mesh_with_progress(
 fn signed_distance(bvh: &MeshBvh, solid: &SolidGrid, p: Vec3, trunc: f32, h: f32) -> f32 {
     let here = solid.state_at(p);
     let Some(hit) = bvh.closest_point(p, trunc) else {
-        return if here == VoxelState::Exterior { trunc } else { -trunc };
+        return if here == VoxelState::Exterior {
+            trunc
+        } else {
+            -trunc
+        };
     };
     let d = hit.distance;
     if here == VoxelState::Interior {
@@ -176,8 +184,8 @@ fn signed_distance(bvh: &MeshBvh, solid: &SolidGrid, p: Vec3, trunc: f32, h: f32
     };
     let probe = 2.0 * solid.voxel_size();
     let far_side_outside = !solid.is_inside(hit.point - towards_p * probe);
-    let near_side_outside = here == VoxelState::Exterior
-        || !solid.is_inside(hit.point + towards_p * probe);
+    let near_side_outside =
+        here == VoxelState::Exterior || !solid.is_inside(hit.point + towards_p * probe);
     match (near_side_outside, far_side_outside) {
         (true, true) => (d - SHEET_HALF_THICKNESS * h).min(trunc),
         (true, false) => d,
@@ -322,7 +330,11 @@ mod tests {
 
         let torus = primitives::torus(Vec3::ZERO, 0.55, 0.22, 128, 64);
         let v = tsdf_from_mesh(&torus, &params).expect("torus tsdf");
-        let e = max_error_near_surface(&v, |p| primitives::torus_sdf(p, Vec3::ZERO, 0.55, 0.22), trunc);
+        let e = max_error_near_surface(
+            &v,
+            |p| primitives::torus_sdf(p, Vec3::ZERO, 0.55, 0.22),
+            trunc,
+        );
         assert!(e <= half_voxel, "torus error {e} > {half_voxel}");
     }
 
@@ -371,7 +383,10 @@ mod tests {
         let mut nan = primitives::cuboid(Vec3::splat(-0.5), Vec3::splat(0.5));
         nan.positions[0].x = f32::NAN;
         assert!(tsdf_from_mesh(&nan, &TsdfParams::default()).is_err());
-        let bad = TsdfParams { resolution: 2, ..TsdfParams::default() };
+        let bad = TsdfParams {
+            resolution: 2,
+            ..TsdfParams::default()
+        };
         assert!(tsdf_from_mesh(&primitives::cuboid(Vec3::ZERO, Vec3::ONE), &bad).is_err());
     }
 
@@ -391,9 +406,18 @@ mod tests {
                 }
             }
         }
-        let grid = VoxelGrid { dims: [dim; 3], translate, scale, occupied };
-        let v = tsdf_from_voxels(&grid, &CanonicalFrame::IDENTITY, &TsdfParams::with_resolution(32))
-            .expect("tsdf");
+        let grid = VoxelGrid {
+            dims: [dim; 3],
+            translate,
+            scale,
+            occupied,
+        };
+        let v = tsdf_from_voxels(
+            &grid,
+            &CanonicalFrame::IDENTITY,
+            &TsdfParams::with_resolution(32),
+        )
+        .expect("tsdf");
         // Voxelised surfaces are only good to about one native voxel.
         let e = max_error_near_surface(&v, |p| primitives::sphere_sdf(p, Vec3::ZERO, r), 0.1);
         assert!(e <= 1.0 * h, "error {e} vs native voxel {h}");

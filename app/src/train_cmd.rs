@@ -1,0 +1,237 @@
+//! `cns-edit train`: prepares (or loads the cached) dataset, trains for a number of steps with
+//! a progress bar, logs losses to CSV, checkpoints every few minutes and at the end, resumes
+//! exactly with `--resume`, and exports the EMA weights as a model folder.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use cns_edit_engine::candle_core::Device;
+use cns_edit_engine::data::{BenchDataset, DatasetOptions};
+use cns_edit_engine::model::weights::{ModelConfig, RepresentationConfig};
+use cns_edit_engine::train::bench_set::SplitTrainingSet;
+use cns_edit_engine::train::{CHECKPOINT_STATE, TrainConfig, Trainer};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Arguments of `cns-edit train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// The data folder (holding `shapenet-bench/`, `modelnet10-chair/`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Shape category: `bench` (chairs are not wired in yet).
+    #[arg(long, default_value = "bench")]
+    pub category: String,
+    /// Output folder: `checkpoint/`, `losses.csv`, and the exported `model/`.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Folder for the preprocessed dataset cache (default: `~/.cache/cns-edit`).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Train until this many steps in total (a resumed run counts its earlier steps).
+    #[arg(long, default_value_t = 1000)]
+    pub steps: u64,
+    /// Shapes per step.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// Seed of all random choices.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Continue the run in `--out` where it stopped.
+    #[arg(long)]
+    pub resume: bool,
+    /// Minutes between checkpoints.
+    #[arg(long, default_value_t = 5.0)]
+    pub checkpoint_minutes: f64,
+    /// Peak learning rate.
+    #[arg(long, default_value_t = 2e-4)]
+    pub lr: f64,
+    /// U-Net width (channels at the first level); default: the shipped configuration's.
+    #[arg(long)]
+    pub width: Option<usize>,
+    /// Use only the first N shapes (quick experiments).
+    #[arg(long)]
+    pub max_shapes: Option<usize>,
+}
+
+/// The model configuration for a category (the defaults: the representation's 8 coarse
+/// channels into the U-Net and the encoder, the detail decoder from the one-level-finer
+/// reconstruction), optionally with another U-Net width.
+pub fn model_config(category: &str, width: Option<usize>) -> ModelConfig {
+    let mut cfg = ModelConfig {
+        category: category.to_owned(),
+        representation: RepresentationConfig::default(),
+        ..ModelConfig::default()
+    };
+    if let Some(w) = width {
+        cfg.unet.model_channels = w;
+        cfg.unet.time_embed_dim = 4 * w;
+    }
+    cfg
+}
+
+fn default_cache() -> PathBuf {
+    std::env::var_os("XDG_CACHE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+        .unwrap_or_else(|| PathBuf::from(".cache"))
+        .join("cns-edit")
+}
+
+/// Runs `cns-edit train`.
+pub fn train(args: &TrainArgs) -> Result<()> {
+    if args.category != "bench" {
+        bail!(
+            "category {:?} is not supported yet (only \"bench\")",
+            args.category
+        );
+    }
+    let checkpoint_dir = args.out.join("checkpoint");
+    let has_checkpoint = checkpoint_dir.join(CHECKPOINT_STATE).is_file();
+    if has_checkpoint && !args.resume {
+        bail!(
+            "{} already holds a training run: pass --resume to continue it, or choose another --out",
+            args.out.display()
+        );
+    }
+    if args.resume && !has_checkpoint {
+        bail!("--resume: no checkpoint in {}", checkpoint_dir.display());
+    }
+    let device = Device::Cpu;
+    let mut trainer = if args.resume {
+        let t = Trainer::resume(&checkpoint_dir, &device)?;
+        println!("resumed {} at step {}", args.out.display(), t.step());
+        t
+    } else {
+        let cfg = TrainConfig {
+            batch_size: args.batch,
+            seed: args.seed,
+            adamw: cns_edit_engine::train::optim::AdamWConfig {
+                lr: args.lr,
+                ..Default::default()
+            },
+            ..TrainConfig::default()
+        };
+        Trainer::new(model_config(&args.category, args.width), cfg, &device)?
+    };
+    let representation = trainer.model_config.representation.clone();
+    let dataset = prepare_dataset(args, &representation)?;
+    let train_set = SplitTrainingSet::new(dataset.train(), representation, true);
+    println!(
+        "{} training / {} validation shapes, {} parameters",
+        dataset.train().len(),
+        dataset.validation().len(),
+        trainer.parameter_count()
+    );
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let csv_path = args.out.join("losses.csv");
+    let new_csv = !csv_path.exists();
+    let mut csv = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&csv_path)
+        .with_context(|| format!("opening {}", csv_path.display()))?;
+    if new_csv {
+        writeln!(csv, "step,loss_eps,loss_detail,grad_norm,lr,elapsed_secs")?;
+    }
+
+    let start_step = trainer.step();
+    if start_step >= args.steps {
+        println!("already at step {start_step} >= --steps {}", args.steps);
+    }
+    let bar = ProgressBar::new(args.steps);
+    bar.set_style(
+        ProgressStyle::with_template("train [{bar:30}] {pos}/{len} {msg} ({elapsed}, eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_position(start_step);
+    let started = Instant::now();
+    let mut last_checkpoint = Instant::now();
+    let mut ema_loss: Option<f32> = None;
+    while trainer.step() < args.steps {
+        let stats = trainer.train_step(&train_set)?;
+        let elapsed = trainer.elapsed_before_secs + started.elapsed().as_secs_f64();
+        writeln!(
+            csv,
+            "{},{},{},{},{},{:.1}",
+            stats.step, stats.loss_eps, stats.loss_detail, stats.grad_norm, stats.lr, elapsed
+        )?;
+        let smoothed = ema_loss.map_or(stats.loss_eps, |l| 0.95 * l + 0.05 * stats.loss_eps);
+        ema_loss = Some(smoothed);
+        let rate = (trainer.step() - start_step) as f64 / started.elapsed().as_secs_f64();
+        bar.set_position(trainer.step());
+        bar.set_message(format!(
+            "loss {smoothed:.4} detail {:.4} {rate:.2} steps/s",
+            stats.loss_detail
+        ));
+        if last_checkpoint.elapsed().as_secs_f64() >= args.checkpoint_minutes * 60.0 {
+            csv.flush()?;
+            trainer.save_checkpoint(&checkpoint_dir, started.elapsed().as_secs_f64())?;
+            tracing::info!(step = trainer.step(), "checkpoint");
+            last_checkpoint = Instant::now();
+        }
+    }
+    bar.finish_and_clear();
+    csv.flush()?;
+    trainer.save_checkpoint(&checkpoint_dir, started.elapsed().as_secs_f64())?;
+    let model_dir = args.out.join("model");
+    trainer.export(&model_dir, cns_edit_engine::candle_core::DType::F16, true)?;
+    println!(
+        "step {}: checkpoint in {}, model in {}",
+        trainer.step(),
+        checkpoint_dir.display(),
+        model_dir.display()
+    );
+    Ok(())
+}
+
+fn prepare_dataset(
+    args: &TrainArgs,
+    representation: &RepresentationConfig,
+) -> Result<BenchDataset> {
+    let bench_dir = args.data.join("shapenet-bench");
+    if !bench_dir.is_dir() {
+        bail!(
+            "{}: no shapenet-bench folder in the data folder",
+            args.data.display()
+        );
+    }
+    let cache = args.cache.clone().unwrap_or_else(default_cache);
+    let options = DatasetOptions {
+        max_shapes: args.max_shapes,
+        ..DatasetOptions::default()
+    };
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "dataset [{bar:30}] {pos}/{len} shapes ({elapsed}, eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let dataset = BenchDataset::prepare_with(
+        &bench_dir,
+        &cache,
+        representation,
+        &options,
+        &|done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+    )
+    .with_context(|| format!("preparing the dataset from {}", bench_dir.display()))?;
+    bar.finish_and_clear();
+    if dataset.from_cache() {
+        tracing::info!(folder = %dataset.cache_folder().display(), "dataset loaded from cache");
+    }
+    Ok(dataset)
+}
+
+/// Where `cns-edit train` keeps the run's checkpoint under `out`.
+pub fn checkpoint_dir(out: &Path) -> PathBuf {
+    out.join("checkpoint")
+}

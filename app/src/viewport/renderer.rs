@@ -1,0 +1,841 @@
+//! The GPU side of the viewport: the raymarch pipeline, the volume and brick textures, the
+//! egui paint callback ([`ViewportCallback`], after egui's `custom3d_wgpu` demo), the
+//! reduced-resolution path with its upscaling blit, and an offscreen target for tests and
+//! benchmarks.
+//!
+//! The [`SdfRenderer`] is built once from eframe's wgpu render state and kept in egui-wgpu's
+//! `callback_resources`; every frame the callback's `prepare` writes the uniforms (and
+//! uploads the volume when the scene's generation changed) and `paint` draws one triangle.
+//! When the frame asks for a render size (below the viewport's, as on CPU rasterisers while
+//! the camera moves), `prepare` raymarches into a texture of that size and `paint` stretches
+//! it over the viewport.
+
+use std::sync::Arc;
+
+use anyhow::{Context as _, Result, anyhow};
+use eframe::egui_wgpu::{self, wgpu};
+
+use super::scene::SdfScene;
+use super::shader_source;
+use super::uniforms::ViewUniforms;
+
+/// How the shader reads the TSDF.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VolumeSampling {
+    /// One hardware trilinear sample per lookup: R32Float when the device has
+    /// `FLOAT32_FILTERABLE`, else R16Float. Fastest.
+    Hardware,
+    /// Eight `textureLoad`s and trilinear interpolation in the shader on R32Float: the exact
+    /// arithmetic of the CPU reference.
+    Exact,
+}
+
+/// The texture format of the TSDF for `sampling` on a device with `features`.
+pub fn volume_format(sampling: VolumeSampling, features: wgpu::Features) -> wgpu::TextureFormat {
+    match sampling {
+        VolumeSampling::Exact => wgpu::TextureFormat::R32Float,
+        VolumeSampling::Hardware if features.contains(wgpu::Features::FLOAT32_FILTERABLE) => {
+            wgpu::TextureFormat::R32Float
+        }
+        VolumeSampling::Hardware => wgpu::TextureFormat::R16Float,
+    }
+}
+
+/// A reduced-resolution render target and its blit bind group.
+struct ScaledTarget {
+    size: [u32; 2],
+    view: wgpu::TextureView,
+    blit_bind_group: wgpu::BindGroup,
+}
+
+/// The raymarch pipelines, the textures they read and the upscaling blit.
+///
+/// A frame is two draws: `background` (full-screen triangle, no trace) and `trace` (the
+/// back faces of the clip box, so each pixel whose ray can meet the shape is shaded once
+/// more, with the trace). On SIMD rasterisers such as llvmpipe, where a loop costs at least
+/// one full iteration per pixel, this keeps the background nearly free. One renderer serves
+/// one viewport (the uniforms and the reduced-resolution target are per renderer).
+pub struct SdfRenderer {
+    background: wgpu::RenderPipeline,
+    trace: wgpu::RenderPipeline,
+    /// Whether the last uniforms asked for the trace draw (a volume and a non-empty box).
+    draw_trace: bool,
+    bind_group_layout: wgpu::BindGroupLayout,
+    uniform_buffer: wgpu::Buffer,
+    bind_group: wgpu::BindGroup,
+    volume_sampler: wgpu::Sampler,
+    // Kept alive for the bind group.
+    _volume_texture: wgpu::Texture,
+    _brick_texture: wgpu::Texture,
+    sampling: VolumeSampling,
+    volume_format: wgpu::TextureFormat,
+    uploaded_generation: Option<u64>,
+    target_format: wgpu::TextureFormat,
+    blit: wgpu::RenderPipeline,
+    blit_layout: wgpu::BindGroupLayout,
+    blit_sampler: wgpu::Sampler,
+    scaled: Option<ScaledTarget>,
+    paint_scaled: bool,
+}
+
+impl SdfRenderer {
+    /// The renderer for `target_format` with hardware-filtered volume sampling.
+    pub fn new(device: &wgpu::Device, target_format: wgpu::TextureFormat) -> Result<Self> {
+        Self::with_sampling(device, target_format, VolumeSampling::Hardware)
+    }
+
+    /// Compiles the shaders and builds the pipelines for `target_format`.
+    pub fn with_sampling(
+        device: &wgpu::Device,
+        target_format: wgpu::TextureFormat,
+        sampling: VolumeSampling,
+    ) -> Result<Self> {
+        let volume_format = volume_format(sampling, device.features());
+        let filterable = sampling == VolumeSampling::Hardware;
+        let raymarch_source = shader_source::raymarch_wgsl()?;
+        let blit_source = shader_source::blit_wgsl()?;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let raymarch_module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("cns-edit raymarch"),
+            source: wgpu::ShaderSource::Wgsl(raymarch_source.into()),
+        });
+        let blit_module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("cns-edit blit"),
+            source: wgpu::ShaderSource::Wgsl(blit_source.into()),
+        });
+        let bind_group_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("cns-edit raymarch bind group layout"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: wgpu::BufferSize::new(
+                            std::mem::size_of::<ViewUniforms>() as u64,
+                        ),
+                    },
+                    count: None,
+                },
+                texture_entry(1, wgpu::TextureViewDimension::D3, filterable),
+                texture_entry(2, wgpu::TextureViewDimension::D3, false),
+                sampler_entry(3, filterable),
+            ],
+        });
+        let manual = if sampling == VolumeSampling::Exact {
+            1.0
+        } else {
+            0.0
+        };
+        let background = screen_pipeline(
+            device,
+            "cns-edit background pipeline",
+            &bind_group_layout,
+            &raymarch_module,
+            ("vs_fullscreen", None),
+            target_format,
+            &[("MANUAL_TRILINEAR", manual), ("TRACE", 0.0)],
+        );
+        // Outward faces wind counter-clockwise, so culling front faces keeps the back ones:
+        // every ray that meets the box crosses exactly one, from outside or inside.
+        let trace = screen_pipeline(
+            device,
+            "cns-edit trace pipeline",
+            &bind_group_layout,
+            &raymarch_module,
+            ("vs_clip_box", Some(wgpu::Face::Front)),
+            target_format,
+            &[("MANUAL_TRILINEAR", manual), ("TRACE", 1.0)],
+        );
+        let blit_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("cns-edit blit bind group layout"),
+            entries: &[
+                texture_entry(0, wgpu::TextureViewDimension::D2, true),
+                sampler_entry(1, true),
+            ],
+        });
+        let blit = screen_pipeline(
+            device,
+            "cns-edit blit pipeline",
+            &blit_layout,
+            &blit_module,
+            ("vs_main", None),
+            target_format,
+            &[],
+        );
+        if let Some(error) = pollster::block_on(scope.pop()) {
+            return Err(anyhow!("the viewport pipelines did not build: {error:?}"));
+        }
+        let uniform_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("cns-edit view uniforms"),
+            size: std::mem::size_of::<ViewUniforms>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let filter = if filterable {
+            wgpu::FilterMode::Linear
+        } else {
+            wgpu::FilterMode::Nearest
+        };
+        let volume_sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+            label: Some("cns-edit tsdf sampler"),
+            mag_filter: filter,
+            min_filter: filter,
+            ..Default::default()
+        });
+        let blit_sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+            label: Some("cns-edit blit sampler"),
+            mag_filter: wgpu::FilterMode::Linear,
+            min_filter: wgpu::FilterMode::Linear,
+            ..Default::default()
+        });
+        let volume_texture =
+            create_volume_texture(device, "cns-edit tsdf (empty)", 1, volume_format);
+        let brick_texture = create_volume_texture(
+            device,
+            "cns-edit bricks (empty)",
+            1,
+            wgpu::TextureFormat::R32Float,
+        );
+        let bind_group = create_bind_group(
+            device,
+            &bind_group_layout,
+            &uniform_buffer,
+            &volume_texture,
+            &brick_texture,
+            &volume_sampler,
+        );
+        Ok(Self {
+            background,
+            trace,
+            draw_trace: false,
+            bind_group_layout,
+            uniform_buffer,
+            bind_group,
+            volume_sampler,
+            _volume_texture: volume_texture,
+            _brick_texture: brick_texture,
+            sampling,
+            volume_format,
+            uploaded_generation: None,
+            target_format,
+            blit,
+            blit_layout,
+            blit_sampler,
+            scaled: None,
+            paint_scaled: false,
+        })
+    }
+
+    /// Builds the renderer for eframe's render state and stores it in the egui-wgpu
+    /// callback resources, where [`ViewportCallback`] finds it.
+    pub fn register(render_state: &egui_wgpu::RenderState) -> Result<()> {
+        let renderer = Self::new(&render_state.device, render_state.target_format)?;
+        tracing::info!(
+            sampling = ?renderer.sampling,
+            format = ?renderer.volume_format,
+            "viewport renderer ready"
+        );
+        render_state
+            .renderer
+            .write()
+            .callback_resources
+            .insert(renderer);
+        Ok(())
+    }
+
+    /// The colour format the pipelines render to.
+    pub fn target_format(&self) -> wgpu::TextureFormat {
+        self.target_format
+    }
+
+    /// How the TSDF is sampled, and the texture format it is stored in.
+    pub fn sampling(&self) -> (VolumeSampling, wgpu::TextureFormat) {
+        (self.sampling, self.volume_format)
+    }
+
+    /// Whether the shader must encode sRGB itself (the target is not an sRGB format).
+    pub fn encodes_srgb(&self) -> bool {
+        !self.target_format.is_srgb()
+    }
+
+    /// The generation of the scene whose volume is on the GPU, if any.
+    pub fn uploaded_generation(&self) -> Option<u64> {
+        self.uploaded_generation
+    }
+
+    /// Writes the uniforms and uploads `scene`'s volume if it is not the one on the GPU.
+    /// With `render_size`, also records into `encoder` the raymarch at that size (the
+    /// uniforms must be built for it), which [`Self::paint`] then stretches over its
+    /// viewport; without, `paint` raymarches directly.
+    pub fn prepare(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        scene: Option<&SdfScene>,
+        uniforms: &ViewUniforms,
+        render_size: Option<[u32; 2]>,
+    ) {
+        if let Some(scene) = scene
+            && self.uploaded_generation != Some(scene.generation)
+        {
+            self.upload(device, queue, scene);
+        }
+        queue.write_buffer(&self.uniform_buffer, 0, bytemuck::bytes_of(uniforms));
+        let box_is_empty = (0..3).any(|i| uniforms.clip_min[i] >= uniforms.clip_max[i]);
+        self.draw_trace = uniforms.flags[2] == 1 && !box_is_empty;
+        self.paint_scaled = false;
+        let Some(size) = render_size.map(|[w, h]| [w.max(1), h.max(1)]) else {
+            return;
+        };
+        if self.scaled.as_ref().is_none_or(|s| s.size != size) {
+            self.scaled = Some(self.create_scaled_target(device, size));
+        }
+        let Some(scaled) = &self.scaled else {
+            return;
+        };
+        {
+            let mut pass = begin_pass(encoder, &scaled.view, "cns-edit scaled raymarch");
+            self.draw_raymarch(&mut pass);
+        }
+        self.paint_scaled = true;
+    }
+
+    fn create_scaled_target(&self, device: &wgpu::Device, size: [u32; 2]) -> ScaledTarget {
+        let texture = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("cns-edit scaled raymarch target"),
+            size: wgpu::Extent3d {
+                width: size[0],
+                height: size[1],
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: self.target_format,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+            view_formats: &[],
+        });
+        let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
+        let blit_bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("cns-edit blit bind group"),
+            layout: &self.blit_layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::TextureView(&view),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::Sampler(&self.blit_sampler),
+                },
+            ],
+        });
+        ScaledTarget {
+            size,
+            view,
+            blit_bind_group,
+        }
+    }
+
+    fn upload(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, scene: &SdfScene) {
+        let n = scene.volume.n as u32;
+        let nb = scene.bricks.bricks_per_axis as u32;
+        tracing::debug!(
+            n,
+            bricks = nb,
+            generation = scene.generation,
+            "uploading TSDF"
+        );
+        let volume_texture = create_volume_texture(device, "cns-edit tsdf", n, self.volume_format);
+        let brick_texture =
+            create_volume_texture(device, "cns-edit bricks", nb, wgpu::TextureFormat::R32Float);
+        // The data are x-major (z fastest), which is the texture's x: texel (x, y, z) holds
+        // cell (k, j, i) and the shader swizzles its lookups.
+        if self.volume_format == wgpu::TextureFormat::R16Float {
+            let halves: Vec<u16> = scene.volume.data.iter().map(|&v| f16_bits(v)).collect();
+            write_volume(queue, &volume_texture, n, 2, bytemuck::cast_slice(&halves));
+        } else {
+            write_volume(
+                queue,
+                &volume_texture,
+                n,
+                4,
+                bytemuck::cast_slice(&scene.volume.data),
+            );
+        }
+        write_volume(
+            queue,
+            &brick_texture,
+            nb,
+            4,
+            bytemuck::cast_slice(&scene.bricks.skip),
+        );
+        self.bind_group = create_bind_group(
+            device,
+            &self.bind_group_layout,
+            &self.uniform_buffer,
+            &volume_texture,
+            &brick_texture,
+            &self.volume_sampler,
+        );
+        self._volume_texture = volume_texture;
+        self._brick_texture = brick_texture;
+        self.uploaded_generation = Some(scene.generation);
+    }
+
+    /// Draws into the pass's current viewport: the raymarch, or the stretched
+    /// reduced-resolution image when the last [`Self::prepare`] rendered one.
+    pub fn paint(&self, pass: &mut wgpu::RenderPass<'_>) {
+        match (&self.scaled, self.paint_scaled) {
+            (Some(scaled), true) => {
+                pass.set_pipeline(&self.blit);
+                pass.set_bind_group(0, &scaled.blit_bind_group, &[]);
+                pass.draw(0..3, 0..1);
+            }
+            _ => self.draw_raymarch(pass),
+        }
+    }
+
+    fn draw_raymarch(&self, pass: &mut wgpu::RenderPass<'_>) {
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        pass.set_pipeline(&self.background);
+        pass.draw(0..3, 0..1);
+        if self.draw_trace {
+            pass.set_pipeline(&self.trace);
+            pass.draw(0..36, 0..1);
+        }
+    }
+}
+
+/// The IEEE 754 half-precision bits of `x`, rounded to nearest even.
+pub fn f16_bits(x: f32) -> u16 {
+    let bits = x.to_bits();
+    let sign = ((bits >> 16) & 0x8000) as u16;
+    let exponent = ((bits >> 23) & 0xff) as i32;
+    let mantissa = bits & 0x7f_ffff;
+    if exponent == 0xff {
+        return sign | 0x7c00 | if mantissa != 0 { 0x200 } else { 0 };
+    }
+    let e = exponent - 127 + 15;
+    if e >= 0x1f {
+        return sign | 0x7c00;
+    }
+    let (half, rest, shift) = if e <= 0 {
+        if e < -10 {
+            return sign;
+        }
+        let m = mantissa | 0x80_0000;
+        let shift = (14 - e) as u32;
+        (m >> shift, m & ((1 << shift) - 1), shift)
+    } else {
+        (((e as u32) << 10) | (mantissa >> 13), mantissa & 0x1fff, 13)
+    };
+    let halfway = 1u32 << (shift - 1);
+    let round_up = rest > halfway || (rest == halfway && half & 1 == 1);
+    sign | (half + u32::from(round_up)) as u16
+}
+
+/// A pipeline of `module`'s `fs_main` after the vertex entry `vertex.0`, culling `vertex.1`.
+fn screen_pipeline(
+    device: &wgpu::Device,
+    label: &str,
+    bind_group_layout: &wgpu::BindGroupLayout,
+    module: &wgpu::ShaderModule,
+    vertex: (&str, Option<wgpu::Face>),
+    target_format: wgpu::TextureFormat,
+    constants: &[(&str, f64)],
+) -> wgpu::RenderPipeline {
+    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(label),
+        bind_group_layouts: &[Some(bind_group_layout)],
+        immediate_size: 0,
+    });
+    device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some(label),
+        layout: Some(&layout),
+        vertex: wgpu::VertexState {
+            module,
+            entry_point: Some(vertex.0),
+            buffers: &[],
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                ..Default::default()
+            },
+        },
+        primitive: wgpu::PrimitiveState {
+            cull_mode: vertex.1,
+            ..Default::default()
+        },
+        depth_stencil: None,
+        multisample: wgpu::MultisampleState::default(),
+        fragment: Some(wgpu::FragmentState {
+            module,
+            entry_point: Some("fs_main"),
+            targets: &[Some(wgpu::ColorTargetState {
+                format: target_format,
+                blend: None,
+                write_mask: wgpu::ColorWrites::ALL,
+            })],
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                ..Default::default()
+            },
+        }),
+        multiview_mask: None,
+        cache: None,
+    })
+}
+
+fn begin_pass<'e>(
+    encoder: &'e mut wgpu::CommandEncoder,
+    view: &wgpu::TextureView,
+    label: &str,
+) -> wgpu::RenderPass<'e> {
+    encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+        label: Some(label),
+        color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+            view,
+            depth_slice: None,
+            resolve_target: None,
+            ops: wgpu::Operations {
+                load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                store: wgpu::StoreOp::Store,
+            },
+        })],
+        depth_stencil_attachment: None,
+        timestamp_writes: None,
+        occlusion_query_set: None,
+        multiview_mask: None,
+    })
+}
+
+fn texture_entry(
+    binding: u32,
+    view_dimension: wgpu::TextureViewDimension,
+    filterable: bool,
+) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::FRAGMENT,
+        ty: wgpu::BindingType::Texture {
+            sample_type: wgpu::TextureSampleType::Float { filterable },
+            view_dimension,
+            multisampled: false,
+        },
+        count: None,
+    }
+}
+
+fn sampler_entry(binding: u32, filtering: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::FRAGMENT,
+        ty: wgpu::BindingType::Sampler(if filtering {
+            wgpu::SamplerBindingType::Filtering
+        } else {
+            wgpu::SamplerBindingType::NonFiltering
+        }),
+        count: None,
+    }
+}
+
+fn create_volume_texture(
+    device: &wgpu::Device,
+    label: &str,
+    n: u32,
+    format: wgpu::TextureFormat,
+) -> wgpu::Texture {
+    device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d {
+            width: n.max(1),
+            height: n.max(1),
+            depth_or_array_layers: n.max(1),
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D3,
+        format,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    })
+}
+
+fn write_volume(
+    queue: &wgpu::Queue,
+    texture: &wgpu::Texture,
+    n: u32,
+    texel_bytes: u32,
+    data: &[u8],
+) {
+    queue.write_texture(
+        wgpu::TexelCopyTextureInfo {
+            texture,
+            mip_level: 0,
+            origin: wgpu::Origin3d::ZERO,
+            aspect: wgpu::TextureAspect::All,
+        },
+        data,
+        wgpu::TexelCopyBufferLayout {
+            offset: 0,
+            bytes_per_row: Some(texel_bytes * n),
+            rows_per_image: Some(n),
+        },
+        wgpu::Extent3d {
+            width: n,
+            height: n,
+            depth_or_array_layers: n,
+        },
+    );
+}
+
+fn create_bind_group(
+    device: &wgpu::Device,
+    layout: &wgpu::BindGroupLayout,
+    uniforms: &wgpu::Buffer,
+    volume: &wgpu::Texture,
+    bricks: &wgpu::Texture,
+    sampler: &wgpu::Sampler,
+) -> wgpu::BindGroup {
+    let volume_view = volume.create_view(&wgpu::TextureViewDescriptor::default());
+    let brick_view = bricks.create_view(&wgpu::TextureViewDescriptor::default());
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("cns-edit raymarch bind group"),
+        layout,
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: uniforms.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: wgpu::BindingResource::TextureView(&volume_view),
+            },
+            wgpu::BindGroupEntry {
+                binding: 2,
+                resource: wgpu::BindingResource::TextureView(&brick_view),
+            },
+            wgpu::BindGroupEntry {
+                binding: 3,
+                resource: wgpu::BindingResource::Sampler(sampler),
+            },
+        ],
+    })
+}
+
+/// One frame of the viewport for egui: the uniforms and the scene to show.
+pub struct ViewportCallback {
+    /// Uniforms for this frame (built for `render_size` when there is one).
+    pub uniforms: ViewUniforms,
+    /// The shape, or `None` for an empty stage.
+    pub scene: Option<Arc<SdfScene>>,
+    /// Raymarch at this size and stretch it over the viewport, or `None` to raymarch at
+    /// the viewport's own resolution.
+    pub render_size: Option<[u32; 2]>,
+}
+
+impl egui_wgpu::CallbackTrait for ViewportCallback {
+    fn prepare(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        _screen_descriptor: &egui_wgpu::ScreenDescriptor,
+        egui_encoder: &mut wgpu::CommandEncoder,
+        callback_resources: &mut egui_wgpu::CallbackResources,
+    ) -> Vec<wgpu::CommandBuffer> {
+        if let Some(renderer) = callback_resources.get_mut::<SdfRenderer>() {
+            renderer.prepare(
+                device,
+                queue,
+                egui_encoder,
+                self.scene.as_deref(),
+                &self.uniforms,
+                self.render_size,
+            );
+        }
+        Vec::new()
+    }
+
+    fn paint(
+        &self,
+        _info: eframe::egui::PaintCallbackInfo,
+        render_pass: &mut wgpu::RenderPass<'static>,
+        callback_resources: &egui_wgpu::CallbackResources,
+    ) {
+        if let Some(renderer) = callback_resources.get::<SdfRenderer>() {
+            renderer.paint(render_pass);
+        }
+    }
+}
+
+/// An RGBA8 render target with a read-back buffer, for rendering without a window.
+pub struct OffscreenTarget {
+    texture: wgpu::Texture,
+    view: wgpu::TextureView,
+    readback: wgpu::Buffer,
+    width: u32,
+    height: u32,
+    padded_bytes_per_row: u32,
+}
+
+impl OffscreenTarget {
+    /// Colour format of offscreen targets (not sRGB: the shader encodes, as for egui).
+    pub const FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+
+    /// A `width` x `height` target of [`Self::FORMAT`].
+    pub fn new(device: &wgpu::Device, width: u32, height: u32) -> Self {
+        let texture = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("cns-edit offscreen target"),
+            size: wgpu::Extent3d {
+                width,
+                height,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: Self::FORMAT,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+            view_formats: &[],
+        });
+        let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
+        let padded_bytes_per_row = (4 * width).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
+        let readback = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("cns-edit offscreen readback"),
+            size: u64::from(padded_bytes_per_row) * u64::from(height),
+            usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
+            mapped_at_creation: false,
+        });
+        Self {
+            texture,
+            view,
+            readback,
+            width,
+            height,
+            padded_bytes_per_row,
+        }
+    }
+
+    /// Width and height in pixels.
+    pub fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    /// Renders one frame as the egui callback does (uniforms, upload if needed, the
+    /// reduced-resolution pass when `render_size` is given, then the draw into this target)
+    /// and submits it; returns without waiting for the GPU.
+    pub fn render(
+        &self,
+        renderer: &mut SdfRenderer,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        scene: Option<&SdfScene>,
+        uniforms: &ViewUniforms,
+        render_size: Option<[u32; 2]>,
+    ) -> wgpu::SubmissionIndex {
+        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("cns-edit offscreen frame"),
+        });
+        renderer.prepare(device, queue, &mut encoder, scene, uniforms, render_size);
+        {
+            let mut pass = begin_pass(&mut encoder, &self.view, "cns-edit offscreen pass");
+            renderer.paint(&mut pass);
+        }
+        queue.submit([encoder.finish()])
+    }
+
+    /// Copies the target to memory and waits for it: `width * height * 4` bytes, rows top
+    /// to bottom.
+    pub fn read_rgba(&self, device: &wgpu::Device, queue: &wgpu::Queue) -> Result<Vec<u8>> {
+        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("cns-edit offscreen readback"),
+        });
+        encoder.copy_texture_to_buffer(
+            wgpu::TexelCopyTextureInfo {
+                texture: &self.texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::TexelCopyBufferInfo {
+                buffer: &self.readback,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(self.padded_bytes_per_row),
+                    rows_per_image: Some(self.height),
+                },
+            },
+            wgpu::Extent3d {
+                width: self.width,
+                height: self.height,
+                depth_or_array_layers: 1,
+            },
+        );
+        queue.submit([encoder.finish()]);
+        let (sender, receiver) = std::sync::mpsc::channel();
+        self.readback
+            .slice(..)
+            .map_async(wgpu::MapMode::Read, move |result| {
+                // The receiver outlives the poll below; a closed channel only means the
+                // caller is gone.
+                let _ = sender.send(result);
+            });
+        device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .context("waiting for the offscreen frame")?;
+        receiver
+            .recv()
+            .context("the read-back callback never ran")?
+            .context("mapping the read-back buffer")?;
+        let row = 4 * self.width as usize;
+        let mut rgba = Vec::with_capacity(row * self.height as usize);
+        {
+            let mapped = self
+                .readback
+                .slice(..)
+                .get_mapped_range()
+                .context("reading the mapped buffer")?;
+            for y in 0..self.height as usize {
+                let start = y * self.padded_bytes_per_row as usize;
+                rgba.extend_from_slice(&mapped[start..start + row]);
+            }
+        }
+        self.readback.unmap();
+        Ok(rgba)
+    }
+}
+
+/// Waits until the GPU finished all submitted work.
+pub fn wait_idle(device: &wgpu::Device) -> Result<()> {
+    device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .context("waiting for the GPU")?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::f16_bits;
+
+    #[test]
+    fn half_precision_conversion() {
+        assert_eq!(f16_bits(0.0), 0x0000);
+        assert_eq!(f16_bits(-0.0), 0x8000);
+        assert_eq!(f16_bits(1.0), 0x3c00);
+        assert_eq!(f16_bits(-2.0), 0xc000);
+        assert_eq!(f16_bits(0.1), 0x2e66);
+        assert_eq!(f16_bits(65504.0), 0x7bff);
+        assert_eq!(f16_bits(1e6), 0x7c00);
+        assert_eq!(f16_bits(f32::NAN) & 0x7c00, 0x7c00);
+        // Subnormals: 2^-24 is the smallest, 1e-7 rounds to 2 of them.
+        assert_eq!(f16_bits(5.960_464_5e-8), 0x0001);
+        assert_eq!(f16_bits(1e-7), 0x0002);
+        assert_eq!(f16_bits(1e-9), 0x0000);
+        // Ties go to even: 1 + 2^-11 is half-way between 1 and the next half.
+        assert_eq!(f16_bits(1.0 + 2f32.powi(-11)), 0x3c00);
+        assert_eq!(f16_bits(1.0 + 3.0 * 2f32.powi(-11)), 0x3c02);
+    }
+}

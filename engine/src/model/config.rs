@@ -1,0 +1,186 @@
+//! Architecture settings of the shape model, serialised into the JSON config that ships
+//! beside the weights.
+
+use serde::{Deserialize, Serialize};
+
+/// The z-conditioned diffusion U-Net (guided-diffusion layout, DiffAE conditioning).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UNetConfig {
+    /// Channels of the diffused volume (1: the coarse wavelet approximation).
+    pub in_channels: usize,
+    /// Channels at the first level; level `l` has `model_channels * channel_mult[l]`.
+    pub model_channels: usize,
+    /// Channel multiplier per resolution level (each level after the first halves the size).
+    pub channel_mult: Vec<usize>,
+    /// Residual blocks per level on the way down (the way up has one more per level).
+    pub num_res_blocks: usize,
+    /// Dimension of the shape code z.
+    pub z_dim: usize,
+    /// Dimension of the timestep embedding.
+    pub time_embed_dim: usize,
+    /// Groups of every GroupNorm (must divide every channel count).
+    pub groups: usize,
+    /// Output block whose activation is the feature volume F that edits act on.
+    pub feature_block: usize,
+}
+
+impl Default for UNetConfig {
+    /// DESIGN §3's layout scaled to 2 CPU cores: guided-diffusion's blocks with the shape's
+    /// 8 coarse channels (16^3) in, multipliers (1, 2, 2) and 2 res blocks per level (9
+    /// output blocks, F at the fourth-last, 5: level 1's 32 channels upsampled to the full coarse
+    /// resolution), width 16. Measured
+    /// here: `features` + backward to z in ~90 ms, so 30 edit steps take ~2.7 s.
+    fn default() -> Self {
+        Self {
+            in_channels: 8,
+            model_channels: 16,
+            channel_mult: vec![1, 2, 2],
+            num_res_blocks: 2,
+            z_dim: 256,
+            time_embed_dim: 64,
+            groups: 8,
+            feature_block: 5,
+        }
+    }
+}
+
+impl UNetConfig {
+    /// Number of output blocks: `levels * (num_res_blocks + 1)`.
+    pub fn num_output_blocks(&self) -> usize {
+        self.channel_mult.len() * (self.num_res_blocks + 1)
+    }
+
+    /// Channels of output block `j`'s activation.
+    pub fn output_block_channels(&self, j: usize) -> usize {
+        let per_level = self.num_res_blocks + 1;
+        let level = self.channel_mult.len() - 1 - (j / per_level).min(self.channel_mult.len() - 1);
+        self.model_channels * self.channel_mult[level]
+    }
+
+    /// Spatial downsampling factor of output block `j`'s activation relative to the input.
+    pub fn output_block_stride(&self, j: usize) -> usize {
+        let per_level = self.num_res_blocks + 1;
+        let levels = self.channel_mult.len();
+        let level = levels - 1 - (j / per_level).min(levels - 1);
+        // The last block of each level but the top one ends with an upsample.
+        let upsampled = j % per_level == self.num_res_blocks && level > 0;
+        1 << (level - usize::from(upsampled))
+    }
+
+    /// Checks the settings for consistency.
+    pub fn validate(&self) -> crate::Result<()> {
+        let bad = |msg: String| Err(crate::Error::Invalid(msg));
+        if self.channel_mult.is_empty() || self.model_channels == 0 || self.in_channels == 0 {
+            return bad("U-Net needs channels and at least one level".into());
+        }
+        if self.groups == 0
+            || self
+                .channel_mult
+                .iter()
+                .any(|m| !(m * self.model_channels).is_multiple_of(self.groups))
+        {
+            return bad(format!(
+                "GroupNorm groups {} must divide every width",
+                self.groups
+            ));
+        }
+        if self.feature_block >= self.num_output_blocks() {
+            return bad(format!(
+                "feature block {} is past the last output block {}",
+                self.feature_block,
+                self.num_output_blocks() - 1
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The encoder: a shape's coarse volume -> z.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EncoderConfig {
+    /// Input channels (the coarse volume's).
+    pub in_channels: usize,
+    /// Channels at the first level.
+    pub model_channels: usize,
+    /// Channel multiplier per level; each level after the first halves the size.
+    pub channel_mult: Vec<usize>,
+    /// Dimension of z.
+    pub z_dim: usize,
+    /// GroupNorm groups.
+    pub groups: usize,
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        Self {
+            in_channels: 8,
+            model_channels: 32,
+            channel_mult: vec![1, 2, 4, 4],
+            z_dim: 256,
+            groups: 8,
+        }
+    }
+}
+
+/// The detail decoder: coarse volume -> the detail coefficients of the next finer level.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DetailConfig {
+    /// Input channels (the coarse volume's).
+    pub in_channels: usize,
+    /// Output channels (7 detail sub-bands per input channel).
+    pub out_channels: usize,
+    /// Width of the hidden layers.
+    pub model_channels: usize,
+    /// Residual blocks.
+    pub num_res_blocks: usize,
+    /// GroupNorm groups.
+    pub groups: usize,
+}
+
+impl Default for DetailConfig {
+    fn default() -> Self {
+        Self {
+            in_channels: 1,
+            out_channels: 7,
+            model_channels: 16,
+            num_res_blocks: 2,
+            groups: 8,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_layout_matches_design() {
+        let c = UNetConfig::default();
+        c.validate().expect("default config is valid");
+        assert_eq!(c.num_output_blocks(), 9);
+        // F: the fourth-last output block; it ends level 1 with an upsample, so it is at full
+        // coarse resolution with level 1's 32 channels, and three blocks follow it.
+        assert_eq!(c.feature_block, c.num_output_blocks() - 4);
+        assert_eq!(c.output_block_stride(5), 1);
+        assert_eq!(c.output_block_channels(5), 32);
+        assert_eq!(c.output_block_channels(6), 16);
+        assert_eq!(c.output_block_stride(4), 2);
+        assert_eq!(c.output_block_stride(0), 4);
+        // DESIGN's paper-sized layout: 16 output blocks, F at 12.
+        let paper = UNetConfig {
+            channel_mult: vec![1, 2, 2, 2],
+            num_res_blocks: 3,
+            feature_block: 12,
+            ..UNetConfig::default()
+        };
+        assert_eq!(paper.num_output_blocks(), 16);
+        assert_eq!(paper.output_block_stride(11), 1);
+        assert_eq!(paper.output_block_stride(12), 1);
+        assert_eq!(paper.output_block_stride(10), 2);
+        let json = serde_json::to_string(&c).expect("serialises");
+        assert_eq!(
+            serde_json::from_str::<UNetConfig>(&json).expect("parses"),
+            c
+        );
+    }
+}

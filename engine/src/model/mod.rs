@@ -1,0 +1,26 @@
+//! The shape model (DESIGN §3): a z-conditioned diffusion U-Net over the coarse wavelet volume,
+//! the encoder that maps a shape to its code z, and the detail decoder that adds the finer
+//! wavelet coefficients. One file per block kind:
+//!
+//! - [`config`]: the architecture settings stored beside the weights;
+//! - [`embedding`]: sinusoidal timestep embeddings;
+//! - [`resblock`]: residual blocks conditioned on the timestep and on z;
+//! - [`unet`]: the U-Net, with `features` / `finish` split at output block J;
+//! - [`encoder`]: volume -> z; [`detail`]: coarse volume -> detail coefficients;
+//! - [`flops`]: FLOP counts of one pass, for the benchmarks;
+//! - [`weights`]: the model folder (JSON config + safetensors) and [`ShapeModel`].
+
+pub mod config;
+pub mod detail;
+pub mod embedding;
+pub mod encoder;
+pub mod flops;
+pub mod resblock;
+pub mod unet;
+pub mod weights;
+
+pub use config::{DetailConfig, EncoderConfig, UNetConfig};
+pub use detail::DetailDecoder;
+pub use encoder::Encoder;
+pub use unet::{FeatureCut, UNet};
+pub use weights::{ModelConfig, ShapeModel};

@@ -1,0 +1,289 @@
+//! Model files: `config.json` (architecture, representation, schedule, training record) and
+//! `model.safetensors` (all tensors, f16 or f32), loaded together into a [`ShapeModel`].
+//!
+//! Loaded weights are constants (not `Var`s), so an edit's backward pass computes gradients
+//! for z only. Missing or mis-shaped tensors are errors naming the tensor; truncated or
+//! corrupt files are errors, never panics.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
+
+use super::config::{DetailConfig, EncoderConfig, UNetConfig};
+use super::{DetailDecoder, Encoder, UNet};
+use crate::diffusion::ScheduleConfig;
+use crate::wavelet::{Mode, Wavelet};
+use crate::{Error, Result};
+
+/// Version of the model file format this build reads and writes.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// File name of the JSON config inside a model folder.
+pub const CONFIG_FILE: &str = "config.json";
+
+/// File name of the weights inside a model folder.
+pub const WEIGHTS_FILE: &str = "model.safetensors";
+
+/// How shapes are represented for the model (DESIGN §3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RepresentationConfig {
+    /// TSDF resolution the model works at.
+    pub resolution: usize,
+    /// TSDF truncation distance.
+    pub truncation: f32,
+    /// Wavelet of the decomposition.
+    pub wavelet: Wavelet,
+    /// Boundary mode of the decomposition.
+    pub mode: Mode,
+    /// Decomposition levels.
+    pub levels: usize,
+}
+
+impl Default for RepresentationConfig {
+    fn default() -> Self {
+        Self {
+            resolution: 64,
+            truncation: 0.1,
+            wavelet: Wavelet::Bior68,
+            mode: Mode::Periodization,
+            levels: 2,
+        }
+    }
+}
+
+/// Everything that describes a model folder, stored as its `config.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// File format version ([`FORMAT_VERSION`]).
+    pub format_version: u32,
+    /// Shape category the model was trained on (e.g. "bench").
+    pub category: String,
+    /// The shape representation.
+    pub representation: RepresentationConfig,
+    /// The diffusion U-Net.
+    pub unet: UNetConfig,
+    /// The encoder.
+    pub encoder: EncoderConfig,
+    /// The detail decoder.
+    pub detail: DetailConfig,
+    /// The noise schedule.
+    pub schedule: ScheduleConfig,
+    /// Free-form record of the training run (data, steps, wall time, metrics).
+    #[serde(default)]
+    pub training: serde_json::Value,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            format_version: FORMAT_VERSION,
+            category: "bench".into(),
+            representation: RepresentationConfig::default(),
+            unet: UNetConfig::default(),
+            encoder: EncoderConfig::default(),
+            detail: DetailConfig::default(),
+            schedule: ScheduleConfig::default(),
+            training: serde_json::Value::Null,
+        }
+    }
+}
+
+/// The three networks of a model, built from one set of tensors.
+#[derive(Clone, Debug)]
+pub struct ShapeModel {
+    /// The configuration they were built with.
+    pub config: ModelConfig,
+    /// The diffusion U-Net (tensor prefix `unet`).
+    pub unet: UNet,
+    /// The encoder (tensor prefix `encoder`).
+    pub encoder: Encoder,
+    /// The detail decoder (tensor prefix `detail`).
+    pub detail: DetailDecoder,
+}
+
+fn candle_err(path: &Path, e: candle_core::Error) -> Error {
+    Error::import(path, format!("model weights: {e}"))
+}
+
+impl ShapeModel {
+    /// Builds the networks from `vb` (a `VarMap` for training, loaded tensors for use).
+    pub fn from_var_builder(vb: VarBuilder, config: ModelConfig) -> candle_core::Result<Self> {
+        let unet = UNet::new(vb.pp("unet"), &config.unet)?;
+        let encoder = Encoder::new(vb.pp("encoder"), &config.encoder)?;
+        let detail = DetailDecoder::new(vb.pp("detail"), &config.detail)?;
+        Ok(Self {
+            config,
+            unet,
+            encoder,
+            detail,
+        })
+    }
+
+    /// Loads `config.json` and `model.safetensors` from `dir`, as f32 constants on `device`.
+    pub fn load(dir: &Path, device: &Device) -> Result<Self> {
+        let config = load_config(dir)?;
+        let path = dir.join(WEIGHTS_FILE);
+        let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+        let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device)
+            .map_err(|e| candle_err(&path, e))?;
+        Self::from_var_builder(vb, config).map_err(|e| candle_err(&path, e))
+    }
+}
+
+/// Reads and checks a model folder's `config.json`.
+pub fn load_config(dir: &Path) -> Result<ModelConfig> {
+    let path = dir.join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let config: ModelConfig = serde_json::from_str(&text)
+        .map_err(|e| Error::import(&path, format!("model config: {e}")))?;
+    if config.format_version != FORMAT_VERSION {
+        return Err(Error::import(
+            &path,
+            format!(
+                "model format version {} (this build reads {FORMAT_VERSION})",
+                config.format_version
+            ),
+        ));
+    }
+    config
+        .unet
+        .validate()
+        .map_err(|e| Error::import(&path, e.to_string()))?;
+    Ok(config)
+}
+
+/// Writes a model folder: `config.json` and `model.safetensors` with every tensor of
+/// `tensors` stored as `dtype` (F16 halves the size). Both files are written atomically.
+pub fn save(
+    dir: &Path,
+    config: &ModelConfig,
+    tensors: &HashMap<String, Tensor>,
+    dtype: DType,
+    overwrite: bool,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let weights = dir.join(WEIGHTS_FILE);
+    let converted = tensors
+        .iter()
+        .map(|(k, v)| Ok((k.clone(), v.to_dtype(dtype)?)))
+        .collect::<candle_core::Result<HashMap<String, Tensor>>>()
+        .map_err(|e| candle_err(&weights, e))?;
+    let tmp: PathBuf = dir.join(format!(".{WEIGHTS_FILE}.tmp"));
+    candle_core::safetensors::save(&converted, &tmp).map_err(|e| candle_err(&weights, e))?;
+    let bytes = std::fs::read(&tmp).map_err(|e| Error::io(&tmp, e));
+    let _ = std::fs::remove_file(&tmp);
+    let bytes = bytes?;
+    crate::geometry::atomic::write_atomic(&weights, overwrite, |w| w.write_all(&bytes))?;
+    let json = serde_json::to_string_pretty(config)
+        .map_err(|e| Error::Invalid(format!("model config: {e}")))?;
+    crate::geometry::atomic::write_atomic(&dir.join(CONFIG_FILE), overwrite, |w| {
+        w.write_all(json.as_bytes())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_nn::VarMap;
+
+    fn tiny_config() -> ModelConfig {
+        ModelConfig {
+            unet: UNetConfig {
+                in_channels: 1,
+                model_channels: 8,
+                channel_mult: vec![1, 2],
+                num_res_blocks: 1,
+                z_dim: 4,
+                time_embed_dim: 16,
+                groups: 4,
+                feature_block: 1,
+            },
+            encoder: EncoderConfig {
+                in_channels: 1,
+                model_channels: 8,
+                channel_mult: vec![1, 2],
+                z_dim: 4,
+                groups: 4,
+            },
+            detail: DetailConfig {
+                model_channels: 8,
+                num_res_blocks: 1,
+                groups: 4,
+                ..DetailConfig::default()
+            },
+            ..ModelConfig::default()
+        }
+    }
+
+    fn trained_tensors(cfg: &ModelConfig) -> HashMap<String, Tensor> {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        ShapeModel::from_var_builder(vb, cfg.clone()).expect("builds");
+        let data = varmap.data().lock().expect("lock");
+        data.iter()
+            .map(|(k, v)| {
+                let t = v.as_tensor().randn_like(0.0, 0.1).expect("noise");
+                (k.clone(), t)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn save_load_round_trip_and_errors() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let cfg = tiny_config();
+        let tensors = trained_tensors(&cfg);
+        save(dir.path(), &cfg, &tensors, DType::F32, false).expect("saves");
+        let model = ShapeModel::load(dir.path(), &Device::Cpu).expect("loads");
+        assert_eq!(model.config, cfg);
+        // The loaded U-Net computes with the saved values.
+        let x = Tensor::ones((1, 1, 4, 4, 4), DType::F32, &Device::Cpu).expect("x");
+        let t = Tensor::new(&[5f32], &Device::Cpu).expect("t");
+        let z = Tensor::ones((1, 4), DType::F32, &Device::Cpu).expect("z");
+        let eps = model.unet.forward(&x, &t, &z).expect("forward");
+        let norm = eps
+            .abs()
+            .expect("abs")
+            .sum_all()
+            .expect("s")
+            .to_scalar::<f32>()
+            .expect("f");
+        assert!(norm > 0.0);
+        // No silent overwrite.
+        assert!(save(dir.path(), &cfg, &tensors, DType::F32, false).is_err());
+
+        // A missing tensor is named.
+        let mut missing = tensors.clone();
+        let name = "unet.out.2.weight".to_string();
+        missing.remove(&name);
+        save(dir.path(), &cfg, &missing, DType::F32, true).expect("saves");
+        let err = ShapeModel::load(dir.path(), &Device::Cpu).expect_err("missing tensor");
+        assert!(err.to_string().contains(&name), "{err}");
+
+        // A mis-shaped tensor is named.
+        let mut wrong = tensors.clone();
+        let name = "encoder.head.weight".to_string();
+        wrong.insert(
+            name.clone(),
+            Tensor::zeros((3, 3), DType::F32, &Device::Cpu).expect("t"),
+        );
+        save(dir.path(), &cfg, &wrong, DType::F32, true).expect("saves");
+        let err = ShapeModel::load(dir.path(), &Device::Cpu).expect_err("wrong shape");
+        assert!(err.to_string().contains(&name), "{err}");
+
+        // Truncated and corrupt files are errors.
+        save(dir.path(), &cfg, &tensors, DType::F16, true).expect("saves f16");
+        ShapeModel::load(dir.path(), &Device::Cpu).expect("f16 loads");
+        let path = dir.path().join(WEIGHTS_FILE);
+        let bytes = std::fs::read(&path).expect("read");
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).expect("truncate");
+        assert!(ShapeModel::load(dir.path(), &Device::Cpu).is_err());
+        std::fs::write(&path, b"not a safetensors file at all").expect("corrupt");
+        assert!(ShapeModel::load(dir.path(), &Device::Cpu).is_err());
+        std::fs::write(dir.path().join(CONFIG_FILE), b"{").expect("corrupt config");
+        assert!(ShapeModel::load(dir.path(), &Device::Cpu).is_err());
+    }
+}

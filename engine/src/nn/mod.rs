@@ -1,0 +1,54 @@
+//! Neural network layers candle lacks, for volumes `[batch, channels, d, h, w]`.
+//!
+//! - [`Conv3d`] / [`conv3d`]: 3D convolution (weight `[out, in, k, k, k]`, stride, zero
+//!   padding, bias) with input and weight gradients through candle's autograd. On the CPU it is
+//!   im2col + one gemm per chunk (candle's matmul), as candle custom ops; see the `conv3d`
+//!   module docs for the layouts and [`CHUNK_ELEMS`] for the memory bound. Stride-2
+//!   downsampling is a [`Conv3d`] with [`Conv3dConfig::down`].
+//! - [`GroupNorm`] / [`group_norm`]: group norm over 5D volumes, fused on the CPU (candle-nn's
+//!   composed version elsewhere).
+//! - [`upsample_nearest2x`] and [`avg_pool2x`]: resampling by 2 along each axis.
+//!
+//! Everything works on f32 (and f64, used by the finite-difference tests) on the CPU; on other
+//! devices the same functions fall back to compositions of candle ops (slower for `conv3d`).
+
+mod conv3d;
+mod group_norm;
+mod im2col;
+mod resample;
+
+pub use conv3d::{CHUNK_ELEMS, Conv3d, Conv3dConfig, conv3d, conv3d_composed};
+pub use group_norm::{GroupNorm, GroupNormConfig, group_norm};
+pub use resample::{avg_pool2x, upsample_nearest2x};
+
+/// Deterministic test data shared by the layer tests.
+#[cfg(test)]
+pub(crate) mod testing {
+    use candle_core::{Device, Tensor};
+
+    /// Values in [-1, 1) from a 64-bit LCG, so tests need no RNG crate.
+    pub fn values(n: usize, seed: u64) -> Vec<f64> {
+        let step = |s: u64| {
+            s.wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407)
+        };
+        let mut s = step(seed);
+        (0..n)
+            .map(|_| {
+                s = step(s);
+                ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// An f64 CPU tensor of [`values`].
+    pub fn tensor(dims: &[usize], seed: u64) -> Tensor {
+        let n = dims.iter().product();
+        Tensor::from_vec(values(n, seed), dims, &Device::Cpu).unwrap()
+    }
+
+    /// All elements as f64.
+    pub fn flat(t: &Tensor) -> Vec<f64> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+}

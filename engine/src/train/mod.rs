@@ -1,0 +1,352 @@
+//! Training of the shape model (issue 4): the encoder and the z-conditioned U-Net together
+//! (DiffAE style: z = encoder(x0) conditions the denoiser, epsilon-MSE), the detail decoder on
+//! its own loss in the same step, AdamW, an EMA copy of the weights, global-norm clipping,
+//! deterministic batches and noise from a seed, and checkpoints that resume exactly.
+
+pub mod bench_set;
+pub mod ema;
+pub mod optim;
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{DType, Device, Module, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use serde::{Deserialize, Serialize};
+
+use crate::diffusion::{
+    NoiseSchedule, RandomSource, SeededRng, TimestepSampler, TimestepSampling, randn_like,
+};
+use crate::model::weights::{self, ModelConfig, ShapeModel};
+use crate::{Error, Result};
+use ema::Ema;
+use optim::{AdamW, AdamWConfig};
+
+/// File names inside a checkpoint folder.
+pub const CHECKPOINT_TENSORS: &str = "checkpoint.safetensors";
+/// The checkpoint's JSON state.
+pub const CHECKPOINT_STATE: &str = "checkpoint.json";
+
+/// Settings of a training run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Shapes per step.
+    pub batch_size: usize,
+    /// Optimiser settings.
+    pub adamw: AdamWConfig,
+    /// Linear warm-up of the learning rate over this many steps.
+    pub warmup_steps: u64,
+    /// Gradients are scaled down to this global norm when larger.
+    pub grad_clip: f64,
+    /// EMA decay per step.
+    pub ema_decay: f64,
+    /// Seed of every random choice (batches, timesteps, noise).
+    pub seed: u64,
+    /// How training timesteps are drawn.
+    pub timesteps: TimestepSampling,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            batch_size: 8,
+            adamw: AdamWConfig::default(),
+            warmup_steps: 200,
+            grad_clip: 1.0,
+            ema_decay: 0.999,
+            seed: 0,
+            timesteps: TimestepSampling::Weighted {
+                small_t_max: 250,
+                small_t_prob: 0.5,
+            },
+        }
+    }
+}
+
+/// One training batch.
+#[derive(Clone, Debug)]
+pub struct TrainBatch {
+    /// The diffused (normalised) coarse volumes `[b, c, n, n, n]`.
+    pub coarse: Tensor,
+    /// The detail decoder's input and target, if it is trained on this batch.
+    pub detail: Option<(Tensor, Tensor)>,
+}
+
+/// What a trainer needs of a dataset.
+pub trait TrainingSet {
+    /// Number of shapes.
+    fn len(&self) -> usize;
+    /// True when there is no shape.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// The batch of shapes `indices`, on `device`.
+    fn batch(&self, indices: &[usize], device: &Device) -> Result<TrainBatch>;
+}
+
+/// Losses and statistics of one step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepStats {
+    /// Step number after this step (1-based).
+    pub step: u64,
+    /// Epsilon-prediction MSE.
+    pub loss_eps: f32,
+    /// Detail-decoder MSE (0 when not trained on this batch).
+    pub loss_detail: f32,
+    /// Gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Learning rate used.
+    pub lr: f64,
+}
+
+#[derive(Serialize, Deserialize)]
+struct CheckpointState {
+    step: u64,
+    rng_state: [u64; 4],
+    elapsed_secs: f64,
+    train: TrainConfig,
+    model: ModelConfig,
+}
+
+fn cerr(e: candle_core::Error) -> Error {
+    Error::Invalid(format!("training: {e}"))
+}
+
+/// A training run in memory.
+pub struct Trainer {
+    /// The model's configuration.
+    pub model_config: ModelConfig,
+    /// The run's settings.
+    pub config: TrainConfig,
+    device: Device,
+    varmap: VarMap,
+    model: ShapeModel,
+    opt: AdamW,
+    ema: Ema,
+    rng: SeededRng,
+    schedule: NoiseSchedule,
+    sampler: TimestepSampler,
+    /// Training wall time before this process (from checkpoints).
+    pub elapsed_before_secs: f64,
+}
+
+impl Trainer {
+    /// A fresh run: weights initialised from `config.seed`.
+    pub fn new(model_config: ModelConfig, config: TrainConfig, device: &Device) -> Result<Self> {
+        device.set_seed(config.seed).ok();
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
+        let model = ShapeModel::from_var_builder(vb, model_config.clone()).map_err(cerr)?;
+        // candle's CPU initialisers are not seedable: re-draw every randomly initialised tensor
+        // from our rng so a seed fixes the whole run. Weights get N(0, 1 / fan_in) (fan_in: all
+        // but the first dimension), random biases start at zero; constant initialisations
+        // (zero-initialised output layers, norm scales) are kept.
+        let mut rng = SeededRng::new(config.seed);
+        let mut params: Vec<(String, Var)> = varmap
+            .data()
+            .lock()
+            .map_err(|_| Error::Invalid("training: poisoned weight map".into()))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        params.sort_by(|a, b| a.0.cmp(&b.0));
+        for (_, p) in &params {
+            let t = p.as_tensor();
+            if is_constant(t).map_err(cerr)? {
+                continue;
+            }
+            let fresh = if t.rank() >= 2 {
+                let fan_in: usize = t.dims()[1..].iter().product();
+                (randn_like(t, &mut rng).map_err(cerr)? * (1.0 / (fan_in as f64).sqrt()))
+                    .map_err(cerr)?
+            } else {
+                t.zeros_like().map_err(cerr)?
+            };
+            p.set(&fresh).map_err(cerr)?;
+        }
+        let opt = AdamW::new(params, config.adamw).map_err(cerr)?;
+        let ema = Ema::new(opt.params(), config.ema_decay).map_err(cerr)?;
+        let schedule = NoiseSchedule::new(model_config.schedule)?;
+        let sampler = TimestepSampler::new(config.timesteps, schedule.num_train_timesteps())?;
+        Ok(Self {
+            model_config,
+            config,
+            device: device.clone(),
+            varmap,
+            model,
+            opt,
+            ema,
+            rng,
+            schedule,
+            sampler,
+            elapsed_before_secs: 0.0,
+        })
+    }
+
+    /// Steps taken so far.
+    pub fn step(&self) -> u64 {
+        self.opt.step_count()
+    }
+
+    /// Number of trainable scalars.
+    pub fn parameter_count(&self) -> usize {
+        self.opt
+            .params()
+            .iter()
+            .map(|(_, p)| p.as_tensor().elem_count())
+            .sum()
+    }
+
+    /// One optimisation step on a batch drawn from `data`.
+    pub fn train_step(&mut self, data: &dyn TrainingSet) -> Result<StepStats> {
+        if data.is_empty() {
+            return Err(Error::Invalid("training set is empty".into()));
+        }
+        let b = self.config.batch_size.max(1);
+        let indices: Vec<usize> = (0..b)
+            .map(|_| self.rng.below(data.len() as u64) as usize)
+            .collect();
+        let batch = data.batch(&indices, &self.device)?;
+        let t = self.sampler.sample_batch(b, &mut self.rng);
+        let weights = self.sampler.loss_weights(&t);
+        let noise = randn_like(&batch.coarse, &mut self.rng).map_err(cerr)?;
+        let stats = self.step_on(&batch, &t, &weights, &noise).map_err(cerr)?;
+        Ok(stats)
+    }
+
+    fn step_on(
+        &mut self,
+        batch: &TrainBatch,
+        t: &[usize],
+        weights: &[f32],
+        noise: &Tensor,
+    ) -> candle_core::Result<StepStats> {
+        let b = t.len();
+        let x0 = &batch.coarse;
+        let z = self.model.encoder.forward(x0)?;
+        let x_t = self.schedule.q_sample(x0, t, noise)?;
+        let t_f: Vec<f32> = t.iter().map(|&v| v as f32).collect();
+        let t_tensor = Tensor::from_vec(t_f, b, &self.device)?;
+        let eps = self.model.unet.forward(&x_t, &t_tensor, &z)?;
+        let w = Tensor::from_vec(weights.to_vec(), (b, 1), &self.device)?;
+        let per_item = (eps - noise)?.sqr()?.flatten_from(1)?.mean_keepdim(1)?;
+        let loss_eps = per_item.broadcast_mul(&w)?.mean_all()?;
+        let mut loss = loss_eps.clone();
+        let mut loss_detail_value = 0.0;
+        if let Some((input, target)) = &batch.detail {
+            let pred = self.model.detail.forward(input)?;
+            let ld = (pred - target)?.sqr()?.mean_all()?;
+            loss_detail_value = ld.to_scalar::<f32>()?;
+            loss = (loss + ld)?;
+        }
+        let grads = loss.backward()?;
+        let grad_norm = self.opt.grad_norm(&grads)?;
+        let scale = if grad_norm > self.config.grad_clip && grad_norm > 0.0 {
+            self.config.grad_clip / grad_norm
+        } else {
+            1.0
+        };
+        let step = self.opt.step_count() + 1;
+        let warm = self.config.warmup_steps.max(1);
+        let lr = self.config.adamw.lr * (step.min(warm) as f64 / warm as f64);
+        self.opt.step(&grads, lr, scale)?;
+        self.ema.update(self.opt.params())?;
+        Ok(StepStats {
+            step,
+            loss_eps: loss_eps.to_scalar::<f32>()?,
+            loss_detail: loss_detail_value,
+            grad_norm,
+            lr,
+        })
+    }
+
+    /// Writes a checkpoint (weights, EMA, optimiser moments, rng, step) to `dir`, atomically
+    /// replacing an earlier checkpoint there.
+    pub fn save_checkpoint(&self, dir: &Path, elapsed_secs: f64) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let mut tensors = self.opt.state_tensors();
+        for ((name, p), e) in self.opt.params().iter().zip(self.ema.tensors()) {
+            tensors.insert(format!("p.{name}"), p.as_tensor().clone());
+            tensors.insert(format!("ema.{name}"), e.clone());
+        }
+        let path = dir.join(CHECKPOINT_TENSORS);
+        let tmp = dir.join(format!(".{CHECKPOINT_TENSORS}.tmp"));
+        candle_core::safetensors::save(&tensors, &tmp)
+            .map_err(|e| Error::import(&path, e.to_string()))?;
+        std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))?;
+        let state = CheckpointState {
+            step: self.step(),
+            rng_state: self.rng.state(),
+            elapsed_secs: self.elapsed_before_secs + elapsed_secs,
+            train: self.config.clone(),
+            model: self.model_config.clone(),
+        };
+        let json = serde_json::to_string_pretty(&state)
+            .map_err(|e| Error::Invalid(format!("checkpoint state: {e}")))?;
+        crate::geometry::atomic::write_atomic(&dir.join(CHECKPOINT_STATE), true, |w| {
+            w.write_all(json.as_bytes())
+        })
+    }
+
+    /// Continues the run saved in `dir`, exactly where it stopped.
+    pub fn resume(dir: &Path, device: &Device) -> Result<Self> {
+        let state_path = dir.join(CHECKPOINT_STATE);
+        let text = std::fs::read_to_string(&state_path).map_err(|e| Error::io(&state_path, e))?;
+        let state: CheckpointState = serde_json::from_str(&text)
+            .map_err(|e| Error::import(&state_path, format!("checkpoint state: {e}")))?;
+        let mut trainer = Self::new(state.model.clone(), state.train.clone(), device)?;
+        let path = dir.join(CHECKPOINT_TENSORS);
+        let tensors = candle_core::safetensors::load(&path, device)
+            .map_err(|e| Error::import(&path, e.to_string()))?;
+        let missing = |k: &str| Error::import(&path, format!("checkpoint lacks {k}"));
+        let mut shadow = Vec::new();
+        for (name, p) in trainer.opt.params() {
+            let key = format!("p.{name}");
+            let value = tensors.get(&key).ok_or_else(|| missing(&key))?;
+            p.set(value)
+                .map_err(|e| Error::import(&path, format!("{key}: {e}")))?;
+            let key = format!("ema.{name}");
+            shadow.push(tensors.get(&key).ok_or_else(|| missing(&key))?.clone());
+        }
+        trainer.ema.set(shadow);
+        trainer
+            .opt
+            .load_state(&tensors, state.step)
+            .map_err(|e| Error::import(&path, e.to_string()))?;
+        trainer.rng = SeededRng::from_state(state.rng_state);
+        trainer.elapsed_before_secs = state.elapsed_secs;
+        Ok(trainer)
+    }
+
+    /// Writes the EMA weights as a model folder (see [`weights::save`]).
+    pub fn export(&self, dir: &Path, dtype: DType, overwrite: bool) -> Result<()> {
+        let tensors: HashMap<String, Tensor> = self
+            .opt
+            .params()
+            .iter()
+            .zip(self.ema.tensors())
+            .map(|((name, _), t)| (name.clone(), t.clone()))
+            .collect();
+        weights::save(dir, &self.model_config, &tensors, dtype, overwrite)
+    }
+
+    /// The live (non-EMA) networks, e.g. for validation during training.
+    pub fn model(&self) -> &ShapeModel {
+        &self.model
+    }
+
+    /// The weight map of the live networks.
+    pub fn varmap(&self) -> &VarMap {
+        &self.varmap
+    }
+}
+
+/// True when every value of `t` is the same (a deterministic initialisation).
+fn is_constant(t: &Tensor) -> candle_core::Result<bool> {
+    let lo = t.min_all()?.to_scalar::<f32>()?;
+    let hi = t.max_all()?.to_scalar::<f32>()?;
+    Ok(lo == hi)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,176 @@
+use super::*;
+use crate::model::{DetailConfig, EncoderConfig, UNetConfig};
+
+fn tiny_model() -> ModelConfig {
+    ModelConfig {
+        unet: UNetConfig {
+            in_channels: 2,
+            model_channels: 8,
+            channel_mult: vec![1, 2],
+            num_res_blocks: 1,
+            z_dim: 4,
+            time_embed_dim: 16,
+            groups: 4,
+            feature_block: 1,
+        },
+        encoder: EncoderConfig {
+            in_channels: 2,
+            model_channels: 8,
+            channel_mult: vec![1, 2],
+            z_dim: 4,
+            groups: 4,
+        },
+        detail: DetailConfig {
+            model_channels: 8,
+            num_res_blocks: 1,
+            groups: 4,
+            ..DetailConfig::default()
+        },
+        ..ModelConfig::default()
+    }
+}
+
+/// A few fixed smooth volumes.
+struct Toy {
+    items: Vec<Tensor>,
+}
+
+impl Toy {
+    fn new() -> Self {
+        let dev = Device::Cpu;
+        let items = (0..4)
+            .map(|s| {
+                let data: Vec<f32> = (0..2 * 8 * 8 * 8)
+                    .map(|i| ((i as f32) * 0.05 * (s + 1) as f32).sin())
+                    .collect();
+                Tensor::from_vec(data, (2, 8, 8, 8), &dev).expect("toy tensor")
+            })
+            .collect();
+        Self { items }
+    }
+}
+
+impl TrainingSet for Toy {
+    fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    fn batch(&self, indices: &[usize], device: &Device) -> Result<TrainBatch> {
+        let xs: Vec<&Tensor> = indices.iter().map(|&i| &self.items[i]).collect();
+        let coarse = Tensor::stack(&xs, 0)
+            .map_err(cerr)?
+            .to_device(device)
+            .map_err(cerr)?;
+        let input = coarse.narrow(1, 0, 1).map_err(cerr)?;
+        let target = Tensor::cat(&[&input; 7], 1).map_err(cerr)?;
+        Ok(TrainBatch {
+            coarse,
+            detail: Some((input, target)),
+        })
+    }
+}
+
+fn train_config() -> TrainConfig {
+    TrainConfig {
+        batch_size: 2,
+        warmup_steps: 1,
+        adamw: AdamWConfig {
+            lr: 1e-3,
+            ..AdamWConfig::default()
+        },
+        seed: 42,
+        ..TrainConfig::default()
+    }
+}
+
+fn params_of(t: &Trainer) -> Vec<Vec<f32>> {
+    t.opt
+        .params()
+        .iter()
+        .map(|(_, p)| {
+            p.as_tensor()
+                .flatten_all()
+                .expect("flat")
+                .to_vec1()
+                .expect("vec")
+        })
+        .collect()
+}
+
+#[test]
+fn resume_continues_exactly() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    let mut straight = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+    for _ in 0..4 {
+        straight.train_step(&data).expect("step");
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut first = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+    for _ in 0..2 {
+        first.train_step(&data).expect("step");
+    }
+    first.save_checkpoint(dir.path(), 1.0).expect("checkpoint");
+    drop(first);
+    let mut resumed = Trainer::resume(dir.path(), &dev).expect("resume");
+    assert_eq!(resumed.step(), 2);
+    for _ in 0..2 {
+        resumed.train_step(&data).expect("step");
+    }
+    let (a, b) = (params_of(&straight), params_of(&resumed));
+    let worst = a
+        .iter()
+        .flatten()
+        .zip(b.iter().flatten())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-6, "resumed run differs by {worst}");
+    // The same seed gives the same initial weights; another seed does not.
+    let other = Trainer::new(
+        tiny_model(),
+        TrainConfig {
+            seed: 7,
+            ..train_config()
+        },
+        &dev,
+    )
+    .expect("trainer");
+    let again = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+    assert_eq!(
+        params_of(&again),
+        params_of(&Trainer::new(tiny_model(), train_config(), &dev).expect("t"))
+    );
+    assert_ne!(params_of(&other), params_of(&again));
+}
+
+#[test]
+fn loss_falls_and_export_loads() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    let mut trainer = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+    let mut first = Vec::new();
+    let mut last = Vec::new();
+    for i in 0..60 {
+        let s = trainer.train_step(&data).expect("step");
+        assert!(s.loss_eps.is_finite() && s.loss_detail.is_finite());
+        if i < 10 {
+            first.push(s.loss_detail);
+        }
+        if i >= 50 {
+            last.push(s.loss_detail);
+        }
+    }
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    assert!(
+        mean(&last) < 0.5 * mean(&first),
+        "{} -> {}",
+        mean(&first),
+        mean(&last)
+    );
+    let dir = tempfile::tempdir().expect("tempdir");
+    trainer
+        .export(dir.path(), DType::F16, false)
+        .expect("export");
+    let model = ShapeModel::load(dir.path(), &dev).expect("exported model loads");
+    assert_eq!(model.config, tiny_model());
+}

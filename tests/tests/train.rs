@@ -1,0 +1,63 @@
+//! End-to-end: `cns-edit train` on a few real benches for a few steps, then `--resume`; the
+//! loss log continues, the checkpoint advances and the exported model loads.
+
+use cns_edit_engine::candle_core::Device;
+use cns_edit_engine::model::ShapeModel;
+use cns_edit_tests::shared_data;
+
+fn train(
+    data: &std::path::Path,
+    out: &std::path::Path,
+    cache: &std::path::Path,
+    steps: u64,
+    resume: bool,
+) -> anyhow::Result<()> {
+    let steps = steps.to_string();
+    let mut args = vec![
+        "cns-edit".to_string(),
+        "train".into(),
+        "--data".into(),
+        data.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+        "--cache".into(),
+        cache.display().to_string(),
+        "--steps".into(),
+        steps,
+        "--batch".into(),
+        "1".into(),
+        "--width".into(),
+        "8".into(),
+        "--max-shapes".into(),
+        "6".into(),
+    ];
+    if resume {
+        args.push("--resume".into());
+    }
+    cns_edit_app::cli::run_args(args)
+}
+
+#[test]
+fn train_then_resume() {
+    let Some(data) = shared_data("train_then_resume") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("run");
+    let cache = tmp.path().join("cache");
+    train(&data, &out, &cache, 2, false).expect("first run");
+    // A second run without --resume must refuse to clobber the first.
+    let err = train(&data, &out, &cache, 3, false).expect_err("refuses");
+    assert!(format!("{err:#}").contains("--resume"));
+    train(&data, &out, &cache, 3, true).expect("resumed run");
+    let csv = std::fs::read_to_string(out.join("losses.csv")).expect("loss log");
+    let steps: Vec<u64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().expect("step").parse().expect("number"))
+        .collect();
+    assert_eq!(steps, vec![1, 2, 3]);
+    let model = ShapeModel::load(&out.join("model"), &Device::Cpu).expect("exported model loads");
+    assert_eq!(model.config.unet.model_channels, 8);
+    assert_eq!(model.config.unet.in_channels, 8);
+}
