@@ -41,6 +41,9 @@ pub enum Error {
     /// An argument or input value is out of its valid range.
     #[error("invalid input: {0}")]
     Invalid(String),
+    /// The work was cancelled before it finished.
+    #[error("cancelled")]
+    Cancelled,
 }
 
 impl Error {

@@ -7,6 +7,7 @@
 //! - [`model`]: the z-conditioned U-Net, encoder and detail decoder.
 //! - [`train`]: the training loop, optimiser, EMA and checkpoints.
 //! - [`wavelet`]: separable 3D discrete wavelet transforms (bior6.8, Haar).
+//! - [`worker`]: the engine thread: jobs in, progress/done/failed events out, cancel, panics caught.
 //!
 //! The engine never depends on egui or eframe; the app talks to it through plain data.
 
@@ -18,6 +19,7 @@ pub mod model;
 pub mod nn;
 pub mod train;
 pub mod wavelet;
+pub mod worker;
 
 pub use candle_core;
 pub use error::{Error, Result};
