@@ -1,6 +1,7 @@
 //! The CNS-Edit engine: everything that is not UI.
 //!
 //! - [`geometry`]: meshes, import/export, the canonical frame, TSDF volumes, surface extraction.
+//! - [`cns`]: the coupled optimisation of z against feature targets (the edits' core).
 //! - [`nn`]: neural network layers candle lacks (3D convolution with backward, norms, resampling).
 //! - [`data`]: training datasets (binvox benches, npy chairs), caches and splits.
 //! - [`diffusion`]: noise schedules, DDPM/DDIM steps and inversion.
@@ -11,6 +12,7 @@
 //!
 //! The engine never depends on egui or eframe; the app talks to it through plain data.
 
+pub mod cns;
 pub mod data;
 pub mod diffusion;
 pub mod error;
