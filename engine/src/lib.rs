@@ -2,6 +2,7 @@
 //!
 //! - [`geometry`]: meshes, import/export, the canonical frame, TSDF volumes, surface extraction.
 //! - [`cns`]: the coupled optimisation of z against feature targets (the edits' core).
+//! - [`ops`]: the editing operators (copy, delete, resize, rotate, cut-paste) as feature targets.
 //! - [`nn`]: neural network layers candle lacks (3D convolution with backward, norms, resampling).
 //! - [`data`]: training datasets (binvox benches, npy chairs), caches and splits.
 //! - [`diffusion`]: noise schedules, DDPM/DDIM steps and inversion.
@@ -19,6 +20,7 @@ pub mod error;
 pub mod geometry;
 pub mod model;
 pub mod nn;
+pub mod ops;
 pub mod train;
 pub mod wavelet;
 pub mod worker;

@@ -5,6 +5,7 @@
 //! value or the step budget ends. The operators (copy, resize, delete, drag) build Gamma and V;
 //! this module only optimises.
 
+pub mod coords;
 pub mod sample;
 
 use candle_core::{Device, Tensor, Var};
@@ -191,5 +192,7 @@ impl<'m> CnsSession<'m> {
     }
 }
 
+#[cfg(test)]
+pub(crate) mod test_support;
 #[cfg(test)]
 mod tests;

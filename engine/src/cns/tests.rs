@@ -1,37 +1,7 @@
+use super::test_support::tiny_unet;
 use super::*;
 use crate::diffusion::ScheduleConfig;
-use crate::model::UNetConfig;
 use candle_core::DType;
-use candle_nn::{VarBuilder, VarMap};
-use std::collections::HashMap;
-
-fn tiny_unet() -> UNet {
-    let cfg = UNetConfig {
-        in_channels: 2,
-        model_channels: 8,
-        channel_mult: vec![1, 2],
-        num_res_blocks: 1,
-        z_dim: 8,
-        time_embed_dim: 16,
-        groups: 4,
-        feature_block: 1,
-    };
-    let dev = Device::Cpu;
-    let varmap = VarMap::new();
-    UNet::new(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg).expect("builds");
-    let mut rng = SeededRng::new(5);
-    let tensors: HashMap<String, Tensor> = varmap
-        .data()
-        .lock()
-        .expect("lock")
-        .iter()
-        .map(|(k, v)| {
-            let t = (randn_like(v.as_tensor(), &mut rng).expect("noise") * 0.2).expect("scale");
-            (k.clone(), t)
-        })
-        .collect();
-    UNet::new(VarBuilder::from_tensors(tensors, DType::F32, &dev), &cfg).expect("builds")
-}
 
 #[test]
 fn trilinear_sampling_interpolates_and_differentiates() {

@@ -1,0 +1,38 @@
+//! Shared test fixtures: a tiny seeded U-Net.
+
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+
+use crate::diffusion::{SeededRng, randn_like};
+use crate::model::{UNet, UNetConfig};
+
+/// A 2-channel U-Net on 8^3 inputs with seeded random weights (constants), F at block 1.
+pub fn tiny_unet() -> UNet {
+    let cfg = UNetConfig {
+        in_channels: 2,
+        model_channels: 8,
+        channel_mult: vec![1, 2],
+        num_res_blocks: 1,
+        z_dim: 8,
+        time_embed_dim: 16,
+        groups: 4,
+        feature_block: 1,
+    };
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    UNet::new(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg).expect("builds");
+    let mut rng = SeededRng::new(5);
+    let tensors: HashMap<String, Tensor> = varmap
+        .data()
+        .lock()
+        .expect("lock")
+        .iter()
+        .map(|(k, v)| {
+            let t = (randn_like(v.as_tensor(), &mut rng).expect("noise") * 0.2).expect("scale");
+            (k.clone(), t)
+        })
+        .collect();
+    UNet::new(VarBuilder::from_tensors(tensors, DType::F32, &dev), &cfg).expect("builds")
+}

@@ -1,0 +1,380 @@
+//! Editing operators (DESIGN §4): each turns a user's edit into feature targets — the points
+//! Gamma where F is sampled and the values V it should take there — for the coupled
+//! optimisation in [`crate::cns`]. Regions are boxes or voxel masks in the canonical frame;
+//! all coordinate changes go through [`EditGrid`].
+//!
+//! - copy: Gamma = the region's F cells shifted by the displacement, V = F0 at the region;
+//! - delete: Gamma = the region's cells, V = F0 at an empty place of the same pattern;
+//! - resize: Gamma = the cells of the region's bounding box scaled about an anchor along an
+//!   axis, V = F0 at the matching point of the unscaled box;
+//! - rotate (beyond the paper): Gamma = the region turned about a pivot and axis, V = F0 at
+//!   the matching unrotated point;
+//! - cut-paste: copy then delete, as one set of targets.
+//!
+//! Drag needs F at every step (motion supervision and point tracking) and is not here yet.
+
+use candle_core::Tensor;
+use glam::{Quat, Vec3};
+use serde::{Deserialize, Serialize};
+
+use crate::cns::coords::EditGrid;
+use crate::cns::{CnsSession, FeatureTargets};
+use crate::geometry::Volume;
+use crate::{Error, Result};
+
+/// A region of the shape, in the canonical frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Region {
+    /// An axis-aligned box.
+    Box {
+        /// Minimum corner.
+        min: Vec3,
+        /// Maximum corner.
+        max: Vec3,
+    },
+    /// Cells of an `n^3` grid over [-1, 1]^3 (x-major, like [`Volume`]).
+    Mask {
+        /// Cells per axis.
+        n: usize,
+        /// Which cells are in the region.
+        cells: Vec<bool>,
+    },
+}
+
+impl Region {
+    /// True when world point `p` is in the region.
+    pub fn contains(&self, p: Vec3) -> bool {
+        match self {
+            Region::Box { min, max } => p.cmpge(*min).all() && p.cmple(*max).all(),
+            Region::Mask { n, cells } => {
+                let g = ((p + Vec3::ONE) * (*n as f32 / 2.0)).floor();
+                if g.min_element() < 0.0 || g.max_element() >= *n as f32 {
+                    return false;
+                }
+                let (i, j, k) = (g.x as usize, g.y as usize, g.z as usize);
+                cells.get((i * n + j) * n + k).copied().unwrap_or(false)
+            }
+        }
+    }
+
+    /// The F cells (integer coordinates) whose centres are in the region.
+    pub fn feature_cells(&self, grid: &EditGrid) -> Vec<Vec3> {
+        let m = grid.feature_cells;
+        let mut out = Vec::new();
+        for i in 0..m {
+            for j in 0..m {
+                for k in 0..m {
+                    let c = Vec3::new(i as f32, j as f32, k as f32);
+                    if self.contains(grid.world_from_feature(c)) {
+                        out.push(c);
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// One edit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "op", rename_all = "snake_case")]
+pub enum Operation {
+    /// Copy the region by a displacement (world units).
+    Copy {
+        /// What to copy.
+        region: Region,
+        /// Where to, relative.
+        displacement: Vec3,
+    },
+    /// Delete the region.
+    Delete {
+        /// What to delete.
+        region: Region,
+    },
+    /// Scale the region's bounding box about an anchor along an axis.
+    Resize {
+        /// What to resize.
+        region: Region,
+        /// Fixed point of the scaling.
+        anchor: Vec3,
+        /// Direction of the scaling (normalised here).
+        axis: Vec3,
+        /// Scale factor along the axis (> 0, != 1).
+        factor: f32,
+    },
+    /// Turn the region about a pivot and axis.
+    Rotate {
+        /// What to rotate.
+        region: Region,
+        /// Centre of the rotation.
+        pivot: Vec3,
+        /// Rotation axis (normalised here).
+        axis: Vec3,
+        /// Angle in degrees (counter-clockwise about the axis).
+        angle_degrees: f32,
+    },
+    /// Move the region: copy it by the displacement and delete it where it was.
+    CutPaste {
+        /// What to move.
+        region: Region,
+        /// Where to, relative.
+        displacement: Vec3,
+    },
+}
+
+fn invalid(msg: impl Into<String>) -> Error {
+    Error::Invalid(msg.into())
+}
+
+/// Checks an operation before any work: non-empty region inside the grid, meaningful
+/// parameters.
+pub fn validate(op: &Operation, grid: &EditGrid) -> Result<()> {
+    let region = match op {
+        Operation::Copy {
+            region,
+            displacement,
+        }
+        | Operation::CutPaste {
+            region,
+            displacement,
+        } => {
+            if !displacement.is_finite() || displacement.length() < 1e-6 {
+                return Err(invalid("the displacement is zero"));
+            }
+            region
+        }
+        Operation::Delete { region } => region,
+        Operation::Resize {
+            region,
+            axis,
+            factor,
+            anchor,
+        } => {
+            if !(factor.is_finite() && *factor > 0.0) || (factor - 1.0).abs() < 1e-4 {
+                return Err(invalid(format!(
+                    "resize factor {factor} must be positive and not 1"
+                )));
+            }
+            if axis.length() < 1e-6 || !anchor.is_finite() {
+                return Err(invalid("resize needs a non-zero axis and a finite anchor"));
+            }
+            region
+        }
+        Operation::Rotate {
+            region,
+            axis,
+            angle_degrees,
+            pivot,
+        } => {
+            if axis.length() < 1e-6 || !pivot.is_finite() {
+                return Err(invalid("rotate needs a non-zero axis and a finite pivot"));
+            }
+            if !angle_degrees.is_finite() || angle_degrees.abs() < 1e-3 {
+                return Err(invalid("the rotation angle is zero"));
+            }
+            region
+        }
+    };
+    if region.feature_cells(grid).is_empty() {
+        return Err(invalid("the region is empty or outside the grid"));
+    }
+    Ok(())
+}
+
+/// Builds the feature targets of `op` for a shape whose TSDF is `tsdf` (used to find empty
+/// space for delete) in the edit `session`.
+pub fn targets(
+    op: &Operation,
+    session: &CnsSession<'_>,
+    grid: &EditGrid,
+    tsdf: &Volume,
+    truncation: f32,
+) -> Result<FeatureTargets> {
+    validate(op, grid)?;
+    let cell = grid.feature_cell_size();
+    match op {
+        Operation::Copy {
+            region,
+            displacement,
+        } => {
+            let source = region.feature_cells(grid);
+            let shift = *displacement / cell;
+            let pairs: Vec<(Vec3, Vec3)> = source
+                .into_iter()
+                .map(|s| (s + shift, s))
+                .filter(|(t, _)| grid.contains_feature(*t))
+                .collect();
+            mapped(session, pairs, "the copy's target lies outside the grid")
+        }
+        Operation::Delete { region } => {
+            let cells = region.feature_cells(grid);
+            let offset = empty_offset(&cells, grid, tsdf, truncation)
+                .ok_or_else(|| invalid("no empty space of the region's size to delete with"))?;
+            mapped(
+                session,
+                cells.iter().map(|c| (*c, *c + offset)).collect(),
+                "",
+            )
+        }
+        Operation::Resize {
+            region,
+            anchor,
+            axis,
+            factor,
+        } => {
+            let axis = axis.normalize();
+            let (lo, hi) = feature_bounds(&region.feature_cells(grid), grid);
+            let inside_b = |p: Vec3| p.cmpge(lo).all() && p.cmple(hi).all();
+            // Inverse of the scaling: the matching point of B for a point of B'.
+            let unscale = |p: Vec3| {
+                let d = p - *anchor;
+                p + (1.0 / factor - 1.0) * d.dot(axis) * axis
+            };
+            resampled(session, grid, |w| {
+                let u = unscale(w);
+                inside_b(u).then_some(u)
+            })
+        }
+        Operation::Rotate {
+            region,
+            pivot,
+            axis,
+            angle_degrees,
+        } => {
+            let inverse = Quat::from_axis_angle(axis.normalize(), -angle_degrees.to_radians());
+            resampled(session, grid, |w| {
+                let u = *pivot + inverse * (w - *pivot);
+                region.contains(u).then_some(u)
+            })
+        }
+        Operation::CutPaste {
+            region,
+            displacement,
+        } => {
+            let copy = targets(
+                &Operation::Copy {
+                    region: region.clone(),
+                    displacement: *displacement,
+                },
+                session,
+                grid,
+                tsdf,
+                truncation,
+            )?;
+            let delete = targets(
+                &Operation::Delete {
+                    region: region.clone(),
+                },
+                session,
+                grid,
+                tsdf,
+                truncation,
+            )?;
+            // Where the pasted part overlaps the cut, the paste wins.
+            let pasted: Vec<[i32; 3]> = copy
+                .points
+                .iter()
+                .map(|p| p.round().as_ivec3().to_array())
+                .collect();
+            let keep: Vec<usize> = (0..delete.points.len())
+                .filter(|&i| !pasted.contains(&delete.points[i].round().as_ivec3().to_array()))
+                .collect();
+            let c = |e: candle_core::Error| invalid(format!("cut-paste targets: {e}"));
+            let index = Tensor::from_vec(
+                keep.iter().map(|&i| i as u32).collect::<Vec<_>>(),
+                keep.len(),
+                delete.values.device(),
+            )
+            .map_err(c)?;
+            let kept_values = delete.values.index_select(&index, 1).map_err(c)?;
+            let mut points = copy.points;
+            points.extend(keep.iter().map(|&i| delete.points[i]));
+            let values = Tensor::cat(&[&copy.values, &kept_values], 1).map_err(c)?;
+            Ok(FeatureTargets { points, values })
+        }
+    }
+}
+
+/// Targets from (target point, source point) pairs in F-cell coordinates: V = F0 at sources.
+fn mapped(
+    session: &CnsSession<'_>,
+    pairs: Vec<(Vec3, Vec3)>,
+    empty_msg: &str,
+) -> Result<FeatureTargets> {
+    if pairs.is_empty() {
+        return Err(invalid(empty_msg.to_owned()));
+    }
+    let (points, sources): (Vec<Vec3>, Vec<Vec3>) = pairs.into_iter().unzip();
+    Ok(FeatureTargets {
+        values: session.f0_at(&sources)?,
+        points,
+    })
+}
+
+/// Targets over every F cell whose world centre `w` maps to a source `Some(u)` (world).
+fn resampled(
+    session: &CnsSession<'_>,
+    grid: &EditGrid,
+    source_of: impl Fn(Vec3) -> Option<Vec3>,
+) -> Result<FeatureTargets> {
+    let m = grid.feature_cells;
+    let mut pairs = Vec::new();
+    for i in 0..m {
+        for j in 0..m {
+            for k in 0..m {
+                let c = Vec3::new(i as f32, j as f32, k as f32);
+                if let Some(u) = source_of(grid.world_from_feature(c)) {
+                    pairs.push((c, grid.feature_from_world(u)));
+                }
+            }
+        }
+    }
+    mapped(
+        session,
+        pairs,
+        "the transformed region lies outside the grid",
+    )
+}
+
+/// World bounds of F cells (their full extent, not just the centres).
+fn feature_bounds(cells: &[Vec3], grid: &EditGrid) -> (Vec3, Vec3) {
+    let half = Vec3::splat(0.5);
+    let lo = cells
+        .iter()
+        .fold(Vec3::splat(f32::INFINITY), |a, c| a.min(*c))
+        - half;
+    let hi = cells
+        .iter()
+        .fold(Vec3::splat(f32::NEG_INFINITY), |a, c| a.max(*c))
+        + half;
+    (grid.world_from_feature(lo), grid.world_from_feature(hi))
+}
+
+/// The smallest integer F-cell offset that moves every cell of `cells` to empty space (the
+/// TSDF saturated outside at the cell centre), if any.
+fn empty_offset(cells: &[Vec3], grid: &EditGrid, tsdf: &Volume, truncation: f32) -> Option<Vec3> {
+    let m = grid.feature_cells as i32;
+    let empty = |c: Vec3| {
+        grid.contains_feature(c) && tsdf.sample(grid.world_from_feature(c)) >= 0.99 * truncation
+    };
+    let mut best: Option<(f32, Vec3)> = None;
+    for dx in -m..m {
+        for dy in -m..m {
+            for dz in -m..m {
+                let d = Vec3::new(dx as f32, dy as f32, dz as f32);
+                let len = d.length_squared();
+                if best.is_some_and(|(b, _)| len >= b) {
+                    continue;
+                }
+                if cells.iter().all(|c| empty(*c + d)) {
+                    best = Some((len, d));
+                }
+            }
+        }
+    }
+    best.map(|(_, d)| d)
+}
+
+#[cfg(test)]
+mod tests;
