@@ -118,6 +118,10 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     };
     let representation = trainer.model_config.representation.clone();
     let dataset = prepare_dataset(args, &representation)?;
+    // The model works on normalised values: its config carries the statistics it was trained
+    // with, so decoding needs no dataset.
+    trainer.model_config.coarse_norm = Some(dataset.coarse_norm().clone());
+    trainer.model_config.fine_norm = dataset.fine_norm().to_vec();
     let train_set = SplitTrainingSet::new(dataset.train(), representation, true);
     println!(
         "{} training / {} validation shapes, {} parameters",

@@ -2,6 +2,7 @@
 //! the encoder that maps a shape to its code z, and the detail decoder that adds the finer
 //! wavelet coefficients. One file per block kind:
 //!
+//! - [`codec`]: TSDF <-> (x0, z) and x0 -> TSDF through the detail decoder;
 //! - [`config`]: the architecture settings stored beside the weights;
 //! - [`embedding`]: sinusoidal timestep embeddings;
 //! - [`resblock`]: residual blocks conditioned on the timestep and on z;
@@ -10,6 +11,7 @@
 //! - [`flops`]: FLOP counts of one pass, for the benchmarks;
 //! - [`weights`]: the model folder (JSON config + safetensors) and [`ShapeModel`].
 
+pub mod codec;
 pub mod config;
 pub mod detail;
 pub mod embedding;

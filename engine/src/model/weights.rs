@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{DetailConfig, EncoderConfig, UNetConfig};
 use super::{DetailDecoder, Encoder, UNet};
+use crate::data::representation::Normalization;
 use crate::diffusion::ScheduleConfig;
 use crate::wavelet::{Mode, Wavelet};
 use crate::{Error, Result};
@@ -71,6 +72,13 @@ pub struct ModelConfig {
     pub detail: DetailConfig,
     /// The noise schedule.
     pub schedule: ScheduleConfig,
+    /// Per-channel statistics of the diffused coarse volume on the training data (the model
+    /// works on normalised values); `None` until a dataset sets them.
+    #[serde(default)]
+    pub coarse_norm: Option<Normalization>,
+    /// Statistics of each finer detail level (the detail decoder's targets).
+    #[serde(default)]
+    pub fine_norm: Vec<Normalization>,
     /// Free-form record of the training run (data, steps, wall time, metrics).
     #[serde(default)]
     pub training: serde_json::Value,
@@ -86,6 +94,8 @@ impl Default for ModelConfig {
             encoder: EncoderConfig::default(),
             detail: DetailConfig::default(),
             schedule: ScheduleConfig::default(),
+            coarse_norm: None,
+            fine_norm: Vec::new(),
             training: serde_json::Value::Null,
         }
     }

@@ -6,9 +6,8 @@ use candle_core::{Device, Tensor};
 
 use super::{TrainBatch, TrainingSet};
 use crate::data::dataset::ShapeSplit;
-use crate::data::representation::{COARSE_CHANNELS, DETAIL_BANDS};
+use crate::data::representation::{DETAIL_BANDS, coarse_reconstruction};
 use crate::model::weights::RepresentationConfig;
-use crate::wavelet::{Array3, Coeffs1, idwt3};
 use crate::{Error, Result};
 
 /// A split of a prepared dataset, batched for training.
@@ -31,43 +30,6 @@ impl<'a> SplitTrainingSet<'a> {
             train_detail,
         }
     }
-}
-
-/// Scale of the detail decoder's input: the coarse reconstruction one level up carries the
-/// TSDF times `2^(3/2)` per level of the orthogonal-ish transform, clamped at the truncation.
-pub fn detail_input_scale(cfg: &RepresentationConfig) -> f32 {
-    let gain = 2f32.powf(1.5 * (cfg.levels.saturating_sub(1)) as f32);
-    1.0 / (cfg.truncation * gain)
-}
-
-/// The coarse reconstruction one level finer than the diffused volume, from the raw (not
-/// normalised) coarse channels of one shape (`[8, s, s, s]`): `[2s]^3` values, scaled by
-/// [`detail_input_scale`].
-pub fn coarse_reconstruction(
-    raw: &[f32],
-    s: usize,
-    cfg: &RepresentationConfig,
-) -> Result<Vec<f32>> {
-    let cl = s * s * s;
-    if raw.len() != COARSE_CHANNELS * cl {
-        return Err(Error::Invalid(format!(
-            "coarse volume has {} values, expected {}",
-            raw.len(),
-            COARSE_CHANNELS * cl
-        )));
-    }
-    let band = |k: usize| Array3 {
-        shape: [s; 3],
-        data: raw[k * cl..(k + 1) * cl].to_vec(),
-    };
-    let coeffs = Coeffs1 {
-        approx: band(0),
-        details: std::array::from_fn(|k| band(k + 1)),
-        shape: [2 * s; 3],
-    };
-    let rec = idwt3(&coeffs, cfg.wavelet, cfg.mode)?;
-    let scale = detail_input_scale(cfg);
-    Ok(rec.data.into_iter().map(|v| v * scale).collect())
 }
 
 impl TrainingSet for SplitTrainingSet<'_> {

@@ -1,0 +1,124 @@
+//! A shape model as a codec between TSDF volumes and its spaces: a volume -> its normalised
+//! coarse wavelet volume x0 and its code z (encoder), and a (denoised) x0 -> a full-resolution
+//! TSDF (the detail decoder adds the next finer level, the inverse DWT does the rest).
+
+use candle_core::{Device, Module, Tensor};
+
+use super::weights::ShapeModel;
+use crate::data::representation::{
+    self, DETAIL_BANDS, Normalization, ShapeLayout, coarse_reconstruction,
+};
+use crate::geometry::Volume;
+use crate::{Error, Result};
+
+fn cerr(e: candle_core::Error) -> Error {
+    Error::Invalid(format!("shape model: {e}"))
+}
+
+impl ShapeModel {
+    fn coarse_norm(&self) -> Result<&Normalization> {
+        self.config
+            .coarse_norm
+            .as_ref()
+            .ok_or_else(|| Error::Invalid("the model config has no coarse normalisation".into()))
+    }
+
+    /// The normalised coarse volume x0 (`[1, 8, s, s, s]`) of a TSDF at the model's resolution.
+    pub fn coarse_of(&self, volume: &Volume, device: &Device) -> Result<Tensor> {
+        let rep = &self.config.representation;
+        let layout = ShapeLayout::new(rep)?;
+        let mut coarse = representation::encode(volume, rep)?.coarse;
+        self.coarse_norm()?
+            .normalize(&mut coarse, layout.coarse_channel_len())?;
+        let [c, s, _, _] = layout.coarse_shape();
+        Tensor::from_vec(coarse, (1, c, s, s, s), device).map_err(cerr)
+    }
+
+    /// The code z (`[1, z_dim]`) of a normalised coarse volume.
+    pub fn encode(&self, x0: &Tensor) -> Result<Tensor> {
+        self.encoder.forward(x0).map_err(cerr)
+    }
+
+    /// The full-resolution TSDF of a normalised coarse volume `[1, 8, s, s, s]`.
+    pub fn decode(&self, x0: &Tensor) -> Result<Volume> {
+        let rep = &self.config.representation;
+        let layout = ShapeLayout::new(rep)?;
+        let raw = self
+            .coarse_norm()?
+            .denormalize_tensor(x0)
+            .and_then(|t| t.flatten_all())
+            .and_then(|t| t.to_vec1::<f32>())
+            .map_err(cerr)?;
+        if raw.len() != layout.coarse_len() {
+            return Err(Error::Invalid(format!(
+                "coarse volume has {} values, the model needs {}",
+                raw.len(),
+                layout.coarse_len()
+            )));
+        }
+        let s = layout.coarse_size;
+        let mut fine = vec![0.0f32; layout.fine_len()];
+        if let (Some(range), Some(norm)) = (layout.fine_range(0), self.config.fine_norm.first()) {
+            let input = coarse_reconstruction(&raw, s, rep)?;
+            let input =
+                Tensor::from_vec(input, (1, 1, 2 * s, 2 * s, 2 * s), x0.device()).map_err(cerr)?;
+            let predicted = self.detail.forward(&input).map_err(cerr)?;
+            let mut bands = predicted
+                .flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .map_err(cerr)?;
+            if bands.len() != range.len() || predicted.dims()[1] != DETAIL_BANDS {
+                return Err(Error::Invalid(format!(
+                    "detail decoder gave {:?}, the representation needs {} values",
+                    predicted.dims(),
+                    range.len()
+                )));
+            }
+            norm.denormalize(&mut bands, (2 * s).pow(3))?;
+            fine[range].copy_from_slice(&bands);
+        }
+        representation::decode(&raw, Some(&fine), rep)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::primitives;
+    use crate::model::weights::ModelConfig;
+    use candle_core::DType;
+    use candle_nn::{VarBuilder, VarMap};
+
+    #[test]
+    fn coarse_round_trip_and_decode_shapes() {
+        let dev = Device::Cpu;
+        let mut cfg = ModelConfig::default();
+        cfg.coarse_norm = Some(Normalization::identity(8));
+        cfg.fine_norm = vec![Normalization::identity(7)];
+        let varmap = VarMap::new();
+        let model =
+            ShapeModel::from_var_builder(VarBuilder::from_varmap(&varmap, DType::F32, &dev), cfg)
+                .expect("builds");
+        let proto = Volume::filled(64, 0.0);
+        let sphere = Volume::from_fn(64, |i, j, k| {
+            primitives::sphere_sdf(proto.cell_center(i, j, k), glam::Vec3::ZERO, 0.5)
+                .clamp(-0.1, 0.1)
+        });
+        let x0 = model.coarse_of(&sphere, &dev).expect("coarse");
+        assert_eq!(x0.dims(), &[1, 8, 16, 16, 16]);
+        assert_eq!(model.encode(&x0).expect("z").dims(), &[1, 256]);
+        // A fresh detail decoder outputs zeros (zero-initialised last layer), so decoding
+        // gives the coarse reconstruction: close to the sphere, IoU as the representation keeps.
+        let decoded = model.decode(&x0).expect("decodes");
+        assert_eq!(decoded.n, 64);
+        let iou = decoded.occupancy_iou(&sphere);
+        assert!(iou > 0.95, "coarse sphere IoU {iou}");
+        // Without statistics the model refuses clearly.
+        let bare = ShapeModel::from_var_builder(
+            VarBuilder::from_varmap(&VarMap::new(), DType::F32, &dev),
+            ModelConfig::default(),
+        )
+        .expect("builds");
+        assert!(bare.coarse_of(&sphere, &dev).is_err());
+    }
+}
