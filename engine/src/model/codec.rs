@@ -92,9 +92,11 @@ mod tests {
     #[test]
     fn coarse_round_trip_and_decode_shapes() {
         let dev = Device::Cpu;
-        let mut cfg = ModelConfig::default();
-        cfg.coarse_norm = Some(Normalization::identity(8));
-        cfg.fine_norm = vec![Normalization::identity(7)];
+        let cfg = ModelConfig {
+            coarse_norm: Some(Normalization::identity(8)),
+            fine_norm: vec![Normalization::identity(7)],
+            ..ModelConfig::default()
+        };
         let varmap = VarMap::new();
         let model =
             ShapeModel::from_var_builder(VarBuilder::from_varmap(&varmap, DType::F32, &dev), cfg)
