@@ -10,16 +10,7 @@ use crate::model::{UNet, UNetConfig};
 
 /// A 2-channel U-Net on 8^3 inputs with seeded random weights (constants), F at block 1.
 pub fn tiny_unet() -> UNet {
-    let cfg = UNetConfig {
-        in_channels: 2,
-        model_channels: 8,
-        channel_mult: vec![1, 2],
-        num_res_blocks: 1,
-        z_dim: 8,
-        time_embed_dim: 16,
-        groups: 4,
-        feature_block: 1,
-    };
+    let cfg = UNetConfig::tiny(2, 8);
     let dev = Device::Cpu;
     let varmap = VarMap::new();
     UNet::new(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg).expect("builds");

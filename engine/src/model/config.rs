@@ -95,6 +95,23 @@ impl UNetConfig {
     }
 }
 
+impl UNetConfig {
+    /// A tiny two-level U-Net (width 8, one res block per level, F at output block 1) for
+    /// tests of the mechanics.
+    pub fn tiny(in_channels: usize, z_dim: usize) -> Self {
+        Self {
+            in_channels,
+            model_channels: 8,
+            channel_mult: vec![1, 2],
+            num_res_blocks: 1,
+            z_dim,
+            time_embed_dim: 16,
+            groups: 4,
+            feature_block: 1,
+        }
+    }
+}
+
 /// The encoder: a shape's coarse volume -> z.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EncoderConfig {

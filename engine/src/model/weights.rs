@@ -201,16 +201,7 @@ mod tests {
 
     fn tiny_config() -> ModelConfig {
         ModelConfig {
-            unet: UNetConfig {
-                in_channels: 1,
-                model_channels: 8,
-                channel_mult: vec![1, 2],
-                num_res_blocks: 1,
-                z_dim: 4,
-                time_embed_dim: 16,
-                groups: 4,
-                feature_block: 1,
-            },
+            unet: UNetConfig::tiny(1, 4),
             encoder: EncoderConfig {
                 in_channels: 1,
                 model_channels: 8,

@@ -3,16 +3,7 @@ use crate::model::{DetailConfig, EncoderConfig, UNetConfig};
 
 fn tiny_model() -> ModelConfig {
     ModelConfig {
-        unet: UNetConfig {
-            in_channels: 2,
-            model_channels: 8,
-            channel_mult: vec![1, 2],
-            num_res_blocks: 1,
-            z_dim: 4,
-            time_embed_dim: 16,
-            groups: 4,
-            feature_block: 1,
-        },
+        unet: UNetConfig::tiny(2, 4),
         encoder: EncoderConfig {
             in_channels: 2,
             model_channels: 8,
