@@ -142,3 +142,24 @@ fn existing_output_is_not_overwritten() {
     assert!(format!("{err:#}").contains("exists"));
     assert_eq!(std::fs::read(&out).expect("read"), b"precious");
 }
+
+#[test]
+fn higher_resolutions_convert_to_closed_surfaces() {
+    let Some(data) = shared_data("higher_resolutions_convert_to_closed_surfaces") else {
+        return;
+    };
+    let path = data.join("meshes/sphere.ply");
+    let import::LoadedShape::Mesh(input) = import::load_shape(&path).expect("loads") else {
+        panic!("sphere.ply is a mesh");
+    };
+    let shape = import::LoadedShape::Mesh(input.clone());
+    for res in [128, 256] {
+        let tsdf = pipeline::shape_tsdf(&shape, &TsdfParams::with_resolution(res), &|_, _| {})
+            .expect("tsdf");
+        let surface = pipeline::surface_in_input_frame(&tsdf);
+        assert!(surface.stats().watertight, "{res}^3 surface not watertight");
+        let voxel = 2.0 / res as f32 / tsdf.frame.scale;
+        let (frac, _) = near_fraction(&surface, &input, voxel);
+        assert!(frac >= 0.99, "{res}^3: only {frac} within a voxel");
+    }
+}
