@@ -3,7 +3,7 @@
 //! exactly with `--resume`, and exports the EMA weights as a model folder.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -14,6 +14,9 @@ use cns_edit_engine::model::weights::{ModelConfig, RepresentationConfig};
 use cns_edit_engine::train::bench_set::SplitTrainingSet;
 use cns_edit_engine::train::{CHECKPOINT_STATE, TrainConfig, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
+
+/// Folder of a run's checkpoint inside `--out`.
+pub const CHECKPOINT_DIR: &str = "checkpoint";
 
 /// Arguments of `cns-edit train`.
 #[derive(Debug, Args)]
@@ -88,7 +91,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             args.category
         );
     }
-    let checkpoint_dir = args.out.join("checkpoint");
+    let checkpoint_dir = args.out.join(CHECKPOINT_DIR);
     let has_checkpoint = checkpoint_dir.join(CHECKPOINT_STATE).is_file();
     if has_checkpoint && !args.resume {
         bail!(
@@ -233,9 +236,4 @@ fn prepare_dataset(
         tracing::info!(folder = %dataset.cache_folder().display(), "dataset loaded from cache");
     }
     Ok(dataset)
-}
-
-/// Where `cns-edit train` keeps the run's checkpoint under `out`.
-pub fn checkpoint_dir(out: &Path) -> PathBuf {
-    out.join("checkpoint")
 }
