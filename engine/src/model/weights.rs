@@ -101,6 +101,29 @@ impl Default for ModelConfig {
     }
 }
 
+impl ModelConfig {
+    /// A tiny model (every network width 8, two levels) for tests of the mechanics.
+    pub fn tiny(in_channels: usize, z_dim: usize) -> Self {
+        Self {
+            unet: UNetConfig::tiny(in_channels, z_dim),
+            encoder: EncoderConfig {
+                in_channels,
+                model_channels: 8,
+                channel_mult: vec![1, 2],
+                z_dim,
+                groups: 4,
+            },
+            detail: DetailConfig {
+                model_channels: 8,
+                num_res_blocks: 1,
+                groups: 4,
+                ..DetailConfig::default()
+            },
+            ..Self::default()
+        }
+    }
+}
+
 /// The three networks of a model, built from one set of tensors.
 #[derive(Clone, Debug)]
 pub struct ShapeModel {
@@ -200,23 +223,7 @@ mod tests {
     use candle_nn::VarMap;
 
     fn tiny_config() -> ModelConfig {
-        ModelConfig {
-            unet: UNetConfig::tiny(1, 4),
-            encoder: EncoderConfig {
-                in_channels: 1,
-                model_channels: 8,
-                channel_mult: vec![1, 2],
-                z_dim: 4,
-                groups: 4,
-            },
-            detail: DetailConfig {
-                model_channels: 8,
-                num_res_blocks: 1,
-                groups: 4,
-                ..DetailConfig::default()
-            },
-            ..ModelConfig::default()
-        }
+        ModelConfig::tiny(1, 4)
     }
 
     fn trained_tensors(cfg: &ModelConfig) -> HashMap<String, Tensor> {

@@ -1,24 +1,7 @@
 use super::*;
-use crate::model::{DetailConfig, EncoderConfig, UNetConfig};
 
 fn tiny_model() -> ModelConfig {
-    ModelConfig {
-        unet: UNetConfig::tiny(2, 4),
-        encoder: EncoderConfig {
-            in_channels: 2,
-            model_channels: 8,
-            channel_mult: vec![1, 2],
-            z_dim: 4,
-            groups: 4,
-        },
-        detail: DetailConfig {
-            model_channels: 8,
-            num_res_blocks: 1,
-            groups: 4,
-            ..DetailConfig::default()
-        },
-        ..ModelConfig::default()
-    }
+    ModelConfig::tiny(2, 4)
 }
 
 /// A few fixed smooth volumes.
