@@ -29,6 +29,14 @@ pub enum Command {
     Info(InfoArgs),
     /// Train the shape model (encoder + diffusion U-Net + detail decoder) on a category.
     Train(crate::train_cmd::TrainArgs),
+    /// Turn a training run's checkpoint into a model folder (weights, config, code prior).
+    ExportModel(crate::export_cmd::ExportArgs),
+    /// Reconstruct the validation split and report IoU, Chamfer distance and time per shape.
+    EvalRecon(crate::eval_recon_cmd::EvalReconArgs),
+    /// Draw new shapes from a model's prior: meshes and a PNG grid.
+    Sample(crate::sample_cmd::SampleArgs),
+    /// Render shapes into a PNG grid on the CPU (headless).
+    Render(crate::render_cmd::RenderArgs),
 }
 
 /// Arguments of `cns-edit convert`.
@@ -62,6 +70,10 @@ pub fn run(command: Command) -> Result<()> {
         Command::Convert(args) => convert(&args),
         Command::Info(args) => info(&args),
         Command::Train(args) => crate::train_cmd::train(&args),
+        Command::ExportModel(args) => crate::export_cmd::export_model(&args),
+        Command::EvalRecon(args) => crate::eval_recon_cmd::eval_recon(&args),
+        Command::Sample(args) => crate::sample_cmd::sample(&args),
+        Command::Render(args) => crate::render_cmd::render(&args),
     }
 }
 

@@ -3,7 +3,7 @@
 //! exactly with `--resume`, and exports the EMA weights as a model folder.
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -135,6 +135,9 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let csv_path = args.out.join("losses.csv");
+    if args.resume {
+        drop_rows_after(&csv_path, trainer.step())?;
+    }
     let new_csv = !csv_path.exists();
     let mut csv = std::fs::OpenOptions::new()
         .create(true)
@@ -196,20 +199,60 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// Drops the rows of the loss log after `step`: steps a stopped run made after its last
+/// checkpoint are trained again on resume, and logged again.
+fn drop_rows_after(csv_path: &Path, step: u64) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(csv_path) else {
+        return Ok(());
+    };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|line| {
+            line.split(',')
+                .next()
+                .and_then(|s| s.parse::<u64>().ok())
+                .is_none_or(|s| s <= step)
+        })
+        .collect();
+    if kept.len() == text.lines().count() {
+        return Ok(());
+    }
+    let mut out = kept.join("\n");
+    out.push('\n');
+    cns_edit_engine::geometry::atomic::write_atomic(csv_path, true, |w| w.write_all(out.as_bytes()))
+        .with_context(|| format!("rewriting {}", csv_path.display()))
+}
+
 fn prepare_dataset(
     args: &TrainArgs,
     representation: &RepresentationConfig,
 ) -> Result<BenchDataset> {
-    let bench_dir = args.data.join("shapenet-bench");
+    load_dataset(
+        &args.data,
+        args.cache.as_deref(),
+        representation,
+        args.max_shapes,
+    )
+}
+
+/// Prepares the bench dataset of `data` (or loads it from the cache folder, by default
+/// `~/.cache/cns-edit`) with a progress bar.
+pub fn load_dataset(
+    data: &Path,
+    cache: Option<&Path>,
+    representation: &RepresentationConfig,
+    max_shapes: Option<usize>,
+) -> Result<BenchDataset> {
+    let bench_dir = data.join("shapenet-bench");
     if !bench_dir.is_dir() {
         bail!(
             "{}: no shapenet-bench folder in the data folder",
-            args.data.display()
+            data.display()
         );
     }
-    let cache = args.cache.clone().unwrap_or_else(default_cache);
+    let cache = cache.map_or_else(default_cache, Path::to_path_buf);
     let options = DatasetOptions {
-        max_shapes: args.max_shapes,
+        max_shapes,
         ..DatasetOptions::default()
     };
     let bar = ProgressBar::new(0);

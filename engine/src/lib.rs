@@ -7,6 +7,7 @@
 //! - [`data`]: training datasets (binvox benches, npy chairs), caches and splits.
 //! - [`diffusion`]: noise schedules, DDPM/DDIM steps and inversion.
 //! - [`model`]: the z-conditioned U-Net, encoder and detail decoder.
+//! - [`metrics`]: occupancy IoU and Chamfer distance between shapes.
 //! - [`train`]: the training loop, optimiser, EMA and checkpoints.
 //! - [`wavelet`]: separable 3D discrete wavelet transforms (bior6.8, Haar).
 //! - [`worker`]: the engine thread: jobs in, progress/done/failed events out, cancel, panics caught.
@@ -18,6 +19,7 @@ pub mod data;
 pub mod diffusion;
 pub mod error;
 pub mod geometry;
+pub mod metrics;
 pub mod model;
 pub mod nn;
 pub mod ops;

@@ -9,6 +9,8 @@
 //! - [`unet`]: the U-Net, with `features` / `finish` split at output block J;
 //! - [`encoder`]: volume -> z; [`detail`]: coarse volume -> detail coefficients;
 //! - [`flops`]: FLOP counts of one pass, for the benchmarks;
+//! - [`generate`]: DDIM decoding from noise or from x_t with z, and the z refinement;
+//! - [`prior`]: a Gaussian over codes for sampling new shapes;
 //! - [`weights`]: the model folder (JSON config + safetensors) and [`ShapeModel`].
 
 pub mod codec;
@@ -17,6 +19,8 @@ pub mod detail;
 pub mod embedding;
 pub mod encoder;
 pub mod flops;
+pub mod generate;
+pub mod prior;
 pub mod resblock;
 pub mod unet;
 pub mod weights;

@@ -250,7 +250,7 @@ impl Trainer {
         let warm = self.config.warmup_steps.max(1);
         let lr = self.config.adamw.lr * (step.min(warm) as f64 / warm as f64);
         self.opt.step(&grads, lr, scale)?;
-        self.ema.update(self.opt.params())?;
+        self.ema.update(self.opt.params(), step - 1)?;
         Ok(StepStats {
             step,
             loss_eps: loss_eps.to_scalar::<f32>()?,
@@ -320,12 +320,29 @@ impl Trainer {
 
     /// Writes the EMA weights as a model folder (see [`weights::save`]).
     pub fn export(&self, dir: &Path, dtype: DType, overwrite: bool) -> Result<()> {
+        self.export_weights(dir, dtype, overwrite, WeightSource::Ema)
+    }
+
+    /// Writes the chosen weights (EMA or live) as a model folder (see [`weights::save`]).
+    pub fn export_weights(
+        &self,
+        dir: &Path,
+        dtype: DType,
+        overwrite: bool,
+        source: WeightSource,
+    ) -> Result<()> {
         let tensors: HashMap<String, Tensor> = self
             .opt
             .params()
             .iter()
             .zip(self.ema.tensors())
-            .map(|((name, _), t)| (name.clone(), t.clone()))
+            .map(|((name, p), e)| {
+                let t = match source {
+                    WeightSource::Ema => e.clone(),
+                    WeightSource::Live => p.as_tensor().detach(),
+                };
+                (name.clone(), t)
+            })
             .collect();
         weights::save(dir, &self.model_config, &tensors, dtype, overwrite)
     }
@@ -339,6 +356,17 @@ impl Trainer {
     pub fn varmap(&self) -> &VarMap {
         &self.varmap
     }
+}
+
+/// Which copy of the weights an export writes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WeightSource {
+    /// The exponential moving average (smoother; the default).
+    #[default]
+    Ema,
+    /// The optimiser's current weights.
+    Live,
 }
 
 /// True when every value of `t` is the same (a deterministic initialisation).

@@ -1,0 +1,111 @@
+//! `cns-edit export-model`: turns a training run's checkpoint into a model folder (f16
+//! weights + JSON config) and fits the code prior that `cns-edit sample` draws from, so a run
+//! can ship while it is still training.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use cns_edit_engine::candle_core::{DType, Device, Tensor};
+use cns_edit_engine::data::BenchDataset;
+use cns_edit_engine::model::ShapeModel;
+use cns_edit_engine::model::prior::LatentPrior;
+use cns_edit_engine::train::{CHECKPOINT_STATE, Trainer, WeightSource};
+use indicatif::ProgressBar;
+
+use crate::train_cmd::{CHECKPOINT_DIR, load_dataset};
+
+/// Which weights to export.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Weights {
+    /// The exponential moving average.
+    Ema,
+    /// The optimiser's current weights.
+    Live,
+}
+
+/// Arguments of `cns-edit export-model`.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The training run folder (holding `checkpoint/`).
+    #[arg(long)]
+    pub run: PathBuf,
+    /// The model folder to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The data folder, for the normalisation and the code prior.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Dataset cache folder (default: `~/.cache/cns-edit`).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Which weights to write.
+    #[arg(long, value_enum, default_value_t = Weights::Ema)]
+    pub weights: Weights,
+    /// Replace an existing model folder.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// Runs `cns-edit export-model`.
+pub fn export_model(args: &ExportArgs) -> Result<()> {
+    let checkpoint = args.run.join(CHECKPOINT_DIR);
+    if !checkpoint.join(CHECKPOINT_STATE).is_file() {
+        bail!("{}: no checkpoint there", checkpoint.display());
+    }
+    let device = Device::Cpu;
+    let mut trainer = Trainer::resume(&checkpoint, &device)
+        .with_context(|| format!("loading {}", checkpoint.display()))?;
+    let representation = trainer.model_config.representation.clone();
+    let dataset = load_dataset(&args.data, args.cache.as_deref(), &representation, None)?;
+    trainer.model_config.coarse_norm = Some(dataset.coarse_norm().clone());
+    trainer.model_config.fine_norm = dataset.fine_norm().to_vec();
+    let source = match args.weights {
+        Weights::Ema => WeightSource::Ema,
+        Weights::Live => WeightSource::Live,
+    };
+    trainer.model_config.training = serde_json::json!({
+        "step": trainer.step(),
+        "elapsed_secs": trainer.elapsed_before_secs,
+        "weights": source,
+        "batch_size": trainer.config.batch_size,
+        "seed": trainer.config.seed,
+        "train_shapes": dataset.train().len(),
+        "validation_shapes": dataset.validation().len(),
+    });
+    trainer
+        .export_weights(&args.out, DType::F16, args.force, source)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    write_prior(&args.out, &dataset)?;
+    println!(
+        "step {} ({:?} weights) -> {}",
+        trainer.step(),
+        args.weights,
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Encodes every training shape with the model in `model_dir` and writes the code prior
+/// there.
+pub fn write_prior(model_dir: &Path, dataset: &BenchDataset) -> Result<()> {
+    let device = Device::Cpu;
+    let model = ShapeModel::load(model_dir, &device)
+        .with_context(|| format!("loading {}", model_dir.display()))?;
+    let train = dataset.train();
+    let bar = ProgressBar::new(train.len() as u64);
+    bar.set_message("encoding the training shapes for the code prior");
+    let mut codes = Vec::with_capacity(train.len());
+    let indices: Vec<usize> = (0..train.len()).collect();
+    for chunk in indices.chunks(32) {
+        let x0 = train.batch(chunk, &device)?;
+        let z: Tensor = model.encode(&x0)?;
+        codes.extend(z.to_vec2::<f32>()?);
+        bar.inc(chunk.len() as u64);
+    }
+    bar.finish_and_clear();
+    let prior = LatentPrior::fit(&codes, 0.1)?;
+    prior.save(model_dir)?;
+    tracing::info!(codes = codes.len(), "code prior written");
+    Ok(())
+}

@@ -1,0 +1,115 @@
+//! `cns-edit sample`: new shapes from a model's prior: codes drawn from the fitted Gaussian
+//! over training codes, coarse volumes denoised from seeded noise with them, details added by
+//! the detail decoder. Writes one mesh per shape and a PNG grid of them all.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use cns_edit_engine::candle_core::{Device, Tensor};
+use cns_edit_engine::diffusion::SeededRng;
+use cns_edit_engine::geometry::{Volume, export, marching_cubes};
+use cns_edit_engine::model::ShapeModel;
+use cns_edit_engine::model::prior::{LatentPrior, PRIOR_FILE};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::render_cmd::{render_grid, save_png};
+
+/// Arguments of `cns-edit sample`.
+#[derive(Debug, Args)]
+pub struct SampleArgs {
+    /// Model folder (default: the shipped bench model).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// How many shapes.
+    #[arg(long, default_value_t = 16)]
+    pub count: usize,
+    /// Seed of the codes and the noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// DDIM steps from pure noise.
+    #[arg(long, default_value_t = 25)]
+    pub steps: usize,
+    /// Output folder: `sample_NNN.glb` and `grid.png`.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace files that exist.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// Draws `count` shapes from the prior of `model` (coarse volumes, then the TSDFs).
+pub fn sample_volumes(
+    model: &ShapeModel,
+    prior: &LatentPrior,
+    count: usize,
+    seed: u64,
+    steps: usize,
+    mut on_shape: impl FnMut(usize),
+) -> Result<Vec<Volume>> {
+    let device = Device::Cpu;
+    let mut rng = SeededRng::new(seed);
+    let z = prior.sample(count, &mut rng, &device)?;
+    let mut volumes = Vec::with_capacity(count);
+    for (chunk, start) in (0..count).step_by(8).enumerate() {
+        let n = (count - start).min(8);
+        let zc: Tensor = z.narrow(0, start, n)?;
+        let x0 = model.generate(&zc, seed.wrapping_add(1 + chunk as u64), steps)?;
+        for i in 0..n {
+            volumes.push(model.decode(&x0.narrow(0, i, 1)?)?);
+            on_shape(start + i);
+        }
+    }
+    Ok(volumes)
+}
+
+/// Runs `cns-edit sample`.
+pub fn sample(args: &SampleArgs) -> Result<()> {
+    if args.count == 0 || args.steps == 0 {
+        bail!("--count and --steps must be at least 1");
+    }
+    let dir = args
+        .model
+        .clone()
+        .unwrap_or_else(|| crate::assets::model_dir("bench"));
+    let model = ShapeModel::load(&dir, &Device::Cpu)
+        .with_context(|| format!("loading the model in {}", dir.display()))?;
+    let prior = LatentPrior::load(&dir).with_context(|| {
+        format!(
+            "the model in {} has no code prior ({PRIOR_FILE}); write one with `cns-edit export-model`",
+            dir.display()
+        )
+    })?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let bar = ProgressBar::new(args.count as u64);
+    bar.set_style(
+        ProgressStyle::with_template("sample [{bar:30}] {pos}/{len} shapes ({elapsed})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let started = Instant::now();
+    let volumes = sample_volumes(&model, &prior, args.count, args.seed, args.steps, |_| {
+        bar.inc(1)
+    })?;
+    bar.finish_and_clear();
+    let secs = started.elapsed().as_secs_f64();
+    for (i, v) in volumes.iter().enumerate() {
+        let path = args.out.join(format!("sample_{i:03}.glb"));
+        let mesh = marching_cubes::extract(v, 0.0);
+        export::save_mesh(&mesh, &path, args.force)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    let grid = render_grid(&volumes, None, 256);
+    let grid_path = args.out.join("grid.png");
+    save_png(&grid, &grid_path, args.force)?;
+    println!(
+        "{} shapes in {secs:.1} s ({:.2} s each) -> {} and {}",
+        volumes.len(),
+        secs / volumes.len() as f64,
+        args.out.display(),
+        grid_path.display()
+    );
+    Ok(())
+}

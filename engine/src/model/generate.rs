@@ -1,0 +1,263 @@
+//! Generating coarse volumes with a shape model: deterministic DDIM from pure noise or from a
+//! partially noised `x_t`, conditioned on a code z; and the z refinement of DESIGN §3 (Adam on
+//! z against the diffusion loss of one input shape).
+
+use candle_core::{Tensor, Var};
+
+use super::weights::ShapeModel;
+use crate::diffusion::{NoiseSchedule, SeededRng, randn, randn_like};
+use crate::train::optim::{AdamW, AdamWConfig};
+use crate::{Error, Result};
+
+fn cerr(e: candle_core::Error) -> Error {
+    Error::Invalid(format!("shape model: {e}"))
+}
+
+/// Settings of the z refinement (DESIGN §3: a few hundred Adam steps at lr 5e-2 on a GPU;
+/// far fewer by default here).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RefineConfig {
+    /// Adam steps on z (0: keep the encoder's code).
+    pub steps: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Noisy copies of the input per step (each with its own t and noise).
+    pub batch: usize,
+    /// Largest timestep drawn (edits decode from t <= 200, so small t matter most).
+    pub max_t: usize,
+    /// Seed of the timesteps and noise.
+    pub seed: u64,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self {
+            steps: 0,
+            lr: 5e-2,
+            batch: 4,
+            max_t: 500,
+            seed: 0,
+        }
+    }
+}
+
+impl ShapeModel {
+    /// The noise schedule the model was trained with.
+    pub fn schedule(&self) -> Result<NoiseSchedule> {
+        NoiseSchedule::new(self.config.schedule.clone())
+    }
+
+    /// Predicted noise for `x` (`[b, c, s, s, s]`) at timestep `t` (the same for the whole
+    /// batch) with codes `z` (`[b, z_dim]`, or `[1, z_dim]` broadcast to the batch).
+    pub fn eps(&self, x: &Tensor, t: usize, z: &Tensor) -> candle_core::Result<Tensor> {
+        let b = x.dim(0)?;
+        let t = Tensor::full(t as f32, b, x.device())?;
+        let z = if z.dim(0)? == b {
+            z.clone()
+        } else {
+            z.broadcast_as((b, z.dim(1)?))?.contiguous()?
+        };
+        self.unet.forward(x, &t, &z)
+    }
+
+    /// Deterministic DDIM (eta = 0) from `x_t` at timestep `t_start` to a clean coarse volume
+    /// in `steps` model calls, conditioned on `z`.
+    pub fn denoise(
+        &self,
+        x_t: &Tensor,
+        t_start: usize,
+        z: &Tensor,
+        steps: usize,
+    ) -> Result<Tensor> {
+        let schedule = self.schedule()?;
+        let mut rng = SeededRng::new(0);
+        schedule
+            .ddim_sample(|x, t| self.eps(x, t, z), x_t, t_start, steps, 0.0, &mut rng)
+            .map_err(cerr)
+    }
+
+    /// A new coarse volume for code `z` (`[b, z_dim]`): seeded pure noise at the last
+    /// timestep, denoised in `steps` DDIM steps.
+    pub fn generate(&self, z: &Tensor, seed: u64, steps: usize) -> Result<Tensor> {
+        let [c, s, _, _] = self.coarse_shape();
+        let b = z.dim(0).map_err(cerr)?;
+        let mut rng = SeededRng::new(seed);
+        let x_t = randn(&mut rng, (b, c, s, s, s), z.dtype(), z.device()).map_err(cerr)?;
+        let t_start = self.config.schedule.num_train_timesteps - 1;
+        self.denoise(&x_t, t_start, z, steps)
+    }
+
+    /// `x0` forward-noised to timestep `t` with a seeded noise, then denoised in `steps` DDIM
+    /// steps with `z`: the round trip an edit makes when nothing is edited.
+    pub fn renoise_denoise(
+        &self,
+        x0: &Tensor,
+        z: &Tensor,
+        t: usize,
+        seed: u64,
+        steps: usize,
+    ) -> Result<Tensor> {
+        let schedule = self.schedule()?;
+        let mut rng = SeededRng::new(seed);
+        let noise = randn_like(x0, &mut rng).map_err(cerr)?;
+        let b = x0.dim(0).map_err(cerr)?;
+        let x_t = schedule.q_sample(x0, &vec![t; b], &noise).map_err(cerr)?;
+        self.denoise(&x_t, t, z, steps)
+    }
+
+    /// `[channels, size, size, size]` of the coarse volume the U-Net works on.
+    pub fn coarse_shape(&self) -> [usize; 4] {
+        let rep = &self.config.representation;
+        let size = rep.resolution >> rep.levels;
+        [self.config.unet.in_channels, size, size, size]
+    }
+
+    /// Refines the code `z0` (`[1, z_dim]`) of the clean input `x0` (`[1, c, s, s, s]`) by
+    /// Adam on the diffusion loss `|eps(q(x0, t, n), t, z) - n|^2`; `on_step(step, loss)`
+    /// sees every step and may stop the loop by returning an error.
+    pub fn refine_code(
+        &self,
+        x0: &Tensor,
+        z0: &Tensor,
+        config: &RefineConfig,
+        mut on_step: impl FnMut(usize, f32) -> Result<()>,
+    ) -> Result<Tensor> {
+        if config.steps == 0 {
+            return Ok(z0.detach());
+        }
+        if config.batch == 0 {
+            return Err(Error::Invalid(
+                "z refinement needs a batch of at least 1".into(),
+            ));
+        }
+        let schedule = self.schedule()?;
+        let max_t = config
+            .max_t
+            .clamp(1, self.config.schedule.num_train_timesteps);
+        let z = Var::from_tensor(&z0.detach()).map_err(cerr)?;
+        let mut adam = AdamW::new(
+            vec![("z".into(), z.clone())],
+            AdamWConfig {
+                lr: config.lr,
+                weight_decay: 0.0,
+                ..AdamWConfig::default()
+            },
+        )
+        .map_err(cerr)?;
+        let mut rng = SeededRng::new(config.seed);
+        let b = config.batch;
+        let dims = x0.dims().to_vec();
+        let xb = x0
+            .broadcast_as([vec![b], dims[1..].to_vec()].concat())
+            .and_then(|t| t.contiguous())
+            .map_err(cerr)?;
+        for step in 1..=config.steps {
+            use crate::diffusion::RandomSource;
+            let ts: Vec<usize> = (0..b).map(|_| rng.below(max_t as u64) as usize).collect();
+            let noise = randn_like(&xb, &mut rng).map_err(cerr)?;
+            let x_t = schedule.q_sample(&xb, &ts, &noise).map_err(cerr)?;
+            let t = Tensor::from_vec(
+                ts.iter().map(|&t| t as f32).collect::<Vec<_>>(),
+                b,
+                x0.device(),
+            )
+            .map_err(cerr)?;
+            let zb = z
+                .as_tensor()
+                .broadcast_as((b, z.dim(1).map_err(cerr)?))
+                .map_err(cerr)?;
+            let loss = self
+                .unet
+                .forward(&x_t, &t, &zb)
+                .and_then(|eps| (eps - &noise)?.sqr()?.mean_all())
+                .map_err(cerr)?;
+            on_step(step, loss.to_scalar::<f32>().map_err(cerr)?)?;
+            let grads = loss.backward().map_err(cerr)?;
+            adam.step(&grads, config.lr, 1.0).map_err(cerr)?;
+        }
+        Ok(z.as_tensor().detach())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{DType, Device};
+    use candle_nn::{VarBuilder, VarMap};
+
+    use super::*;
+    use crate::model::ModelConfig;
+
+    /// A tiny model with every weight random (a fresh one zero-initialises its output
+    /// convolutions, so nothing would depend on z).
+    fn tiny_model() -> ShapeModel {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let model = ShapeModel::from_var_builder(vb, ModelConfig::tiny(8, 16)).unwrap();
+        let mut rng = SeededRng::new(11);
+        for var in varmap.all_vars() {
+            let r = randn_like(var.as_tensor(), &mut rng).unwrap();
+            var.set(&(r * 0.2).unwrap()).unwrap();
+        }
+        model
+    }
+
+    #[test]
+    fn generate_is_deterministic_and_shaped() {
+        let model = tiny_model();
+        let z = Tensor::ones((2, model.config.unet.z_dim), DType::F32, &Device::Cpu).unwrap();
+        let a = model.generate(&z, 7, 3).unwrap();
+        let b = model.generate(&z, 7, 3).unwrap();
+        let c = model.generate(&z, 8, 3).unwrap();
+        let [ch, s, _, _] = model.coarse_shape();
+        assert_eq!(a.dims(), &[2, ch, s, s, s]);
+        let diff = |x: &Tensor, y: &Tensor| {
+            (x - y)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        assert_eq!(diff(&a, &b), 0.0);
+        assert!(diff(&a, &c) > 0.0, "another seed gives another sample");
+    }
+
+    #[test]
+    fn refinement_moves_z_and_can_be_stopped() {
+        let model = tiny_model();
+        let [ch, s, _, _] = model.coarse_shape();
+        let mut rng = SeededRng::new(3);
+        let x0 = randn(&mut rng, (1, ch, s, s, s), DType::F32, &Device::Cpu).unwrap();
+        let z0 = Tensor::zeros((1, model.config.unet.z_dim), DType::F32, &Device::Cpu).unwrap();
+        let cfg = RefineConfig {
+            steps: 12,
+            lr: 0.1,
+            batch: 2,
+            max_t: 1000,
+            seed: 1,
+        };
+        let mut losses = Vec::new();
+        let z = model
+            .refine_code(&x0, &z0, &cfg, |_, l| {
+                losses.push(l);
+                Ok(())
+            })
+            .unwrap();
+        assert_eq!(losses.len(), 12);
+        let moved = (&z - &z0).unwrap().abs().unwrap().sum_all().unwrap();
+        assert!(moved.to_scalar::<f32>().unwrap() > 0.0, "z changed");
+        let mut calls = 0;
+        let stopped = model.refine_code(&x0, &z0, &cfg, |step, _| {
+            calls += 1;
+            if step == 2 {
+                Err(Error::Cancelled)
+            } else {
+                Ok(())
+            }
+        });
+        assert!(matches!(stopped, Err(Error::Cancelled)));
+        assert_eq!(calls, 2);
+    }
+}
