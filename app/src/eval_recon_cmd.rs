@@ -40,6 +40,10 @@ pub struct EvalReconArgs {
     /// Evaluate only the first N validation shapes.
     #[arg(long)]
     pub limit: Option<usize>,
+    /// Load only the first N shapes of the dataset (quick checks; the validation split is
+    /// then the validation shapes among them).
+    #[arg(long)]
+    pub max_shapes: Option<usize>,
     /// Adam steps of z refinement per shape (0: the encoder's code).
     #[arg(long, default_value_t = 0)]
     pub refine_steps: usize,
@@ -130,7 +134,7 @@ pub fn evaluate(
             started.elapsed().as_secs_f64(),
         ));
 
-        let x0: Tensor = split.batch(&[i], &device)?;
+        let x0: Tensor = model.x0_from_raw(split.coarse(i), &device)?;
         let started = Instant::now();
         let with_detail = model.decode(&x0)?;
         scores.push(score(
@@ -199,7 +203,7 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
         &args.data,
         args.cache.as_deref(),
         &model.config.representation,
-        None,
+        args.max_shapes,
     )?;
     let split = dataset.validation();
     let count = args.limit.unwrap_or(split.len()).min(split.len());

@@ -42,6 +42,10 @@ pub struct ExportArgs {
     /// Which weights to write.
     #[arg(long, value_enum, default_value_t = Weights::Ema)]
     pub weights: Weights,
+    /// Fit the code prior on the first N shapes only (quick runs; the normalisation comes from
+    /// the checkpoint when it has one).
+    #[arg(long)]
+    pub max_shapes: Option<usize>,
     /// Replace an existing model folder.
     #[arg(long)]
     pub force: bool,
@@ -57,9 +61,18 @@ pub fn export_model(args: &ExportArgs) -> Result<()> {
     let mut trainer = Trainer::resume(&checkpoint, &device)
         .with_context(|| format!("loading {}", checkpoint.display()))?;
     let representation = trainer.model_config.representation.clone();
-    let dataset = load_dataset(&args.data, args.cache.as_deref(), &representation, None)?;
-    trainer.model_config.coarse_norm = Some(dataset.coarse_norm().clone());
-    trainer.model_config.fine_norm = dataset.fine_norm().to_vec();
+    let dataset = load_dataset(
+        &args.data,
+        args.cache.as_deref(),
+        &representation,
+        args.max_shapes,
+    )?;
+    // The normalisation the run trained with is in its checkpoint (runs from before it was
+    // stored there used the full dataset's).
+    if trainer.model_config.coarse_norm.is_none() {
+        trainer.model_config.coarse_norm = Some(dataset.coarse_norm().clone());
+        trainer.model_config.fine_norm = dataset.fine_norm().to_vec();
+    }
     let source = match args.weights {
         Weights::Ema => WeightSource::Ema,
         Weights::Live => WeightSource::Live,
@@ -98,8 +111,11 @@ pub fn write_prior(model_dir: &Path, dataset: &BenchDataset) -> Result<()> {
     let mut codes = Vec::with_capacity(train.len());
     let indices: Vec<usize> = (0..train.len()).collect();
     for chunk in indices.chunks(32) {
-        let x0 = train.batch(chunk, &device)?;
-        let z: Tensor = model.encode(&x0)?;
+        let x0 = chunk
+            .iter()
+            .map(|&i| model.x0_from_raw(train.coarse(i), &device))
+            .collect::<cns_edit_engine::Result<Vec<_>>>()?;
+        let z: Tensor = model.encode(&Tensor::cat(&x0, 0)?)?;
         codes.extend(z.to_vec2::<f32>()?);
         bar.inc(chunk.len() as u64);
     }

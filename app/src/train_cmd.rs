@@ -190,6 +190,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     trainer.save_checkpoint(&checkpoint_dir, started.elapsed().as_secs_f64())?;
     let model_dir = args.out.join("model");
     trainer.export(&model_dir, cns_edit_engine::candle_core::DType::F16, true)?;
+    crate::export_cmd::write_prior(&model_dir, &dataset)?;
     println!(
         "step {}: checkpoint in {}, model in {}",
         trainer.step(),

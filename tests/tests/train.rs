@@ -61,3 +61,76 @@ fn train_then_resume() {
     assert_eq!(model.config.unet.model_channels, 8);
     assert_eq!(model.config.unet.in_channels, 8);
 }
+
+/// The tools around a trained model, end to end on a tiny run: `export-model` writes the
+/// weights and a code prior (and refuses to replace a model folder without `--force`), and
+/// `sample` draws meshes and a PNG grid from it.
+#[test]
+fn export_and_sample_a_tiny_run() {
+    let Some(data) = shared_data("export_and_sample_a_tiny_run") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("run");
+    let cache = tmp.path().join("cache");
+    train(&data, &out, &cache, 2, false).expect("training run");
+    assert!(
+        out.join("model").join("prior.safetensors").is_file(),
+        "train writes the code prior beside the model"
+    );
+
+    let exported = tmp.path().join("exported");
+    let s = |p: &std::path::Path| p.display().to_string();
+    let export = |force: bool| {
+        let mut args = vec![
+            "cns-edit".to_string(),
+            "export-model".into(),
+            "--run".into(),
+            s(&out),
+            "--out".into(),
+            s(&exported),
+            "--data".into(),
+            s(&data),
+            "--cache".into(),
+            s(&cache),
+            "--max-shapes".into(),
+            "6".into(),
+            "--weights".into(),
+            "live".into(),
+        ];
+        if force {
+            args.push("--force".into());
+        }
+        cns_edit_app::cli::run_args(args)
+    };
+    export(false).expect("export");
+    assert!(export(false).is_err(), "refuses to replace a model folder");
+    export(true).expect("export --force");
+    let model = ShapeModel::load(&exported, &Device::Cpu).expect("exported model loads");
+    assert!(
+        model.config.coarse_norm.is_some(),
+        "normalisation travels with the model"
+    );
+
+    let samples = tmp.path().join("samples");
+    cns_edit_app::cli::run_args([
+        "cns-edit",
+        "sample",
+        "--model",
+        &s(&exported),
+        "--count",
+        "2",
+        "--steps",
+        "2",
+        "--out",
+        &s(&samples),
+    ])
+    .expect("sample");
+    let grid = image::open(samples.join("grid.png")).expect("grid PNG");
+    assert_eq!((grid.width(), grid.height()), (2 * 256 + 2, 256));
+    for i in 0..2 {
+        let glb = samples.join(format!("sample_{i:03}.glb"));
+        let bytes = std::fs::read(&glb).expect("sample mesh");
+        assert_eq!(&bytes[..4], b"glTF", "{} is a GLB", glb.display());
+    }
+}

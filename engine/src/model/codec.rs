@@ -34,6 +34,24 @@ impl ShapeModel {
         Tensor::from_vec(coarse, (1, c, s, s, s), device).map_err(cerr)
     }
 
+    /// The normalised coarse volume x0 (`[1, 8, s, s, s]`) of a raw (unnormalised) coarse
+    /// volume, e.g. a dataset record's, with the model's own normalisation.
+    pub fn x0_from_raw(&self, raw_coarse: &[f32], device: &Device) -> Result<Tensor> {
+        let layout = ShapeLayout::new(&self.config.representation)?;
+        if raw_coarse.len() != layout.coarse_len() {
+            return Err(Error::Invalid(format!(
+                "coarse volume has {} values, the model needs {}",
+                raw_coarse.len(),
+                layout.coarse_len()
+            )));
+        }
+        let mut coarse = raw_coarse.to_vec();
+        self.coarse_norm()?
+            .normalize(&mut coarse, layout.coarse_channel_len())?;
+        let [c, s, _, _] = layout.coarse_shape();
+        Tensor::from_vec(coarse, (1, c, s, s, s), device).map_err(cerr)
+    }
+
     /// The code z (`[1, z_dim]`) of a normalised coarse volume.
     pub fn encode(&self, x0: &Tensor) -> Result<Tensor> {
         self.encoder.forward(x0).map_err(cerr)

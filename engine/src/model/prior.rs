@@ -66,11 +66,15 @@ impl LatentPrior {
             }
         }
         let s = shrinkage.clamp(0.0, 1.0);
+        // A floor on the variances keeps constant dimensions (and rounding) from making the
+        // matrix singular.
+        let mean_var = (0..d).map(|i| cov[i * d + i]).sum::<f64>() / d as f64;
+        let floor = 1e-6 * mean_var + 1e-12;
         for i in 0..d {
             for j in 0..i {
                 cov[i * d + j] *= 1.0 - s;
             }
-            cov[i * d + i] += 1e-8;
+            cov[i * d + i] += floor;
         }
         let l = cholesky(&cov, d)?;
         Ok(Self {

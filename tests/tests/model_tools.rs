@@ -1,0 +1,121 @@
+//! End-to-end: `cns-edit render` draws shapes headless on the CPU; `cns-edit eval-recon`
+//! scores the shipped bench model on validation benches it never trained on.
+
+use cns_edit_engine::geometry::{export, primitives};
+use cns_edit_tests::{repo_root, shared_data};
+
+#[test]
+fn render_draws_a_grid_and_keeps_existing_files() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let obj = tmp.path().join("bench.obj");
+    export::save_mesh(&primitives::demo_bench(), &obj, false).expect("demo mesh");
+    let png = tmp.path().join("grid.png");
+    let render = |force: bool| {
+        let mut args = vec![
+            "cns-edit".to_string(),
+            "render".into(),
+            obj.display().to_string(),
+            obj.display().to_string(),
+            obj.display().to_string(),
+            "--out".into(),
+            png.display().to_string(),
+            "--tile".into(),
+            "96".into(),
+            "--res".into(),
+            "32".into(),
+        ];
+        if force {
+            args.push("--force".into());
+        }
+        cns_edit_app::cli::run_args(args)
+    };
+    render(false).expect("render");
+    let grid = image::open(&png).expect("PNG").to_rgba8();
+    // Three tiles: two columns, two rows, two-pixel gaps.
+    assert_eq!((grid.width(), grid.height()), (2 * 96 + 2, 2 * 96 + 2));
+    // The shape is drawn: the centre of the first tile differs from its corner (background).
+    let centre = grid.get_pixel(48, 48).0;
+    let corner = grid.get_pixel(1, 1).0;
+    let d: i32 = (0..3)
+        .map(|c| (centre[c] as i32 - corner[c] as i32).abs())
+        .sum();
+    assert!(d > 30, "centre {centre:?} vs corner {corner:?}");
+    let before = std::fs::read(&png).expect("png bytes");
+    let err = render(false).expect_err("refuses to overwrite");
+    assert!(format!("{err:#}").contains("--force"), "{err:#}");
+    assert_eq!(
+        std::fs::read(&png).expect("png bytes"),
+        before,
+        "file untouched"
+    );
+    render(true).expect("render --force");
+    let bad = tmp.path().join("broken.obj");
+    std::fs::write(&bad, "v 0 0 nan\nf 1 1 1\n").expect("write");
+    let err = cns_edit_app::cli::run_args([
+        "cns-edit",
+        "render",
+        &bad.display().to_string(),
+        "--out",
+        &tmp.path().join("x.png").display().to_string(),
+    ])
+    .expect_err("broken input");
+    assert!(format!("{err:#}").contains("broken.obj"), "{err:#}");
+}
+
+#[test]
+fn eval_recon_scores_the_shipped_model() {
+    let Some(data) = shared_data("eval_recon_scores_the_shipped_model") else {
+        return;
+    };
+    let model = repo_root().join("assets/models/bench");
+    assert!(
+        model.join("config.json").is_file(),
+        "the shipped bench model is missing from {}",
+        model.display()
+    );
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let json = tmp.path().join("recon.json");
+    cns_edit_app::cli::run_args([
+        "cns-edit",
+        "eval-recon",
+        "--model",
+        &model.display().to_string(),
+        "--data",
+        &data.display().to_string(),
+        "--cache",
+        &tmp.path().join("cache").display().to_string(),
+        "--max-shapes",
+        "60",
+        "--limit",
+        "2",
+        "--steps",
+        "2",
+        "--chamfer-samples",
+        "500",
+        "--json",
+        &json.display().to_string(),
+    ])
+    .expect("eval-recon");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("report")).expect("JSON");
+    assert_eq!(report["shapes"], 2);
+    let summary = report["summary"].as_array().expect("summary");
+    let iou = |mode: &str| {
+        summary
+            .iter()
+            .find(|s| s["mode"] == mode)
+            .and_then(|s| s["iou"].as_f64())
+            .expect("mode in summary")
+    };
+    for mode in ["coarse", "detail", "renoise", "generate"] {
+        let v = iou(mode);
+        assert!((0.0..=1.0).contains(&v), "{mode}: IoU {v}");
+    }
+    // The trained detail decoder adds back thin parts the coarse volume loses.
+    assert!(
+        iou("detail") > iou("coarse"),
+        "detail {} vs coarse {}",
+        iou("detail"),
+        iou("coarse")
+    );
+}
