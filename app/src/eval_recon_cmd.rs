@@ -28,7 +28,7 @@ use crate::train_cmd::load_dataset;
 /// Arguments of `cns-edit eval-recon`.
 #[derive(Debug, Args)]
 pub struct EvalReconArgs {
-    /// Model folder (default: the shipped bench model).
+    /// Model folder (default: the shipped bench model); its category picks the data.
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// The data folder (holding `shapenet-bench/`).
@@ -201,6 +201,7 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
         .with_context(|| format!("loading the model in {}", dir.display()))?;
     let dataset = load_dataset(
         &args.data,
+        &model.config.category,
         args.cache.as_deref(),
         &model.config.representation,
         args.max_shapes,
@@ -223,8 +224,9 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
     bar.finish_and_clear();
     let summary = summarize(&results);
     println!(
-        "{} validation benches (never trained on), model {}, refine {} steps, {} DDIM steps, t = {}",
+        "{} validation {}s (never trained on), model {}, refine {} steps, {} DDIM steps, t = {}",
         count,
+        model.config.category,
         dir.display(),
         args.refine_steps,
         args.steps,

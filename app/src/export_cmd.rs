@@ -61,8 +61,10 @@ pub fn export_model(args: &ExportArgs) -> Result<()> {
     let mut trainer = Trainer::resume(&checkpoint, &device)
         .with_context(|| format!("loading {}", checkpoint.display()))?;
     let representation = trainer.model_config.representation.clone();
+    let category = trainer.model_config.category.clone();
     let dataset = load_dataset(
         &args.data,
+        &category,
         args.cache.as_deref(),
         &representation,
         args.max_shapes,

@@ -15,6 +15,9 @@ use cns_edit_engine::train::bench_set::SplitTrainingSet;
 use cns_edit_engine::train::{CHECKPOINT_STATE, TrainConfig, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
 
+/// The shape categories there is training data for.
+pub const CATEGORIES: [&str; 2] = ["bench", "chair"];
+
 /// Folder of a run's checkpoint inside `--out`.
 pub const CHECKPOINT_DIR: &str = "checkpoint";
 
@@ -24,7 +27,7 @@ pub struct TrainArgs {
     /// The data folder (holding `shapenet-bench/`, `modelnet10-chair/`).
     #[arg(long)]
     pub data: PathBuf,
-    /// Shape category: `bench` (chairs are not wired in yet).
+    /// Shape category: `bench` (ShapeNet benches) or `chair` (ModelNet10 chairs).
     #[arg(long, default_value = "bench")]
     pub category: String,
     /// Output folder: `checkpoint/`, `losses.csv`, and the exported `model/`.
@@ -85,9 +88,9 @@ fn default_cache() -> PathBuf {
 
 /// Runs `cns-edit train`.
 pub fn train(args: &TrainArgs) -> Result<()> {
-    if args.category != "bench" {
+    if !CATEGORIES.contains(&args.category.as_str()) {
         bail!(
-            "category {:?} is not supported yet (only \"bench\")",
+            "unknown category {:?}: choose one of {CATEGORIES:?}",
             args.category
         );
     }
@@ -230,25 +233,33 @@ fn prepare_dataset(
 ) -> Result<BenchDataset> {
     load_dataset(
         &args.data,
+        &args.category,
         args.cache.as_deref(),
         representation,
         args.max_shapes,
     )
 }
 
-/// Prepares the bench dataset of `data` (or loads it from the cache folder, by default
-/// `~/.cache/cns-edit`) with a progress bar.
+/// Prepares the dataset of a category in `data` (`shapenet-bench/` binvox solids or
+/// `modelnet10-chair/chair.npy.gz`), or loads it from the cache folder (by default
+/// `~/.cache/cns-edit`), with a progress bar.
 pub fn load_dataset(
     data: &Path,
+    category: &str,
     cache: Option<&Path>,
     representation: &RepresentationConfig,
     max_shapes: Option<usize>,
 ) -> Result<BenchDataset> {
-    let bench_dir = data.join("shapenet-bench");
-    if !bench_dir.is_dir() {
+    let source = match category {
+        "bench" => data.join("shapenet-bench"),
+        "chair" => data.join("modelnet10-chair").join("chair.npy.gz"),
+        other => bail!("unknown category {other:?}: choose one of {CATEGORIES:?}"),
+    };
+    if !source.exists() {
         bail!(
-            "{}: no shapenet-bench folder in the data folder",
-            data.display()
+            "{}: the data folder has no {category} data ({} is missing)",
+            data.display(),
+            source.display()
         );
     }
     let cache = cache.map_or_else(default_cache, Path::to_path_buf);
@@ -264,17 +275,16 @@ pub fn load_dataset(
         .unwrap_or_else(|_| ProgressStyle::default_bar())
         .progress_chars("=> "),
     );
-    let dataset = BenchDataset::prepare_with(
-        &bench_dir,
-        &cache,
-        representation,
-        &options,
-        &|done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        },
-    )
-    .with_context(|| format!("preparing the dataset from {}", bench_dir.display()))?;
+    let progress = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let dataset = if category == "chair" {
+        BenchDataset::prepare_chairs(&source, &cache, representation, &options, &progress)
+    } else {
+        BenchDataset::prepare_with(&source, &cache, representation, &options, &progress)
+    }
+    .with_context(|| format!("preparing the dataset from {}", source.display()))?;
     bar.finish_and_clear();
     if dataset.from_cache() {
         tracing::info!(folder = %dataset.cache_folder().display(), "dataset loaded from cache");

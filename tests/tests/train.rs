@@ -12,10 +12,23 @@ fn train(
     steps: u64,
     resume: bool,
 ) -> anyhow::Result<()> {
+    train_category(data, "bench", out, cache, steps, resume)
+}
+
+fn train_category(
+    data: &std::path::Path,
+    category: &str,
+    out: &std::path::Path,
+    cache: &std::path::Path,
+    steps: u64,
+    resume: bool,
+) -> anyhow::Result<()> {
     let steps = steps.to_string();
     let mut args = vec![
         "cns-edit".to_string(),
         "train".into(),
+        "--category".into(),
+        category.into(),
         "--data".into(),
         data.display().to_string(),
         "--out".into(),
@@ -133,4 +146,28 @@ fn export_and_sample_a_tiny_run() {
         let bytes = std::fs::read(&glb).expect("sample mesh");
         assert_eq!(&bytes[..4], b"glTF", "{} is a GLB", glb.display());
     }
+}
+
+/// Chairs (ModelNet10 occupancy) train through the same command and make a model of their
+/// own category.
+#[test]
+fn train_a_chair_model() {
+    let Some(data) = shared_data("train_a_chair_model") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("chair-run");
+    train_category(&data, "chair", &out, &tmp.path().join("cache"), 1, false).expect("chairs");
+    let model = ShapeModel::load(&out.join("model"), &Device::Cpu).expect("chair model loads");
+    assert_eq!(model.config.category, "chair");
+    let err = train_category(
+        &data,
+        "table",
+        &tmp.path().join("t"),
+        &tmp.path().join("c"),
+        1,
+        false,
+    )
+    .expect_err("unknown category");
+    assert!(format!("{err:#}").contains("table"), "{err:#}");
 }
