@@ -57,6 +57,13 @@ pub struct TrainArgs {
     /// U-Net width (channels at the first level); default: the shipped configuration's.
     #[arg(long)]
     pub width: Option<usize>,
+    /// Train the detail decoder on only this many shapes of each batch (default: all).
+    /// Stored in the checkpoint; given with `--resume`, it replaces the stored value.
+    #[arg(long)]
+    pub detail_batch: Option<usize>,
+    /// With `--resume`: restart the weights' moving average at the current weights.
+    #[arg(long)]
+    pub reset_ema: bool,
     /// Use only the first N shapes (quick experiments).
     #[arg(long)]
     pub max_shapes: Option<usize>,
@@ -107,13 +114,20 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     }
     let device = Device::Cpu;
     let mut trainer = if args.resume {
-        let t = Trainer::resume(&checkpoint_dir, &device)?;
+        let mut t = Trainer::resume(&checkpoint_dir, &device)?;
         println!("resumed {} at step {}", args.out.display(), t.step());
+        if args.detail_batch.is_some() {
+            t.config.detail_batch = args.detail_batch;
+        }
+        if args.reset_ema {
+            t.reset_ema()?;
+        }
         t
     } else {
         let cfg = TrainConfig {
             batch_size: args.batch,
             seed: args.seed,
+            detail_batch: args.detail_batch,
             adamw: cns_edit_engine::train::optim::AdamWConfig {
                 lr: args.lr,
                 ..Default::default()

@@ -44,6 +44,10 @@ pub struct TrainConfig {
     pub seed: u64,
     /// How training timesteps are drawn.
     pub timesteps: TimestepSampling,
+    /// Train the detail decoder on only the first this many shapes of each batch (it costs
+    /// about as much per shape as the U-Net and learns from fewer); `None`: all of them.
+    #[serde(default)]
+    pub detail_batch: Option<usize>,
 }
 
 impl Default for TrainConfig {
@@ -59,6 +63,7 @@ impl Default for TrainConfig {
                 small_t_max: 250,
                 small_t_prob: 0.5,
             },
+            detail_batch: None,
         }
     }
 }
@@ -234,8 +239,14 @@ impl Trainer {
         let mut loss = loss_eps.clone();
         let mut loss_detail_value = 0.0;
         if let Some((input, target)) = &batch.detail {
-            let pred = self.model.detail.forward(input)?;
-            let ld = (pred - target)?.sqr()?.mean_all()?;
+            let k = self.config.detail_batch.unwrap_or(b).clamp(1, b);
+            let (input, target) = if k < input.dim(0)? {
+                (input.narrow(0, 0, k)?, target.narrow(0, 0, k)?)
+            } else {
+                (input.clone(), target.clone())
+            };
+            let pred = self.model.detail.forward(&input)?;
+            let ld = (pred - &target)?.sqr()?.mean_all()?;
             loss_detail_value = ld.to_scalar::<f32>()?;
             loss = (loss + ld)?;
         }
@@ -316,6 +327,20 @@ impl Trainer {
         trainer.rng = SeededRng::from_state(state.rng_state);
         trainer.elapsed_before_secs = state.elapsed_secs;
         Ok(trainer)
+    }
+
+    /// Restarts the moving average at the current weights (e.g. when resuming a run whose
+    /// average still carries its random initialisation).
+    pub fn reset_ema(&mut self) -> Result<()> {
+        let shadow = self
+            .opt
+            .params()
+            .iter()
+            .map(|(_, p)| p.as_tensor().detach().copy())
+            .collect::<candle_core::Result<Vec<_>>>()
+            .map_err(cerr)?;
+        self.ema.set(shadow);
+        Ok(())
     }
 
     /// Writes the EMA weights as a model folder (see [`weights::save`]).

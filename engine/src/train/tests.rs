@@ -148,3 +148,53 @@ fn loss_falls_and_export_loads() {
     let model = ShapeModel::load(dir.path(), &dev).expect("exported model loads");
     assert_eq!(model.config, tiny_model());
 }
+
+#[test]
+fn detail_batch_trains_the_detail_decoder_on_part_of_the_batch() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    let mut full = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+    let part_cfg = TrainConfig {
+        detail_batch: Some(1),
+        ..train_config()
+    };
+    let mut part = Trainer::new(tiny_model(), part_cfg, &dev).expect("trainer");
+    let a = full.train_step(&data).expect("step");
+    let b = part.train_step(&data).expect("step");
+    // Same batch, timesteps and noise: the diffusion loss agrees, the detail loss is taken
+    // over another set of shapes.
+    assert_eq!(a.loss_eps, b.loss_eps);
+    assert!(b.loss_detail.is_finite() && b.loss_detail > 0.0);
+    assert_ne!(a.loss_detail, b.loss_detail);
+    // Checkpoints from before the setting existed still load: it defaults to the whole batch.
+    let mut json = serde_json::to_value(train_config()).expect("json");
+    json.as_object_mut().expect("object").remove("detail_batch");
+    let old: TrainConfig = serde_json::from_value(json).expect("old config");
+    assert_eq!(old.detail_batch, None);
+}
+
+#[test]
+fn reset_ema_restarts_the_average_at_the_weights() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    let mut t = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+    t.train_step(&data).expect("step");
+    t.reset_ema().expect("reset");
+    let dir = tempfile::tempdir().expect("tempdir");
+    t.export_weights(dir.path(), DType::F32, true, WeightSource::Ema)
+        .expect("ema export");
+    let ema = ShapeModel::load(dir.path(), &dev).expect("load");
+    t.export_weights(dir.path(), DType::F32, true, WeightSource::Live)
+        .expect("live export");
+    let live = ShapeModel::load(dir.path(), &dev).expect("load");
+    let w = |m: &ShapeModel| {
+        m.encoder
+            .forward(&data.items[0].unsqueeze(0).expect("batch"))
+            .expect("encode")
+            .flatten_all()
+            .expect("flat")
+            .to_vec1::<f32>()
+            .expect("vec")
+    };
+    assert_eq!(w(&ema), w(&live));
+}
