@@ -29,6 +29,8 @@ pub enum Command {
     Info(InfoArgs),
     /// Train the shape model (encoder + diffusion U-Net + detail decoder) on a category.
     Train(crate::train_cmd::TrainArgs),
+    /// Apply an edit spec (JSON) to a mesh, voxel file or saved latent.
+    Edit(crate::edit_cmd::EditArgs),
     /// Turn a training run's checkpoint into a model folder (weights, config, code prior).
     ExportModel(crate::export_cmd::ExportArgs),
     /// Reconstruct the validation split and report IoU, Chamfer distance and time per shape.
@@ -70,6 +72,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Convert(args) => convert(&args),
         Command::Info(args) => info(&args),
         Command::Train(args) => crate::train_cmd::train(&args),
+        Command::Edit(args) => crate::edit_cmd::edit(&args),
         Command::ExportModel(args) => crate::export_cmd::export_model(&args),
         Command::EvalRecon(args) => crate::eval_recon_cmd::eval_recon(&args),
         Command::Sample(args) => crate::sample_cmd::sample(&args),

@@ -2,6 +2,7 @@
 
 pub mod assets;
 pub mod cli;
+pub mod edit_cmd;
 pub mod editor;
 pub mod eval_recon_cmd;
 pub mod export_cmd;

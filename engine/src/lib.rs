@@ -2,6 +2,7 @@
 //!
 //! - [`geometry`]: meshes, import/export, the canonical frame, TSDF volumes, surface extraction.
 //! - [`cns`]: the coupled optimisation of z against feature targets (the edits' core).
+//! - [`edit`]: whole edits on a trained model: encode, decode, apply operations; latent files.
 //! - [`ops`]: the editing operators (copy, delete, resize, rotate, cut-paste) as feature targets.
 //! - [`nn`]: neural network layers candle lacks (3D convolution with backward, norms, resampling).
 //! - [`data`]: training datasets (binvox benches, npy chairs), caches and splits.
@@ -17,6 +18,7 @@
 pub mod cns;
 pub mod data;
 pub mod diffusion;
+pub mod edit;
 pub mod error;
 pub mod geometry;
 pub mod metrics;

@@ -16,6 +16,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 
+use crate::edit::ShapeLatent;
 use crate::geometry::{TriMesh, Volume};
 use crate::{Error, Result};
 
@@ -32,8 +33,8 @@ pub struct JobOutput {
     pub volume: Arc<Volume>,
     /// Its surface.
     pub mesh: Arc<TriMesh>,
-    /// The shape's latent code, when the job has one.
-    pub latent: Option<Arc<Vec<f32>>>,
+    /// The shape's latent (code z and x_t), when the job has one.
+    pub latent: Option<Arc<ShapeLatent>>,
 }
 
 /// Events from the worker to the UI.
@@ -110,13 +111,19 @@ impl JobContext {
     }
 
     /// Reports a step; dropped (not blocking) when the UI has not read the earlier ones yet.
-    pub fn progress(&self, step: usize, max_steps: usize, loss: f32, preview: Option<TriMesh>) {
+    pub fn progress(
+        &self,
+        step: usize,
+        max_steps: usize,
+        loss: f32,
+        preview: Option<Arc<TriMesh>>,
+    ) {
         let event = Event::Progress {
             job: self.job,
             step,
             max_steps,
             loss,
-            preview: preview.map(Arc::new),
+            preview,
         };
         match self.events.try_send(event) {
             Ok(()) => (self.wake)(),
@@ -291,7 +298,13 @@ mod tests {
                     Ok(JobOutput {
                         volume: Arc::new(Volume::filled(4, 0.1)),
                         mesh: Arc::new(TriMesh::default()),
-                        latent: Some(Arc::new(vec![n as f32])),
+                        latent: Some(Arc::new(ShapeLatent {
+                            z: vec![n as f32],
+                            x_t: vec![0.0],
+                            x_t_dims: [1, 1, 1, 1, 1],
+                            t: 200,
+                            seed: 0,
+                        })),
                     })
                 }
             }
@@ -339,7 +352,10 @@ mod tests {
             panic!("expected done, got {done:?}");
         };
         assert_eq!(j, job);
-        assert_eq!(output.latent.as_deref(), Some(&vec![3.0]));
+        assert_eq!(
+            output.latent.as_deref().map(|l| l.z.clone()),
+            Some(vec![3.0])
+        );
         assert!(wakes.load(Ordering::SeqCst) >= 2);
         worker.shutdown();
     }

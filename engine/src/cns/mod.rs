@@ -13,7 +13,7 @@ use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 use crate::diffusion::{NoiseSchedule, SeededRng, randn_like};
-use crate::model::UNet;
+use crate::model::{FeatureCut, UNet};
 use crate::train::optim::{AdamW, AdamWConfig};
 use crate::{Error, Result};
 pub use sample::sample_trilinear;
@@ -73,6 +73,8 @@ pub struct Optimized {
     pub steps: usize,
     /// Loss of each step.
     pub losses: Vec<f32>,
+    /// Why it stopped.
+    pub stop: StopReason,
 }
 
 /// The fixed part of one edit: x_t, t and F0 for a shape.
@@ -145,9 +147,24 @@ impl<'m> CnsSession<'m> {
         targets: &FeatureTargets,
         mut on_step: impl FnMut(StepReport) -> Result<()>,
     ) -> Result<Optimized> {
-        if targets.points.is_empty() {
-            return Err(Error::Invalid("the edit region is empty".into()));
-        }
+        let mut source = targets.clone();
+        self.optimize_with(&mut source, None, &mut |view: &StepView<'_>| {
+            on_step(view.report)
+        })
+    }
+
+    /// The general loop: each step runs the U-Net to output block J with the current z
+    /// (giving F_k), asks `source` for this step's targets from F_k (`None`: its goal is
+    /// reached, stop), takes the L1 loss (plus, with `protect`, the L1 distance of F to its
+    /// given values there), shows the step to `on_step` (an error cancels) and makes one
+    /// Adam step on z. Stops by the loss rule (when the source uses it), the source's goal, or
+    /// the budget.
+    pub fn optimize_with(
+        &self,
+        source: &mut dyn TargetSource,
+        protect: Option<&FeatureTargets>,
+        on_step: &mut dyn FnMut(&StepView<'_>) -> Result<()>,
+    ) -> Result<Optimized> {
         let c = |e: candle_core::Error| Error::Invalid(format!("edit optimisation: {e}"));
         let z = Var::from_tensor(&self.z0).map_err(c)?;
         let mut adam = AdamW::new(
@@ -159,26 +176,46 @@ impl<'m> CnsSession<'m> {
             },
         )
         .map_err(c)?;
-        let values = targets.values.detach();
+        let protect = match protect {
+            Some(p) if !p.points.is_empty() => Some((p.points.as_slice(), p.values.detach())),
+            _ => None,
+        };
         let j = self.unet.config().feature_block;
         let mut losses = Vec::new();
+        let mut stop = StopReason::Budget;
         for step in 1..=self.config.max_steps {
             let cut = self
                 .unet
                 .features(&self.x_t, &self.t, z.as_tensor(), j)
                 .map_err(c)?;
-            let sampled = sample_trilinear(&cut.features, &targets.points).map_err(c)?;
-            let loss = (sampled - &values)
-                .and_then(|d| d.abs())
-                .and_then(|d| d.mean_all())
-                .map_err(c)?;
-            let loss_value = loss.to_scalar::<f32>().map_err(c)?;
+            let Some(targets) = source.targets(step, &cut.features.detach())? else {
+                stop = StopReason::Goal;
+                break;
+            };
+            if targets.points.is_empty() {
+                return Err(Error::Invalid("the edit region is empty".into()));
+            }
+            let edit_loss = l1(&cut.features, &targets.points, &targets.values).map_err(c)?;
+            let loss_value = edit_loss.to_scalar::<f32>().map_err(c)?;
+            let (loss, protect_value) = match &protect {
+                Some((points, values)) => {
+                    let p = l1(&cut.features, points, values).map_err(c)?;
+                    let v = p.to_scalar::<f32>().map_err(c)?;
+                    ((edit_loss + p).map_err(c)?, v)
+                }
+                None => (edit_loss, 0.0),
+            };
             losses.push(loss_value);
-            on_step(StepReport {
-                step,
-                loss: loss_value,
+            on_step(&StepView {
+                report: StepReport {
+                    step,
+                    loss: loss_value,
+                },
+                protect_loss: protect_value,
+                cut: &cut,
             })?;
-            if loss_value < self.config.stop_ratio * losses[0] {
+            if source.loss_rule() && loss_value < self.config.stop_ratio * losses[0] {
+                stop = StopReason::LossRule;
                 break;
             }
             let grads = loss.backward().map_err(c)?;
@@ -188,8 +225,67 @@ impl<'m> CnsSession<'m> {
             z: z.as_tensor().detach(),
             steps: losses.len(),
             losses,
+            stop,
         })
     }
+
+    /// The session's settings.
+    pub fn config(&self) -> &CnsConfig {
+        &self.config
+    }
+
+    /// The start code z0.
+    pub fn z0(&self) -> &Tensor {
+        &self.z0
+    }
+}
+
+/// Mean absolute difference of F sampled at `points` and `values`.
+fn l1(features: &Tensor, points: &[Vec3], values: &Tensor) -> candle_core::Result<Tensor> {
+    (sample_trilinear(features, points)? - values)?
+        .abs()?
+        .mean_all()
+}
+
+/// Targets per step: fixed ones (copy, delete, resize, ...) or recomputed from the current F
+/// (drag's motion supervision and point tracking).
+pub trait TargetSource {
+    /// The targets of step `step` (1-based) given the current F (`[1, C, m, m, m]`, detached),
+    /// or `None` once the source's goal is reached (the loop stops before updating z).
+    fn targets(&mut self, step: usize, features: &Tensor) -> Result<Option<FeatureTargets>>;
+
+    /// Whether the loss rule (stop below `stop_ratio` of the first loss) applies.
+    fn loss_rule(&self) -> bool {
+        true
+    }
+}
+
+impl TargetSource for FeatureTargets {
+    fn targets(&mut self, _step: usize, _features: &Tensor) -> Result<Option<FeatureTargets>> {
+        Ok(Some(self.clone()))
+    }
+}
+
+/// What the per-step callback of [`CnsSession::optimize_with`] sees.
+pub struct StepView<'a> {
+    /// Step number and edit loss.
+    pub report: StepReport,
+    /// The protect term's L1 value (0 without one).
+    pub protect_loss: f32,
+    /// This step's U-Net pass cut at block J (F_k and what [`UNet::finish`] needs for the
+    /// noise prediction, i.e. the preview).
+    pub cut: &'a FeatureCut,
+}
+
+/// Why the optimisation stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StopReason {
+    /// The loss fell below `stop_ratio` of its first value.
+    LossRule,
+    /// The target source reached its goal (drag: the point is at the target).
+    Goal,
+    /// The step budget ran out.
+    Budget,
 }
 
 #[cfg(test)]

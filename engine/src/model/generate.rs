@@ -44,7 +44,7 @@ impl Default for RefineConfig {
 impl ShapeModel {
     /// The noise schedule the model was trained with.
     pub fn schedule(&self) -> Result<NoiseSchedule> {
-        NoiseSchedule::new(self.config.schedule.clone())
+        NoiseSchedule::new(self.config.schedule)
     }
 
     /// Predicted noise for `x` (`[b, c, s, s, s]`) at timestep `t` (the same for the whole

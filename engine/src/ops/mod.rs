@@ -9,18 +9,23 @@
 //!   axis, V = F0 at the matching point of the unscaled box;
 //! - rotate (beyond the paper): Gamma = the region turned about a pivot and axis, V = F0 at
 //!   the matching unrotated point;
-//! - cut-paste: copy then delete, as one set of targets.
+//! - cut-paste: copy then delete, as one set of targets;
+//! - drag: motion supervision and point tracking on F at every step ([`drag`]).
 //!
-//! Drag needs F at every step (motion supervision and point tracking) and is not here yet.
+//! [`EditTargets`] joins the operations of one edit into the per-step targets the
+//! optimisation ([`crate::cns::CnsSession::optimize_with`]) asks for.
+
+pub mod drag;
 
 use candle_core::Tensor;
 use glam::{Quat, Vec3};
 use serde::{Deserialize, Serialize};
 
 use crate::cns::coords::EditGrid;
-use crate::cns::{CnsSession, FeatureTargets};
+use crate::cns::{CnsSession, FeatureTargets, TargetSource, sample_trilinear};
 use crate::geometry::Volume;
 use crate::{Error, Result};
+use drag::DragState;
 
 /// A region of the shape, in the canonical frame.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -121,6 +126,43 @@ pub enum Operation {
         /// Where to, relative.
         displacement: Vec3,
     },
+    /// Drag a surface point (the handle) to a target point.
+    Drag {
+        /// The grabbed point.
+        handle: Vec3,
+        /// Where it should go.
+        target: Vec3,
+    },
+}
+
+impl Operation {
+    /// The operator's name as written in a spec's `op` field.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Operation::Copy { .. } => "copy",
+            Operation::Delete { .. } => "delete",
+            Operation::Resize { .. } => "resize",
+            Operation::Rotate { .. } => "rotate",
+            Operation::CutPaste { .. } => "cut_paste",
+            Operation::Drag { .. } => "drag",
+        }
+    }
+
+    /// The operators' names, as a spec's `op` field takes them.
+    pub const NAMES: [&'static str; 6] =
+        ["copy", "delete", "resize", "rotate", "cut_paste", "drag"];
+
+    /// The region the operation edits, if it has one.
+    pub fn region(&self) -> Option<&Region> {
+        match self {
+            Operation::Copy { region, .. }
+            | Operation::Delete { region }
+            | Operation::Resize { region, .. }
+            | Operation::Rotate { region, .. }
+            | Operation::CutPaste { region, .. } => Some(region),
+            Operation::Drag { .. } => None,
+        }
+    }
 }
 
 fn invalid(msg: impl Into<String>) -> Error {
@@ -140,7 +182,7 @@ pub fn validate(op: &Operation, grid: &EditGrid) -> Result<()> {
             displacement,
         } => {
             if !displacement.is_finite() || displacement.length() < 1e-6 {
-                return Err(invalid("the displacement is zero"));
+                return Err(invalid("field `displacement`: the displacement is zero"));
             }
             region
         }
@@ -153,11 +195,14 @@ pub fn validate(op: &Operation, grid: &EditGrid) -> Result<()> {
         } => {
             if !(factor.is_finite() && *factor > 0.0) || (factor - 1.0).abs() < 1e-4 {
                 return Err(invalid(format!(
-                    "resize factor {factor} must be positive and not 1"
+                    "field `factor`: resize factor {factor} must be positive and not 1"
                 )));
             }
-            if axis.length() < 1e-6 || !anchor.is_finite() {
-                return Err(invalid("resize needs a non-zero axis and a finite anchor"));
+            if !axis.is_finite() || axis.length() < 1e-6 {
+                return Err(invalid("field `axis`: resize needs a non-zero axis"));
+            }
+            if !anchor.is_finite() {
+                return Err(invalid("field `anchor`: not a finite point"));
             }
             region
         }
@@ -167,17 +212,53 @@ pub fn validate(op: &Operation, grid: &EditGrid) -> Result<()> {
             angle_degrees,
             pivot,
         } => {
-            if axis.length() < 1e-6 || !pivot.is_finite() {
-                return Err(invalid("rotate needs a non-zero axis and a finite pivot"));
+            if !axis.is_finite() || axis.length() < 1e-6 {
+                return Err(invalid("field `axis`: rotate needs a non-zero axis"));
+            }
+            if !pivot.is_finite() {
+                return Err(invalid("field `pivot`: not a finite point"));
             }
             if !angle_degrees.is_finite() || angle_degrees.abs() < 1e-3 {
-                return Err(invalid("the rotation angle is zero"));
+                return Err(invalid("field `angle_degrees`: the rotation angle is zero"));
             }
             region
         }
+        Operation::Drag { handle, target } => {
+            for (name, p) in [("handle", handle), ("target", target)] {
+                let c = grid.feature_from_world(*p);
+                if !p.is_finite() || !grid.contains_feature(c) {
+                    return Err(invalid(format!(
+                        "field `{name}`: {p} is outside the grid (F cell centres span \
+                         [{:.3}, {:.3}] per axis)",
+                        grid.world_from_feature(Vec3::ZERO).x,
+                        grid.world_from_feature(Vec3::splat((grid.feature_cells - 1) as f32))
+                            .x
+                    )));
+                }
+            }
+            if (grid.feature_from_world(*target) - grid.feature_from_world(*handle)).length() < 0.5
+            {
+                return Err(invalid(
+                    "field `target`: the drag's target is within half an F cell of its handle \
+                     (zero displacement)",
+                ));
+            }
+            return Ok(());
+        }
     };
+    if let Region::Mask { n, cells } = region
+        && cells.len() != n * n * n
+    {
+        return Err(invalid(format!(
+            "field `region`: the mask has {} cells, n = {n} needs {}",
+            cells.len(),
+            n * n * n
+        )));
+    }
     if region.feature_cells(grid).is_empty() {
-        return Err(invalid("the region is empty or outside the grid"));
+        return Err(invalid(
+            "field `region`: the region is empty or outside the grid (no F cell centre in it)",
+        ));
     }
     Ok(())
 }
@@ -209,13 +290,14 @@ pub fn targets(
         }
         Operation::Delete { region } => {
             let cells = region.feature_cells(grid);
-            let offset = empty_offset(&cells, grid, tsdf, truncation)
-                .ok_or_else(|| invalid("no empty space of the region's size to delete with"))?;
-            mapped(
-                session,
-                cells.iter().map(|c| (*c, *c + offset)).collect(),
-                "",
-            )
+            let pairs = match empty_offset(&cells, grid, tsdf, truncation) {
+                Some(offset) => cells.iter().map(|c| (*c, *c + offset)).collect(),
+                // The region is larger than any empty box: each cell takes the values of its
+                // nearest empty cell instead (same values, pattern not kept).
+                None => nearest_empty(&cells, grid, tsdf, truncation)
+                    .ok_or_else(|| invalid("no empty space in the grid to delete with"))?,
+            };
+            mapped(session, pairs, "")
         }
         Operation::Resize {
             region,
@@ -293,6 +375,131 @@ pub fn targets(
             let values = Tensor::cat(&[&copy.values, &kept_values], 1).map_err(c)?;
             Ok(FeatureTargets { points, values })
         }
+        Operation::Drag { .. } => Err(invalid(
+            "drag has per-step targets: build them with EditTargets",
+        )),
+    }
+}
+
+/// The per-step targets of one edit: the fixed targets of its copy/delete/resize/rotate/
+/// cut-paste operations joined into one set, plus each drag's motion supervision.
+///
+/// Without drags the optimisation's loss rule applies. With drags the edit stops once every
+/// tracked point has arrived and the fixed targets' loss (if any) is below the loss rule's
+/// fraction of its first value.
+pub struct EditTargets {
+    fixed: Option<FeatureTargets>,
+    drags: Vec<DragState>,
+    first_fixed_loss: Option<f32>,
+    stop_ratio: f32,
+}
+
+impl EditTargets {
+    /// Builds the targets of `ops` (validated here) for the shape of `session`; `tsdf` is the
+    /// shape's TSDF (delete looks for empty space in it), `drag_tolerance` the arrival
+    /// distance of drags in F cells.
+    pub fn new(
+        ops: &[Operation],
+        session: &CnsSession<'_>,
+        grid: &EditGrid,
+        tsdf: &Volume,
+        truncation: f32,
+        drag_tolerance: f32,
+    ) -> Result<Self> {
+        let mut fixed: Vec<FeatureTargets> = Vec::new();
+        let mut drags = Vec::new();
+        for op in ops {
+            match op {
+                Operation::Drag { handle, target } => {
+                    validate(op, grid)?;
+                    drags.push(DragState::new(
+                        grid.feature_from_world(*handle),
+                        grid.feature_from_world(*target),
+                        session.f0(),
+                        drag_tolerance,
+                    )?);
+                }
+                other => fixed.push(targets(other, session, grid, tsdf, truncation)?),
+            }
+        }
+        let fixed = match fixed.len() {
+            0 => None,
+            1 => fixed.pop(),
+            _ => {
+                let c = |e: candle_core::Error| invalid(format!("joining targets: {e}"));
+                let values: Vec<&Tensor> = fixed.iter().map(|f| &f.values).collect();
+                let values = Tensor::cat(&values, 1).map_err(c)?;
+                let points = fixed
+                    .iter()
+                    .flat_map(|f| f.points.iter().copied())
+                    .collect();
+                Some(FeatureTargets { points, values })
+            }
+        };
+        if fixed.is_none() && drags.is_empty() {
+            return Err(invalid("the edit has no operations"));
+        }
+        Ok(Self {
+            fixed,
+            drags,
+            first_fixed_loss: None,
+            stop_ratio: session.config().stop_ratio,
+        })
+    }
+
+    /// The tracked point of each drag (F cells), in the order of the operations.
+    pub fn drag_points(&self) -> Vec<Vec3> {
+        self.drags.iter().map(DragState::point).collect()
+    }
+
+    /// The fixed targets, if the edit has any.
+    pub fn fixed(&self) -> Option<&FeatureTargets> {
+        self.fixed.as_ref()
+    }
+}
+
+impl TargetSource for EditTargets {
+    fn targets(&mut self, _step: usize, features: &Tensor) -> Result<Option<FeatureTargets>> {
+        if self.drags.is_empty() {
+            return Ok(self.fixed.clone());
+        }
+        for d in &mut self.drags {
+            d.track(features)?;
+        }
+        let fixed_done = match &self.fixed {
+            None => true,
+            Some(f) => {
+                let c = |e: candle_core::Error| invalid(format!("edit loss: {e}"));
+                let loss = (sample_trilinear(features, &f.points).map_err(c)? - &f.values)
+                    .and_then(|d| d.abs())
+                    .and_then(|d| d.mean_all())
+                    .and_then(|d| d.to_scalar::<f32>())
+                    .map_err(c)?;
+                let first = *self.first_fixed_loss.get_or_insert(loss);
+                loss < self.stop_ratio * first
+            }
+        };
+        if fixed_done && self.drags.iter().all(DragState::arrived) {
+            return Ok(None);
+        }
+        let c = |e: candle_core::Error| invalid(format!("joining targets: {e}"));
+        let mut points = Vec::new();
+        let mut values = Vec::new();
+        if let Some(f) = &self.fixed {
+            points.extend_from_slice(&f.points);
+            values.push(f.values.clone());
+        }
+        for d in &self.drags {
+            let s = d.supervision(features)?;
+            points.extend(s.points);
+            values.push(s.values);
+        }
+        let values = Tensor::cat(&values, 1).map_err(c)?;
+        Ok(Some(FeatureTargets { points, values }))
+    }
+
+    fn loss_rule(&self) -> bool {
+        self.drags.is_empty()
     }
 }
 
@@ -349,6 +556,36 @@ fn feature_bounds(cells: &[Vec3], grid: &EditGrid) -> (Vec3, Vec3) {
         .fold(Vec3::splat(f32::NEG_INFINITY), |a, c| a.max(*c))
         + half;
     (grid.world_from_feature(lo), grid.world_from_feature(hi))
+}
+
+/// Pairs each cell with its nearest empty F cell (TSDF saturated outside at its centre).
+fn nearest_empty(
+    cells: &[Vec3],
+    grid: &EditGrid,
+    tsdf: &Volume,
+    truncation: f32,
+) -> Option<Vec<(Vec3, Vec3)>> {
+    let m = grid.feature_cells;
+    let mut empty = Vec::new();
+    for i in 0..m {
+        for j in 0..m {
+            for k in 0..m {
+                let c = Vec3::new(i as f32, j as f32, k as f32);
+                if tsdf.sample(grid.world_from_feature(c)) >= 0.99 * truncation {
+                    empty.push(c);
+                }
+            }
+        }
+    }
+    cells
+        .iter()
+        .map(|c| {
+            let e = empty
+                .iter()
+                .min_by(|a, b| a.distance_squared(*c).total_cmp(&b.distance_squared(*c)))?;
+            Some((*c, *e))
+        })
+        .collect()
 }
 
 /// The smallest integer F-cell offset that moves every cell of `cells` to empty space (the

@@ -173,3 +173,46 @@ fn specs_round_trip_as_json() {
         op
     );
 }
+
+/// F with channels (x, y, z) of each cell: a feature that names its position.
+fn position_volume(n: usize, shift_x: f32) -> Tensor {
+    let mut data = vec![0f32; 3 * n * n * n];
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                let cell = (i * n + j) * n + k;
+                data[cell] = i as f32 - shift_x;
+                data[n * n * n + cell] = j as f32;
+                data[2 * n * n * n + cell] = k as f32;
+            }
+        }
+    }
+    Tensor::from_vec(data, (1, 3, n, n, n), &Device::Cpu).expect("volume")
+}
+
+#[test]
+fn drag_tracks_the_moved_feature_and_never_overshoots() {
+    let f0 = position_volume(8, 0.0);
+    let handle = Vec3::new(2.0, 3.0, 3.0);
+    let drag = drag::DragState::new(handle, Vec3::new(2.3, 3.0, 3.0), &f0, 0.5).expect("drag");
+    assert!(drag.arrived(), "0.3 cells away is within the tolerance");
+    let mut drag = drag::DragState::new(handle, Vec3::new(6.0, 3.0, 3.0), &f0, 0.5).expect("drag");
+    // The first step keeps P_0 = A; supervision moves the patch one cell toward the target.
+    drag.track(&f0).expect("tracks");
+    assert_eq!(drag.point(), handle);
+    let s = drag.supervision(&f0).expect("targets");
+    assert_eq!(s.points.len(), drag::ball_offsets(drag::R1).len());
+    assert_eq!(drag::ball_offsets(drag::R1).len(), 7);
+    assert!(s.points.contains(&(handle + Vec3::X)));
+    // F moved by one cell in x: tracking follows the handle's feature.
+    let moved = position_volume(8, 1.0);
+    drag.track(&moved).expect("tracks");
+    assert_eq!(drag.point(), handle + Vec3::X);
+    assert!(!drag.arrived());
+    // Close to the target the step shrinks to the remaining distance.
+    let mut near =
+        drag::DragState::new(handle, handle + Vec3::new(0.7, 0.0, 0.0), &f0, 0.5).expect("drag");
+    near.track(&f0).expect("tracks");
+    let s = near.supervision(&f0).expect("targets");
+    assert!(s.points.contains(&(handle + Vec3::new(0.7, 0.0, 0.0))));
+}

@@ -1,0 +1,208 @@
+//! `cns-edit edit`: apply an edit spec (JSON) to a mesh, voxel file or saved latent with the
+//! shipped model, stream the optimisation on a progress bar (and optionally as preview
+//! meshes), and write the result with its latent beside it so edits chain.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use cns_edit_engine::candle_core::Device;
+use cns_edit_engine::edit::spec::{self, EditSpec};
+use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLatent, ShapeState};
+use cns_edit_engine::geometry::tsdf::TsdfParams;
+use cns_edit_engine::geometry::{export, import, pipeline};
+use cns_edit_engine::model::ShapeModel;
+
+use crate::progress::Progress;
+
+/// Arguments of `cns-edit edit`.
+#[derive(Debug, Args)]
+pub struct EditArgs {
+    /// The shape: a mesh (.obj, .stl, .ply, .off), a voxel file (.binvox) or a saved latent
+    /// (.cnslatent, e.g. an earlier edit's).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// The edit spec (JSON: one operation, a list, or {"operations": [..], "protect": ..}).
+    #[arg(long)]
+    pub spec: PathBuf,
+    /// Output mesh (.glb, .gltf, .obj, .stl), in the canonical frame; the latent is written
+    /// beside it with the extension .cnslatent.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Folder for the streamed preview meshes (one per optimisation step).
+    #[arg(long)]
+    pub previews: Option<PathBuf>,
+    /// Model folder (config.json + model.safetensors); default: the shipped bench model.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Overwrite existing output files.
+    #[arg(long)]
+    pub force: bool,
+    /// Step budget of the optimisation (default 300).
+    #[arg(long)]
+    pub max_steps: Option<usize>,
+    /// z refinement steps when encoding a mesh or voxel input.
+    #[arg(long)]
+    pub refine_steps: Option<usize>,
+}
+
+/// The latent file written beside an output mesh.
+pub fn latent_path(out: &Path) -> PathBuf {
+    out.with_extension(LATENT_EXTENSION)
+}
+
+fn is_latent(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case(LATENT_EXTENSION))
+}
+
+/// `cns-edit edit`.
+pub fn edit(args: &EditArgs) -> Result<()> {
+    // Everything that can be checked without the model, first.
+    let ext = args
+        .out
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    if !export::export_extensions().contains(&ext.as_str()) {
+        bail!(
+            "{}: unknown output format (supported: {})",
+            args.out.display(),
+            export::export_extensions().join(", ")
+        );
+    }
+    let latent_out = latent_path(&args.out);
+    for path in [&args.out, &latent_out] {
+        if path.exists() && !args.force {
+            bail!("{}: file exists (use --force to overwrite)", path.display());
+        }
+    }
+    let spec: EditSpec = spec::load(&args.spec)?;
+    let model_dir = args
+        .model
+        .clone()
+        .unwrap_or_else(|| crate::assets::model_dir("bench"));
+    let model = ShapeModel::load(&model_dir, &Device::Cpu).with_context(|| {
+        format!(
+            "loading the model from {} (pass --model DIR)",
+            model_dir.display()
+        )
+    })?;
+    let mut config = EditConfig::default();
+    if let Some(steps) = args.max_steps {
+        config.cns.max_steps = steps;
+    }
+    if let Some(steps) = args.refine_steps {
+        config.refine_steps = steps;
+    }
+    config.preview_every = usize::from(args.previews.is_some());
+    let engine = EditEngine::new(model, config)?;
+    // The grid-dependent checks, still before any work on the shape.
+    engine
+        .validate(&spec.operations)
+        .with_context(|| format!("{}: bad edit spec", args.spec.display()))?;
+    if let Some(region) = &spec.protect
+        && region.feature_cells(engine.grid()).is_empty()
+    {
+        bail!(
+            "{}: field `protect`: the region is empty or outside the grid",
+            args.spec.display()
+        );
+    }
+    if let Some(dir) = &args.previews {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create the previews folder", dir.display()))?;
+    }
+
+    let start = Instant::now();
+    let shape = load_input(&engine, &args.input)?;
+    let loaded_secs = start.elapsed().as_secs_f32();
+
+    let progress = Progress::new("edit");
+    let mut preview_error = None;
+    let names: Vec<&str> = spec.operations.iter().map(|op| op.name()).collect();
+    let (edited, outcome) =
+        engine.apply_detailed(&shape, &spec.operations, spec.protect.as_ref(), &mut |p| {
+            progress.set(
+                &format!("step {}/{} loss {:.4}", p.step, p.max_steps, p.loss),
+                p.step as f32 / p.max_steps as f32,
+            );
+            if let (Some(dir), Some(mesh)) = (&args.previews, &p.preview)
+                && preview_error.is_none()
+                && !mesh.is_empty()
+            {
+                let path = dir.join(format!("step_{:03}.{ext}", p.step));
+                if let Err(e) = export::save_mesh(mesh, &path, args.force) {
+                    preview_error = Some(e);
+                }
+            }
+            Ok(())
+        })?;
+    progress.finish();
+    if let Some(e) = preview_error {
+        return Err(e).context("writing a preview mesh");
+    }
+    if edited.mesh.is_empty() {
+        bail!("the edited shape has an empty surface (nothing left to write)");
+    }
+    export::save_mesh(&edited.mesh, &args.out, args.force)?;
+    edited.latent.save_with(&latent_out, args.force)?;
+    let first = outcome.losses.first().copied().unwrap_or(0.0);
+    let last = outcome.losses.last().copied().unwrap_or(0.0);
+    println!(
+        "edit [{}]: {} steps ({:?}), loss {first:.4} -> {last:.4}; load {loaded_secs:.2} s, \
+         first preview {}, optimisation {:.2} s, decode {:.2} s",
+        names.join(", "),
+        outcome.steps,
+        outcome.stop,
+        outcome
+            .first_preview
+            .map(|d| format!("{:.2} s", d.as_secs_f32()))
+            .unwrap_or_else(|| "none".into()),
+        outcome.optimize_time.as_secs_f32(),
+        outcome.decode_time.as_secs_f32()
+    );
+    for (i, p) in outcome.drag_points.iter().enumerate() {
+        println!("drag {}: tracked point ended at {:?}", i + 1, p.to_array());
+    }
+    let stats = edited.mesh.stats();
+    println!(
+        "wrote {} ({} vertices, {} triangles, watertight: {}) and {}",
+        args.out.display(),
+        stats.vertices,
+        stats.triangles,
+        stats.watertight,
+        latent_out.display()
+    );
+    Ok(())
+}
+
+/// A mesh or voxel file through the geometry pipeline at the model's resolution, or a saved
+/// latent.
+fn load_input(engine: &EditEngine, input: &Path) -> Result<ShapeState> {
+    if is_latent(input) {
+        let latent = ShapeLatent::load(input)?;
+        return engine
+            .from_latent(&latent)
+            .with_context(|| format!("{}: decoding the latent failed", input.display()));
+    }
+    let shape = import::load_shape(input)?;
+    let params = TsdfParams {
+        truncation: engine.model().config.representation.truncation,
+        ..TsdfParams::with_resolution(engine.resolution())
+    };
+    let progress = Progress::new("load");
+    let tsdf = pipeline::shape_tsdf(&shape, &params, &|stage, f| progress.set(stage, f * 0.5))
+        .with_context(|| format!("{}: building the TSDF failed", input.display()))?;
+    let state = engine
+        .from_volume(&tsdf.volume, &mut |done, total| {
+            progress.set("encoding", 0.5 + 0.5 * done as f32 / total.max(1) as f32);
+            Ok(())
+        })
+        .with_context(|| format!("{}: encoding the shape failed", input.display()))?;
+    progress.finish();
+    Ok(state)
+}

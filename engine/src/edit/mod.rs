@@ -1,0 +1,603 @@
+//! Whole edits on a trained shape model: a TSDF -> its latent (encoder, z refinement, x_t),
+//! a latent -> its shape (DDIM from x_t, detail decoder, marching cubes), and a list of
+//! operations -> the edited shape (feature targets, the coupled optimisation of z with a
+//! preview mesh per step, the final decode).
+//!
+//! [`EditEngine`] owns the model and is what the worker thread ([`backend::EngineBackend`])
+//! and `cns-edit edit` drive. Every long loop calls back once per step; an error from the
+//! callback (e.g. [`Error::Cancelled`]) stops it at once.
+
+pub mod backend;
+pub mod latent;
+pub mod metrics;
+pub mod spec;
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use candle_core::{Device, Tensor, Var};
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+
+use crate::cns::coords::EditGrid;
+use crate::cns::{CnsConfig, CnsSession, FeatureTargets, StepView, StopReason};
+use crate::data::representation::{self, ShapeLayout};
+use crate::diffusion::{NoiseSchedule, SeededRng, randn, respaced_timesteps};
+use crate::geometry::{TriMesh, Volume, marching_cubes};
+use crate::model::ShapeModel;
+use crate::ops::{self, EditTargets, Operation, Region};
+use crate::train::optim::{AdamW, AdamWConfig};
+use crate::{Error, Result};
+pub use latent::{LATENT_EXTENSION, ShapeLatent};
+
+/// How the edit's x_t is obtained from the input's coarse volume x0.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum XtMethod {
+    /// `q_sample(x0, t, noise)` with noise from the config's seed.
+    ForwardNoise,
+    /// Deterministic DDIM inversion of x0 up to t with the refined z.
+    DdimInversion,
+}
+
+/// Settings of an [`EditEngine`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EditConfig {
+    /// The co-optimisation (t, lr, step budget, stop rule, seed).
+    pub cns: CnsConfig,
+    /// Adam steps refining the encoder's z on the input's diffusion loss (DESIGN §3; the paper
+    /// uses a few hundred on a GPU).
+    pub refine_steps: usize,
+    /// Learning rate of the refinement.
+    pub refine_lr: f64,
+    /// Noised copies of x0 per refinement step (timesteps uniform in `0..=t`).
+    pub refine_batch: usize,
+    /// How x_t is made from the input (DDIM inversion by default: it keeps the input better).
+    pub x_t_method: XtMethod,
+    /// Model calls of the DDIM inversion (when [`XtMethod::DdimInversion`]).
+    pub inversion_steps: usize,
+    /// Model calls of the final DDIM decode from t to the clean sample.
+    pub decode_steps: usize,
+    /// A preview mesh every this many optimisation steps (0: none).
+    pub preview_every: usize,
+    /// Whether previews run the detail decoder (sharper, slower) or show the coarse level.
+    pub preview_detail: bool,
+    /// Drag: the point counts as arrived within this many F cells of the target.
+    pub drag_tolerance: f32,
+}
+
+impl Default for EditConfig {
+    fn default() -> Self {
+        Self {
+            cns: CnsConfig::default(),
+            refine_steps: 10,
+            refine_lr: 5e-2,
+            refine_batch: 2,
+            // Measured on 3 validation benches with the interim model: reconstruction IoU
+            // 0.835 by DDIM inversion against 0.645 by forward noising (see the report).
+            x_t_method: XtMethod::DdimInversion,
+            inversion_steps: 10,
+            decode_steps: 10,
+            preview_every: 1,
+            preview_detail: true,
+            drag_tolerance: 0.5,
+        }
+    }
+}
+
+/// A shape as the editor holds it: its latent and what it decodes to.
+#[derive(Clone, Debug)]
+pub struct ShapeState {
+    /// Where the shape sits in the model's spaces.
+    pub latent: ShapeLatent,
+    /// Its TSDF at the model's resolution (canonical frame).
+    pub volume: Arc<Volume>,
+    /// Its surface (canonical frame).
+    pub mesh: Arc<TriMesh>,
+}
+
+impl ShapeState {
+    /// The state a worker job produced, when it carries a latent.
+    pub fn from_output(output: &crate::worker::JobOutput) -> Option<Self> {
+        Some(Self {
+            latent: output.latent.as_deref()?.clone(),
+            volume: output.volume.clone(),
+            mesh: output.mesh.clone(),
+        })
+    }
+}
+
+/// One optimisation step of an edit, as reported to the caller.
+#[derive(Clone, Debug)]
+pub struct EditProgress {
+    /// Step number (1-based).
+    pub step: usize,
+    /// The step budget.
+    pub max_steps: usize,
+    /// The edit's L1 loss at this step.
+    pub loss: f32,
+    /// The shape as this step's z predicts it (x0_hat), when a preview is due.
+    pub preview: Option<Arc<TriMesh>>,
+}
+
+/// What an edit did, beside its result.
+#[derive(Clone, Debug)]
+pub struct EditOutcome {
+    /// Optimisation steps taken.
+    pub steps: usize,
+    /// The edit loss of each step.
+    pub losses: Vec<f32>,
+    /// Why the optimisation stopped.
+    pub stop: StopReason,
+    /// Final tracked point of each drag (canonical frame), in the order of the operations.
+    pub drag_points: Vec<Vec3>,
+    /// From the start of the edit to its first preview.
+    pub first_preview: Option<Duration>,
+    /// Setup (F0, targets) and optimisation, previews included.
+    pub optimize_time: Duration,
+    /// The final decode (DDIM, detail decoder, marching cubes).
+    pub decode_time: Duration,
+}
+
+/// A trained model ready to encode, decode and edit shapes.
+pub struct EditEngine {
+    model: ShapeModel,
+    schedule: NoiseSchedule,
+    config: EditConfig,
+    grid: EditGrid,
+    layout: ShapeLayout,
+    device: Device,
+}
+
+fn cerr(context: &'static str) -> impl Fn(candle_core::Error) -> Error {
+    move |e| Error::Invalid(format!("{context}: {e}"))
+}
+
+impl EditEngine {
+    /// An engine around `model`, whose weights are on the CPU.
+    pub fn new(model: ShapeModel, config: EditConfig) -> Result<Self> {
+        Self::with_device(model, config, Device::Cpu)
+    }
+
+    /// An engine around `model`, whose weights live on `device`.
+    pub fn with_device(model: ShapeModel, config: EditConfig, device: Device) -> Result<Self> {
+        let schedule = NoiseSchedule::new(model.config.schedule)?;
+        if config.cns.t >= schedule.num_train_timesteps() {
+            return Err(Error::Invalid(format!(
+                "edit timestep {} is past the schedule's {}",
+                config.cns.t,
+                schedule.num_train_timesteps()
+            )));
+        }
+        if config.decode_steps == 0 {
+            return Err(Error::Invalid("decode_steps must be at least 1".into()));
+        }
+        let layout = ShapeLayout::new(&model.config.representation)?;
+        let unet = &model.config.unet;
+        let stride = unet.output_block_stride(unet.feature_block);
+        if stride == 0 || !layout.coarse_size.is_multiple_of(stride) {
+            return Err(Error::Invalid(format!(
+                "feature block stride {stride} does not divide the coarse size {}",
+                layout.coarse_size
+            )));
+        }
+        let grid = EditGrid::new(layout.resolution, layout.coarse_size / stride);
+        Ok(Self {
+            model,
+            schedule,
+            config,
+            grid,
+            layout,
+            device,
+        })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &ShapeModel {
+        &self.model
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &EditConfig {
+        &self.config
+    }
+
+    /// Changes the settings (the model stays).
+    pub fn set_config(&mut self, config: EditConfig) {
+        self.config = config;
+    }
+
+    /// The coordinate mapping of the model's TSDF and feature grids.
+    pub fn grid(&self) -> &EditGrid {
+        &self.grid
+    }
+
+    /// The TSDF resolution the model works at.
+    pub fn resolution(&self) -> usize {
+        self.layout.resolution
+    }
+
+    /// Model calls [`Self::from_volume`] makes (its `on_step` total).
+    pub fn load_steps(&self) -> usize {
+        let inversion = match self.config.x_t_method {
+            XtMethod::ForwardNoise => 0,
+            XtMethod::DdimInversion => self.config.inversion_steps.min(self.config.cns.t + 1),
+        };
+        self.config.refine_steps + inversion + self.decode_calls()
+    }
+
+    fn decode_calls(&self) -> usize {
+        self.config.decode_steps.min(self.config.cns.t + 1)
+    }
+
+    /// Encodes a TSDF (at [`Self::resolution`], canonical frame): encoder, z refinement,
+    /// x_t, then the decode of that latent (so the state shows what edits start from).
+    /// `on_step(done, total)` runs before each model call; an error from it cancels.
+    pub fn from_volume(
+        &self,
+        tsdf: &Volume,
+        on_step: &mut dyn FnMut(usize, usize) -> Result<()>,
+    ) -> Result<ShapeState> {
+        if tsdf.n != self.layout.resolution {
+            return Err(Error::Invalid(format!(
+                "the TSDF is {}^3, the model works at {}^3",
+                tsdf.n, self.layout.resolution
+            )));
+        }
+        let total = self.load_steps();
+        let mut done = 0usize;
+        let mut tick = |on_step: &mut dyn FnMut(usize, usize) -> Result<()>| {
+            done += 1;
+            on_step(done, total)
+        };
+        let x0 = self.model.coarse_of(tsdf, &self.device)?;
+        let z0 = self.model.encode(&x0)?;
+        let z = self.refine_z(&x0, &z0, &mut || tick(on_step))?;
+        let x_t = self.x_t_of(&x0, &z, &mut || tick(on_step))?;
+        let latent = ShapeLatent::from_tensors(&z, &x_t, self.config.cns.t, self.config.cns.seed)?;
+        let (volume, mesh) =
+            self.decode_tensors(&x_t, &z, self.config.cns.t, &mut || tick(on_step))?;
+        Ok(ShapeState {
+            latent,
+            volume: Arc::new(volume),
+            mesh: Arc::new(mesh),
+        })
+    }
+
+    /// Decodes a saved latent.
+    pub fn from_latent(&self, latent: &ShapeLatent) -> Result<ShapeState> {
+        self.from_latent_with(latent, &mut |_, _| Ok(()))
+    }
+
+    /// [`Self::from_latent`] with a per-model-call callback (`(done, total)`; an error cancels).
+    pub fn from_latent_with(
+        &self,
+        latent: &ShapeLatent,
+        on_step: &mut dyn FnMut(usize, usize) -> Result<()>,
+    ) -> Result<ShapeState> {
+        let (z, x_t) = self.latent_tensors(latent)?;
+        let total = self.config.decode_steps.min(latent.t + 1);
+        let mut done = 0;
+        let (volume, mesh) = self.decode_tensors(&x_t, &z, latent.t, &mut || {
+            done += 1;
+            on_step(done, total)
+        })?;
+        Ok(ShapeState {
+            latent: latent.clone(),
+            volume: Arc::new(volume),
+            mesh: Arc::new(mesh),
+        })
+    }
+
+    /// Checks a latent against the model and makes its tensors.
+    fn latent_tensors(&self, latent: &ShapeLatent) -> Result<(Tensor, Tensor)> {
+        let [c, s, _, _] = self.layout.coarse_shape();
+        if latent.x_t_dims != [1, c, s, s, s] {
+            return Err(Error::Invalid(format!(
+                "the latent's x_t is {:?}, this model needs [1, {c}, {s}, {s}, {s}]",
+                latent.x_t_dims
+            )));
+        }
+        if latent.z.len() != self.model.config.unet.z_dim {
+            return Err(Error::Invalid(format!(
+                "the latent's z has {} values, this model needs {}",
+                latent.z.len(),
+                self.model.config.unet.z_dim
+            )));
+        }
+        if latent.t >= self.schedule.num_train_timesteps() {
+            return Err(Error::Invalid(format!(
+                "the latent's timestep {} is past the schedule",
+                latent.t
+            )));
+        }
+        latent.to_tensors(&self.device)
+    }
+
+    /// Checks operations against the model's grid (before any work).
+    pub fn validate(&self, ops: &[Operation]) -> Result<()> {
+        if ops.is_empty() {
+            return Err(Error::Invalid("the edit has no operations".into()));
+        }
+        for (i, op) in ops.iter().enumerate() {
+            ops::validate(op, &self.grid)
+                .map_err(|e| Error::Invalid(format!("operation {} ({}): {e}", i + 1, op.name())))?;
+        }
+        Ok(())
+    }
+
+    /// Applies `ops` together (one optimisation; their targets are joined) and decodes the
+    /// result. `on_step` sees every step, with a preview mesh when one is due; an error from it
+    /// cancels the edit.
+    pub fn apply(
+        &self,
+        shape: &ShapeState,
+        ops: &[Operation],
+        on_step: &mut dyn FnMut(EditProgress) -> Result<()>,
+    ) -> Result<ShapeState> {
+        self.apply_detailed(shape, ops, None, on_step)
+            .map(|(state, _)| state)
+    }
+
+    /// [`Self::apply`] with an optional protected region (F kept at F0 there, an extra L1
+    /// term) and the edit's record.
+    pub fn apply_detailed(
+        &self,
+        shape: &ShapeState,
+        ops: &[Operation],
+        protect: Option<&Region>,
+        on_step: &mut dyn FnMut(EditProgress) -> Result<()>,
+    ) -> Result<(ShapeState, EditOutcome)> {
+        let start = Instant::now();
+        self.validate(ops)?;
+        if let Some(region) = protect
+            && region.feature_cells(&self.grid).is_empty()
+        {
+            return Err(Error::Invalid(
+                "field `protect`: the region is empty or outside the grid".into(),
+            ));
+        }
+        let (z0, x_t) = self.latent_tensors(&shape.latent)?;
+        let t = shape.latent.t;
+        let cns = CnsConfig {
+            t,
+            ..self.config.cns
+        };
+        let session = CnsSession::from_x_t(&self.model.unet, x_t.clone(), &z0, cns)?;
+        let truncation = self.model.config.representation.truncation;
+        let mut source = EditTargets::new(
+            ops,
+            &session,
+            &self.grid,
+            &shape.volume,
+            truncation,
+            self.config.drag_tolerance,
+        )?;
+        let protect_targets = match protect {
+            Some(region) => {
+                let points = region.feature_cells(&self.grid);
+                Some(FeatureTargets {
+                    values: session.f0_at(&points)?,
+                    points,
+                })
+            }
+            None => None,
+        };
+        let max_steps = cns.max_steps;
+        let mut first_preview = None;
+        let preview_every = self.config.preview_every;
+        let optimized = session.optimize_with(
+            &mut source,
+            protect_targets.as_ref(),
+            &mut |view: &StepView<'_>| {
+                let step = view.report.step;
+                let preview = if preview_every > 0 && (step - 1).is_multiple_of(preview_every) {
+                    let mesh = self.preview(view, &x_t, t)?;
+                    first_preview.get_or_insert_with(|| start.elapsed());
+                    Some(Arc::new(mesh))
+                } else {
+                    None
+                };
+                on_step(EditProgress {
+                    step,
+                    max_steps,
+                    loss: view.report.loss,
+                    preview,
+                })
+            },
+        )?;
+        let optimize_time = start.elapsed();
+        tracing::info!(
+            steps = optimized.steps,
+            stop = ?optimized.stop,
+            first = optimized.losses.first().copied().unwrap_or(0.0),
+            last = optimized.losses.last().copied().unwrap_or(0.0),
+            secs = optimize_time.as_secs_f32(),
+            "edit optimised"
+        );
+        let decode_start = Instant::now();
+        let (volume, mesh) = self.decode_tensors(&x_t, &optimized.z, t, &mut || Ok(()))?;
+        let decode_time = decode_start.elapsed();
+        let latent = ShapeLatent::from_tensors(&optimized.z, &x_t, t, shape.latent.seed)?;
+        let drag_points = source
+            .drag_points()
+            .into_iter()
+            .map(|c| self.grid.world_from_feature(c))
+            .collect();
+        Ok((
+            ShapeState {
+                latent,
+                volume: Arc::new(volume),
+                mesh: Arc::new(mesh),
+            },
+            EditOutcome {
+                steps: optimized.steps,
+                losses: optimized.losses,
+                stop: optimized.stop,
+                drag_points,
+                first_preview,
+                optimize_time,
+                decode_time,
+            },
+        ))
+    }
+
+    /// The preview of one optimisation step: x0_hat from the step's own noise prediction,
+    /// decoded (with or without the detail decoder) and meshed.
+    fn preview(&self, view: &StepView<'_>, x_t: &Tensor, t: usize) -> Result<TriMesh> {
+        let c = cerr("edit preview");
+        let eps = self.model.unet.finish(view.cut).map_err(&c)?.detach();
+        let x0_hat = self.schedule.x0_from_eps(x_t, &[t], &eps).map_err(&c)?;
+        let volume = if self.config.preview_detail {
+            self.model.decode(&x0_hat)?
+        } else {
+            self.decode_coarse(&x0_hat)?
+        };
+        Ok(marching_cubes::extract(&volume, 0.0))
+    }
+
+    /// A normalised coarse volume -> TSDF with every finer detail zeroed (no network).
+    fn decode_coarse(&self, x0: &Tensor) -> Result<Volume> {
+        let norm =
+            self.model.config.coarse_norm.as_ref().ok_or_else(|| {
+                Error::Invalid("the model config has no coarse normalisation".into())
+            })?;
+        let raw = norm
+            .denormalize_tensor(x0)
+            .and_then(|t| t.flatten_all())
+            .and_then(|t| t.to_vec1::<f32>())
+            .map_err(cerr("coarse decode"))?;
+        representation::decode(&raw, None, &self.model.config.representation)
+    }
+
+    /// Adam on z against the diffusion loss of x0 (seeded noise and timesteps).
+    fn refine_z(
+        &self,
+        x0: &Tensor,
+        z0: &Tensor,
+        tick: &mut dyn FnMut() -> Result<()>,
+    ) -> Result<Tensor> {
+        if self.config.refine_steps == 0 {
+            return Ok(z0.detach());
+        }
+        let c = cerr("z refinement");
+        let z = Var::from_tensor(&z0.detach()).map_err(&c)?;
+        let mut adam = AdamW::new(
+            vec![("z".into(), z.clone())],
+            AdamWConfig {
+                lr: self.config.refine_lr,
+                weight_decay: 0.0,
+                ..AdamWConfig::default()
+            },
+        )
+        .map_err(&c)?;
+        let b = self.config.refine_batch.max(1);
+        let mut rng = SeededRng::new(self.config.cns.seed ^ 0x5eed_0f2e_f14e);
+        let xb = Tensor::cat(&vec![x0; b], 0).map_err(&c)?;
+        let t_max = self.config.cns.t as u64 + 1;
+        for _ in 0..self.config.refine_steps {
+            tick()?;
+            let ts: Vec<usize> = (0..b)
+                .map(|_| crate::diffusion::RandomSource::below(&mut rng, t_max) as usize)
+                .collect();
+            let noise = randn(&mut rng, xb.dims(), xb.dtype(), &self.device).map_err(&c)?;
+            let x_t = self.schedule.q_sample(&xb, &ts, &noise).map_err(&c)?;
+            let t = Tensor::from_vec(
+                ts.iter().map(|&t| t as f32).collect::<Vec<_>>(),
+                b,
+                &self.device,
+            )
+            .map_err(&c)?;
+            let zb = z.as_tensor().broadcast_as((b, z.dims()[1])).map_err(&c)?;
+            let eps = self.model.unet.forward(&x_t, &t, &zb).map_err(&c)?;
+            let loss = (eps - &noise)
+                .and_then(|d| d.sqr())
+                .and_then(|d| d.mean_all())
+                .map_err(&c)?;
+            let grads = loss.backward().map_err(&c)?;
+            adam.step(&grads, self.config.refine_lr, 1.0).map_err(&c)?;
+        }
+        Ok(z.as_tensor().detach())
+    }
+
+    /// x_t of x0 by the configured method.
+    fn x_t_of(
+        &self,
+        x0: &Tensor,
+        z: &Tensor,
+        tick: &mut dyn FnMut() -> Result<()>,
+    ) -> Result<Tensor> {
+        let c = cerr("x_t");
+        let t = self.config.cns.t;
+        match self.config.x_t_method {
+            XtMethod::ForwardNoise => {
+                let mut rng = SeededRng::new(self.config.cns.seed);
+                let noise = randn(&mut rng, x0.dims(), x0.dtype(), &self.device).map_err(&c)?;
+                self.schedule.q_sample(x0, &[t], &noise).map_err(&c)
+            }
+            XtMethod::DdimInversion => {
+                let timesteps = respaced_timesteps(
+                    self.schedule.num_train_timesteps(),
+                    self.config.inversion_steps.max(1),
+                    t,
+                )?;
+                let mut x = x0.clone();
+                let mut current: Option<usize> = None;
+                for &t_next in timesteps.iter().rev() {
+                    tick()?;
+                    // The model at the current point and level (InversionTimestep::Current).
+                    let eps = self.eps(&x, current.unwrap_or(0), z)?;
+                    x = self
+                        .schedule
+                        .ddim_invert_step(&x, current, t_next, &eps)
+                        .map_err(&c)?
+                        .sample;
+                    current = Some(t_next);
+                }
+                Ok(x)
+            }
+        }
+    }
+
+    /// The U-Net's noise prediction at one timestep.
+    fn eps(&self, x: &Tensor, t: usize, z: &Tensor) -> Result<Tensor> {
+        let c = cerr("U-Net");
+        let tt = Tensor::new(&[t as f32], &self.device).map_err(&c)?;
+        Ok(self.model.unet.forward(x, &tt, z).map_err(&c)?.detach())
+    }
+
+    /// Deterministic DDIM from x_t at `t` to the clean sample with z, then the detail decoder
+    /// and marching cubes.
+    fn decode_tensors(
+        &self,
+        x_t: &Tensor,
+        z: &Tensor,
+        t: usize,
+        tick: &mut dyn FnMut() -> Result<()>,
+    ) -> Result<(Volume, TriMesh)> {
+        let c = cerr("decode");
+        let timesteps = respaced_timesteps(
+            self.schedule.num_train_timesteps(),
+            self.config.decode_steps,
+            t,
+        )?;
+        let mut rng = SeededRng::new(self.config.cns.seed);
+        let mut x = x_t.clone();
+        for (i, &step_t) in timesteps.iter().enumerate() {
+            tick()?;
+            let eps = self.eps(&x, step_t, z)?;
+            let prev = timesteps.get(i + 1).copied();
+            x = self
+                .schedule
+                .ddim_step(&x, step_t, prev, &eps, 0.0, &mut rng)
+                .map_err(&c)?
+                .sample;
+        }
+        let volume = self.model.decode(&x)?;
+        let mesh = marching_cubes::extract(&volume, 0.0);
+        Ok((volume, mesh))
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,128 @@
+use super::*;
+use crate::cns::test_support::tiny_model;
+use crate::geometry::primitives;
+
+fn sphere(n: usize) -> Volume {
+    let proto = Volume::filled(n, 0.0);
+    Volume::from_fn(n, |i, j, k| {
+        primitives::sphere_sdf(proto.cell_center(i, j, k), Vec3::ZERO, 0.5).clamp(-0.1, 0.1)
+    })
+}
+
+fn engine(config: EditConfig) -> EditEngine {
+    EditEngine::new(tiny_model(), config).expect("engine")
+}
+
+fn quick() -> EditConfig {
+    EditConfig {
+        cns: CnsConfig {
+            max_steps: 6,
+            ..CnsConfig::default()
+        },
+        refine_steps: 2,
+        decode_steps: 2,
+        inversion_steps: 2,
+        ..EditConfig::default()
+    }
+}
+
+#[test]
+fn load_edit_and_chain_with_the_tiny_model() {
+    let e = engine(quick());
+    assert_eq!(e.grid().feature_cells, 16);
+    let mut calls = Vec::new();
+    let shape = e
+        .from_volume(&sphere(64), &mut |done, total| {
+            calls.push((done, total));
+            Ok(())
+        })
+        .expect("loads");
+    assert_eq!(calls.len(), e.load_steps());
+    assert_eq!(calls.last(), Some(&(e.load_steps(), e.load_steps())));
+    assert_eq!(shape.latent.x_t_dims, [1, 8, 16, 16, 16]);
+    assert_eq!(shape.latent.z.len(), 16);
+    assert_eq!(shape.volume.n, 64);
+    // The same latent decodes to the same volume.
+    let again = e.from_latent(&shape.latent).expect("decodes");
+    assert_eq!(again.volume.data, shape.volume.data);
+    // A wrong-sized TSDF is refused.
+    assert!(e.from_volume(&sphere(32), &mut |_, _| Ok(())).is_err());
+
+    let ops = [Operation::Copy {
+        region: Region::Box {
+            min: Vec3::new(-0.5, -0.25, -0.25),
+            max: Vec3::new(-0.1, 0.25, 0.25),
+        },
+        displacement: Vec3::new(0.5, 0.0, 0.0),
+    }];
+    let mut steps = Vec::new();
+    let (edited, outcome) = e
+        .apply_detailed(&shape, &ops, None, &mut |p| {
+            assert!(p.preview.is_some(), "a preview every step by default");
+            steps.push(p.step);
+            Ok(())
+        })
+        .expect("edits");
+    assert_eq!(steps, (1..=outcome.steps).collect::<Vec<_>>());
+    assert!(outcome.steps <= 6);
+    assert!(outcome.first_preview.is_some());
+    assert_eq!(edited.latent.x_t, shape.latent.x_t, "edits keep x_t");
+    assert_ne!(edited.latent.z, shape.latent.z, "the edit moved z");
+    // Cancel on the second step: exactly two steps seen, then Cancelled.
+    let mut seen = 0;
+    let err = e
+        .apply(&shape, &ops, &mut |_| {
+            seen += 1;
+            if seen == 2 {
+                Err(Error::Cancelled)
+            } else {
+                Ok(())
+            }
+        })
+        .expect_err("cancelled");
+    assert!(matches!(err, Error::Cancelled));
+    assert_eq!(seen, 2);
+    // A bad spec fails before any step.
+    let bad = [Operation::Delete {
+        region: Region::Box {
+            min: Vec3::splat(2.0),
+            max: Vec3::splat(3.0),
+        },
+    }];
+    let err = e
+        .apply(&shape, &bad, &mut |_| panic!("no step may run"))
+        .expect_err("bad region");
+    assert!(err.to_string().contains("operation 1 (delete)"), "{err}");
+    assert!(err.to_string().contains("field `region`"), "{err}");
+}
+
+#[test]
+fn drag_tracks_and_protect_and_inversion_run() {
+    let e = engine(EditConfig {
+        x_t_method: XtMethod::DdimInversion,
+        ..quick()
+    });
+    let shape = e
+        .from_volume(&sphere(64), &mut |_, _| Ok(()))
+        .expect("loads");
+    let drag = [Operation::Drag {
+        handle: Vec3::new(0.5, 0.0, 0.0),
+        target: Vec3::new(0.75, 0.0, 0.0),
+    }];
+    let protect = Region::Box {
+        min: Vec3::splat(-1.0),
+        max: Vec3::new(-0.2, 1.0, 1.0),
+    };
+    let (_, outcome) = e
+        .apply_detailed(&shape, &drag, Some(&protect), &mut |_| Ok(()))
+        .expect("drags");
+    assert_eq!(outcome.drag_points.len(), 1);
+    // Tracking moves at most r2 per step from the handle.
+    let cell = e.grid().feature_cell_size();
+    let moved = outcome.drag_points[0].distance(Vec3::new(0.5, 0.0, 0.0));
+    assert!(moved <= outcome.steps as f32 * 2.0 * cell + 1e-4, "{moved}");
+    assert!(matches!(
+        outcome.stop,
+        StopReason::Goal | StopReason::Budget
+    ));
+}
