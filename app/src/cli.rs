@@ -31,6 +31,10 @@ pub enum Command {
     Train(crate::train_cmd::TrainArgs),
     /// Apply an edit spec (JSON) to a mesh, voxel file or saved latent.
     Edit(crate::edit_cmd::EditArgs),
+    /// Encode a mesh or voxel file into a latent (.cnslatent) of the model.
+    Encode(crate::latent_cmd::EncodeArgs),
+    /// Decode a latent (.cnslatent) into a mesh.
+    Decode(crate::latent_cmd::DecodeArgs),
     /// Turn a training run's checkpoint into a model folder (weights, config, code prior).
     ExportModel(crate::export_cmd::ExportArgs),
     /// Reconstruct the validation split and report IoU, Chamfer distance and time per shape.
@@ -73,6 +77,8 @@ pub fn run(command: Command) -> Result<()> {
         Command::Info(args) => info(&args),
         Command::Train(args) => crate::train_cmd::train(&args),
         Command::Edit(args) => crate::edit_cmd::edit(&args),
+        Command::Encode(args) => crate::latent_cmd::encode(&args),
+        Command::Decode(args) => crate::latent_cmd::decode(&args),
         Command::ExportModel(args) => crate::export_cmd::export_model(&args),
         Command::EvalRecon(args) => crate::eval_recon_cmd::eval_recon(&args),
         Command::Sample(args) => crate::sample_cmd::sample(&args),

@@ -52,7 +52,8 @@ pub fn latent_path(out: &Path) -> PathBuf {
     out.with_extension(LATENT_EXTENSION)
 }
 
-fn is_latent(path: &Path) -> bool {
+/// True when `path` names a saved latent (`.cnslatent`).
+pub fn is_latent(path: &Path) -> bool {
     path.extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case(LATENT_EXTENSION))
@@ -182,7 +183,7 @@ pub fn edit(args: &EditArgs) -> Result<()> {
 
 /// A mesh or voxel file through the geometry pipeline at the model's resolution, or a saved
 /// latent.
-fn load_input(engine: &EditEngine, input: &Path) -> Result<ShapeState> {
+pub fn load_input(engine: &EditEngine, input: &Path) -> Result<ShapeState> {
     if is_latent(input) {
         let latent = ShapeLatent::load(input)?;
         return engine

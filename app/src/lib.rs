@@ -6,6 +6,7 @@ pub mod edit_cmd;
 pub mod editor;
 pub mod eval_recon_cmd;
 pub mod export_cmd;
+pub mod latent_cmd;
 pub mod progress;
 pub mod render_cmd;
 pub mod sample_cmd;

@@ -1,0 +1,119 @@
+//! `cns-edit encode` and `cns-edit decode`: a shape file to its latent (`.cnslatent`: the code
+//! z and the partially noised x_t edits start from) and a latent back to a mesh. The shipped
+//! default latents are made with `encode`.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use cns_edit_engine::candle_core::Device;
+use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLatent};
+use cns_edit_engine::geometry::export;
+use cns_edit_engine::model::ShapeModel;
+
+use crate::edit_cmd::{is_latent, load_input};
+
+/// Arguments of `cns-edit encode`.
+#[derive(Debug, Args)]
+pub struct EncodeArgs {
+    /// A mesh (.obj, .stl, .ply, .off) or voxel file (.binvox).
+    pub input: PathBuf,
+    /// The latent to write (.cnslatent).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the decoded shape as a mesh here (.glb, .gltf, .obj, .stl).
+    #[arg(long)]
+    pub mesh: Option<PathBuf>,
+    /// Model folder; default: the shipped bench model.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// z refinement steps (default: the edit engine's).
+    #[arg(long)]
+    pub refine_steps: Option<usize>,
+    /// Overwrite existing files.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// Arguments of `cns-edit decode`.
+#[derive(Debug, Args)]
+pub struct DecodeArgs {
+    /// A saved latent (.cnslatent).
+    pub input: PathBuf,
+    /// The mesh to write (.glb, .gltf, .obj, .stl).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Model folder; default: the shipped bench model.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Overwrite an existing file.
+    #[arg(long)]
+    pub force: bool,
+}
+
+fn engine(model: Option<&PathBuf>, refine_steps: Option<usize>) -> Result<EditEngine> {
+    let dir = model
+        .cloned()
+        .unwrap_or_else(|| crate::assets::model_dir("bench"));
+    let model = ShapeModel::load(&dir, &Device::Cpu).with_context(|| {
+        format!(
+            "loading the model from {} (pass --model DIR)",
+            dir.display()
+        )
+    })?;
+    let mut config = EditConfig::default();
+    if let Some(steps) = refine_steps {
+        config.refine_steps = steps;
+    }
+    Ok(EditEngine::new(model, config)?)
+}
+
+/// Runs `cns-edit encode`.
+pub fn encode(args: &EncodeArgs) -> Result<()> {
+    if is_latent(&args.input) {
+        bail!("{} is already a latent", args.input.display());
+    }
+    if !is_latent(&args.out) {
+        bail!(
+            "{}: the latent's file name must end in .{LATENT_EXTENSION}",
+            args.out.display()
+        );
+    }
+    for path in std::iter::once(&args.out).chain(args.mesh.as_ref()) {
+        if path.exists() && !args.force {
+            bail!("{}: file exists (use --force to overwrite)", path.display());
+        }
+    }
+    let engine = engine(args.model.as_ref(), args.refine_steps)?;
+    let state = load_input(&engine, &args.input)?;
+    state.latent.save_with(&args.out, args.force)?;
+    if let Some(mesh) = &args.mesh {
+        export::save_mesh(&state.mesh, mesh, args.force)?;
+    }
+    println!(
+        "{} -> {} (z: {} values, x_t at t = {})",
+        args.input.display(),
+        args.out.display(),
+        state.latent.z.len(),
+        state.latent.t
+    );
+    Ok(())
+}
+
+/// Runs `cns-edit decode`.
+pub fn decode(args: &DecodeArgs) -> Result<()> {
+    if args.out.exists() && !args.force {
+        bail!(
+            "{}: file exists (use --force to overwrite)",
+            args.out.display()
+        );
+    }
+    let latent = ShapeLatent::load(&args.input)?;
+    let engine = engine(args.model.as_ref(), None)?;
+    let state = engine
+        .from_latent(&latent)
+        .with_context(|| format!("{}: decoding the latent failed", args.input.display()))?;
+    export::save_mesh(&state.mesh, &args.out, args.force)?;
+    println!("{} -> {}", args.input.display(), args.out.display());
+    Ok(())
+}
