@@ -11,6 +11,7 @@
 @group(0) @binding(1) var volume_tex: texture_3d<f32>;
 @group(0) @binding(2) var brick_tex: texture_3d<f32>;
 @group(0) @binding(3) var volume_sampler: sampler;
+@group(0) @binding(4) var mask_tex: texture_3d<f32>;
 
 @vertex
 fn vs_fullscreen(@builtin(vertex_index) index: u32) -> ScreenVertex {

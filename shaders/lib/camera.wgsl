@@ -23,7 +23,8 @@ struct ViewUniforms {
     // x: 1 = encode sRGB in the shader (non-sRGB target), y: 1 = draw the ground grid,
     // z: 1 = a volume is bound, w: 1 = alpha carries the hit mask (tests), else alpha = 1.
     flags: vec4<u32>,
-    // The box rays are clipped to (xyz; the shape's bounds within [-1, 1]^3), lower corner.
+    // The box rays are clipped to (xyz; the shape's bounds within [-1, 1]^3), lower corner;
+    // w: cells per axis of the painted-region mask (lib/overlay.wgsl), 0 = no region.
     clip_min: vec4<f32>,
     // Its upper corner.
     clip_max: vec4<f32>,

@@ -5,6 +5,7 @@
 // compares them).
 
 #include "sdf.wgsl"
+#include "overlay.wgsl"
 
 // Pipeline constant: false for the pass over the whole viewport, which shades only what lies
 // outside the clip box (background and ground, no trace); true for the pass over the clip
@@ -115,7 +116,7 @@ fn shade_ray(ray: Ray) -> Shaded {
     if TRACE {
         trace = trace_ray(ray, select(-1.0, t_ground, probe_ground));
     }
-    let surface = shade_surface(trace.normal, trace.ao, ray.dir);
+    let surface = region_tint(shade_surface(trace.normal, trace.ao, ray.dir), ray.origin + ray.dir * trace.t);
     let behind = select(background(ray.dir), surface, trace.hit);
     let ground = shade_ground(ray, t_ground, select(1.0, trace.ao, !trace.hit), behind);
     let ground_visible = t_ground > 0.0 && (!trace.hit || t_ground < trace.t);

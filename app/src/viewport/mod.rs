@@ -9,11 +9,15 @@
 //! | [`renderer`] | pipeline, textures, the egui paint callback, an offscreen target |
 //! | [`cpu_reference`] | the shader ported to Rust, the reference for the render tests |
 //! | [`adapter`] | adapter choice with a CPU fallback, headless devices |
+//! | [`overlay`] | the painted-region mask upload and the tool markers drawn over the image |
+//! | [`preview`] | the streamed preview meshes as vertex data for the mesh mode |
 //! | [`widget`] | the egui widget: navigation input, paint callback, axis gizmo |
 
 pub mod adapter;
 pub mod camera;
 pub mod cpu_reference;
+pub mod overlay;
+pub mod preview;
 pub mod renderer;
 pub mod scene;
 pub mod shader_source;
@@ -21,6 +25,8 @@ pub mod uniforms;
 pub mod widget;
 
 pub use camera::OrbitCamera;
+pub use overlay::{Marker, RegionOverlay};
+pub use preview::PreviewMesh;
 pub use renderer::{OffscreenTarget, SdfRenderer, ViewportCallback};
 pub use scene::SdfScene;
 pub use uniforms::{ViewSettings, ViewUniforms};

@@ -15,6 +15,8 @@ use std::sync::Arc;
 use anyhow::{Context as _, Result, anyhow};
 use eframe::egui_wgpu::{self, wgpu};
 
+use super::overlay::RegionOverlay;
+use super::preview::{MeshVertex, PreviewMesh};
 use super::scene::SdfScene;
 use super::shader_source;
 use super::uniforms::ViewUniforms;
@@ -41,11 +43,24 @@ pub fn volume_format(sampling: VolumeSampling, features: wgpu::Features) -> wgpu
     }
 }
 
+/// Depth format of the mesh mode.
+const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+
+/// A preview mesh on the GPU.
+struct PreviewBuffers {
+    vertices: wgpu::Buffer,
+    indices: wgpu::Buffer,
+    index_count: u32,
+    generation: u64,
+}
+
 /// A reduced-resolution render target and its blit bind group.
 struct ScaledTarget {
     size: [u32; 2],
     view: wgpu::TextureView,
     blit_bind_group: wgpu::BindGroup,
+    /// Depth for the mesh mode, made on first use.
+    depth: Option<wgpu::TextureView>,
 }
 
 /// The raymarch pipelines, the textures they read and the upscaling blit.
@@ -64,9 +79,11 @@ pub struct SdfRenderer {
     uniform_buffer: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
     volume_sampler: wgpu::Sampler,
-    // Kept alive for the bind group.
-    _volume_texture: wgpu::Texture,
-    _brick_texture: wgpu::Texture,
+    volume_texture: wgpu::Texture,
+    brick_texture: wgpu::Texture,
+    /// The painted-region mask (R8Unorm), a 1^3 placeholder without one.
+    mask_texture: wgpu::Texture,
+    uploaded_region: Option<u64>,
     sampling: VolumeSampling,
     volume_format: wgpu::TextureFormat,
     uploaded_generation: Option<u64>,
@@ -76,6 +93,10 @@ pub struct SdfRenderer {
     blit_sampler: wgpu::Sampler,
     scaled: Option<ScaledTarget>,
     paint_scaled: bool,
+    /// The mesh mode's pipeline (shares the raymarch bind group).
+    mesh: wgpu::RenderPipeline,
+    preview: Option<PreviewBuffers>,
+    show_preview: bool,
 }
 
 impl SdfRenderer {
@@ -99,6 +120,10 @@ impl SdfRenderer {
             label: Some("cns-edit raymarch"),
             source: wgpu::ShaderSource::Wgsl(raymarch_source.into()),
         });
+        let mesh_module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("cns-edit mesh"),
+            source: wgpu::ShaderSource::Wgsl(shader_source::mesh_wgsl()?.into()),
+        });
         let blit_module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("cns-edit blit"),
             source: wgpu::ShaderSource::Wgsl(blit_source.into()),
@@ -121,6 +146,7 @@ impl SdfRenderer {
                 texture_entry(1, wgpu::TextureViewDimension::D3, filterable),
                 texture_entry(2, wgpu::TextureViewDimension::D3, false),
                 sampler_entry(3, filterable),
+                texture_entry(4, wgpu::TextureViewDimension::D3, false),
             ],
         });
         let manual = if sampling == VolumeSampling::Exact {
@@ -164,6 +190,7 @@ impl SdfRenderer {
             target_format,
             &[],
         );
+        let mesh = mesh_pipeline(device, &bind_group_layout, &mesh_module, target_format);
         if let Some(error) = pollster::block_on(scope.pop()) {
             return Err(anyhow!("the viewport pipelines did not build: {error:?}"));
         }
@@ -198,12 +225,17 @@ impl SdfRenderer {
             1,
             wgpu::TextureFormat::R32Float,
         );
+        let mask_texture = create_volume_texture(
+            device,
+            "cns-edit region mask (empty)",
+            1,
+            wgpu::TextureFormat::R8Unorm,
+        );
         let bind_group = create_bind_group(
             device,
             &bind_group_layout,
             &uniform_buffer,
-            &volume_texture,
-            &brick_texture,
+            [&volume_texture, &brick_texture, &mask_texture],
             &volume_sampler,
         );
         Ok(Self {
@@ -214,8 +246,10 @@ impl SdfRenderer {
             uniform_buffer,
             bind_group,
             volume_sampler,
-            _volume_texture: volume_texture,
-            _brick_texture: brick_texture,
+            volume_texture,
+            brick_texture,
+            mask_texture,
+            uploaded_region: None,
             sampling,
             volume_format,
             uploaded_generation: None,
@@ -225,6 +259,9 @@ impl SdfRenderer {
             blit_sampler,
             scaled: None,
             paint_scaled: false,
+            mesh,
+            preview: None,
+            show_preview: false,
         })
     }
 
@@ -293,12 +330,55 @@ impl SdfRenderer {
         if self.scaled.as_ref().is_none_or(|s| s.size != size) {
             self.scaled = Some(self.create_scaled_target(device, size));
         }
+        let mesh_mode = self.shows_preview();
+        if mesh_mode
+            && let Some(scaled) = &mut self.scaled
+            && scaled.depth.is_none()
+        {
+            scaled.depth = Some(create_depth(device, size));
+        }
         let Some(scaled) = &self.scaled else {
             return;
         };
         {
             let mut pass = begin_pass(encoder, &scaled.view, "cns-edit scaled raymarch");
-            self.draw_raymarch(&mut pass);
+            if mesh_mode {
+                pass.set_bind_group(0, &self.bind_group, &[]);
+                pass.set_pipeline(&self.background);
+                pass.draw(0..3, 0..1);
+            } else {
+                self.draw_raymarch(&mut pass);
+            }
+        }
+        if let (true, Some(preview), Some(depth)) = (mesh_mode, &self.preview, &scaled.depth) {
+            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("cns-edit preview mesh"),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view: &scaled.view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Load,
+                        store: wgpu::StoreOp::Store,
+                    },
+                })],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: depth,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Discard,
+                    }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(&self.mesh);
+            pass.set_bind_group(0, &self.bind_group, &[]);
+            pass.set_vertex_buffer(0, preview.vertices.slice(..));
+            pass.set_index_buffer(preview.indices.slice(..), wgpu::IndexFormat::Uint32);
+            pass.draw_indexed(0..preview.index_count, 0, 0..1);
         }
         self.paint_scaled = true;
     }
@@ -337,6 +417,7 @@ impl SdfRenderer {
             size,
             view,
             blit_bind_group,
+            depth: None,
         }
     }
 
@@ -373,17 +454,103 @@ impl SdfRenderer {
             4,
             bytemuck::cast_slice(&scene.bricks.skip),
         );
+        self.volume_texture = volume_texture;
+        self.brick_texture = brick_texture;
+        self.rebuild_bind_group(device);
+        self.uploaded_generation = Some(scene.generation);
+    }
+
+    fn rebuild_bind_group(&mut self, device: &wgpu::Device) {
         self.bind_group = create_bind_group(
             device,
             &self.bind_group_layout,
             &self.uniform_buffer,
-            &volume_texture,
-            &brick_texture,
+            [
+                &self.volume_texture,
+                &self.brick_texture,
+                &self.mask_texture,
+            ],
             &self.volume_sampler,
         );
-        self._volume_texture = volume_texture;
-        self._brick_texture = brick_texture;
-        self.uploaded_generation = Some(scene.generation);
+    }
+
+    /// Switches the mesh mode on with `preview` (uploaded if it is not the one on the GPU) or
+    /// off with `None`. In mesh mode the next [`Self::prepare`] draws the background and the
+    /// mesh, with depth, into a target of its `render_size` (which must then be given).
+    pub fn set_preview(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        preview: Option<&PreviewMesh>,
+    ) {
+        let Some(preview) = preview.filter(|p| !p.is_empty()) else {
+            self.show_preview = false;
+            return;
+        };
+        self.show_preview = true;
+        if self
+            .preview
+            .as_ref()
+            .is_some_and(|p| p.generation == preview.generation)
+        {
+            return;
+        }
+        let buffer = |label: &str, bytes: &[u8], usage: wgpu::BufferUsages| {
+            let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: (bytes.len() as u64).next_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT),
+                usage: usage | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            queue.write_buffer(&buffer, 0, bytes);
+            buffer
+        };
+        self.preview = Some(PreviewBuffers {
+            vertices: buffer(
+                "cns-edit preview vertices",
+                bytemuck::cast_slice(&preview.vertices),
+                wgpu::BufferUsages::VERTEX,
+            ),
+            indices: buffer(
+                "cns-edit preview indices",
+                bytemuck::cast_slice(&preview.indices),
+                wgpu::BufferUsages::INDEX,
+            ),
+            index_count: preview.indices.len() as u32,
+            generation: preview.generation,
+        });
+    }
+
+    /// Whether the mesh mode is on.
+    pub fn shows_preview(&self) -> bool {
+        self.show_preview && self.preview.is_some()
+    }
+
+    /// Uploads the painted-region mask if it is not the one on the GPU (`None`: no region;
+    /// the uniforms' [`ViewUniforms::with_region_mask`] must agree).
+    pub fn set_region(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        region: Option<&RegionOverlay>,
+    ) {
+        let Some(region) = region else {
+            return;
+        };
+        if self.uploaded_region == Some(region.generation) {
+            return;
+        }
+        let n = region.n as u32;
+        let texture = create_volume_texture(
+            device,
+            "cns-edit region mask",
+            n,
+            wgpu::TextureFormat::R8Unorm,
+        );
+        write_volume(queue, &texture, n, 1, &region.texels);
+        self.mask_texture = texture;
+        self.rebuild_bind_group(device);
+        self.uploaded_region = Some(region.generation);
     }
 
     /// Draws into the pass's current viewport: the raymarch, or the stretched
@@ -487,6 +654,75 @@ fn screen_pipeline(
         multiview_mask: None,
         cache: None,
     })
+}
+
+/// The mesh mode's pipeline: `vs_mesh` / `fs_mesh` of `shaders/mesh.wgsl`, depth-tested.
+fn mesh_pipeline(
+    device: &wgpu::Device,
+    bind_group_layout: &wgpu::BindGroupLayout,
+    module: &wgpu::ShaderModule,
+    target_format: wgpu::TextureFormat,
+) -> wgpu::RenderPipeline {
+    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("cns-edit mesh pipeline"),
+        bind_group_layouts: &[Some(bind_group_layout)],
+        immediate_size: 0,
+    });
+    let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
+    device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some("cns-edit mesh pipeline"),
+        layout: Some(&layout),
+        vertex: wgpu::VertexState {
+            module,
+            entry_point: Some("vs_mesh"),
+            buffers: &[Some(wgpu::VertexBufferLayout {
+                array_stride: std::mem::size_of::<MeshVertex>() as u64,
+                step_mode: wgpu::VertexStepMode::Vertex,
+                attributes: &attributes,
+            })],
+            compilation_options: wgpu::PipelineCompilationOptions::default(),
+        },
+        primitive: wgpu::PrimitiveState::default(),
+        depth_stencil: Some(wgpu::DepthStencilState {
+            format: DEPTH_FORMAT,
+            depth_write_enabled: Some(true),
+            depth_compare: Some(wgpu::CompareFunction::Less),
+            stencil: wgpu::StencilState::default(),
+            bias: wgpu::DepthBiasState::default(),
+        }),
+        multisample: wgpu::MultisampleState::default(),
+        fragment: Some(wgpu::FragmentState {
+            module,
+            entry_point: Some("fs_mesh"),
+            targets: &[Some(wgpu::ColorTargetState {
+                format: target_format,
+                blend: None,
+                write_mask: wgpu::ColorWrites::ALL,
+            })],
+            compilation_options: wgpu::PipelineCompilationOptions::default(),
+        }),
+        multiview_mask: None,
+        cache: None,
+    })
+}
+
+fn create_depth(device: &wgpu::Device, size: [u32; 2]) -> wgpu::TextureView {
+    device
+        .create_texture(&wgpu::TextureDescriptor {
+            label: Some("cns-edit preview depth"),
+            size: wgpu::Extent3d {
+                width: size[0],
+                height: size[1],
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: DEPTH_FORMAT,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
+            view_formats: &[],
+        })
+        .create_view(&wgpu::TextureViewDescriptor::default())
 }
 
 fn begin_pass<'e>(
@@ -596,12 +832,12 @@ fn create_bind_group(
     device: &wgpu::Device,
     layout: &wgpu::BindGroupLayout,
     uniforms: &wgpu::Buffer,
-    volume: &wgpu::Texture,
-    bricks: &wgpu::Texture,
+    [volume, bricks, mask]: [&wgpu::Texture; 3],
     sampler: &wgpu::Sampler,
 ) -> wgpu::BindGroup {
     let volume_view = volume.create_view(&wgpu::TextureViewDescriptor::default());
     let brick_view = bricks.create_view(&wgpu::TextureViewDescriptor::default());
+    let mask_view = mask.create_view(&wgpu::TextureViewDescriptor::default());
     device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some("cns-edit raymarch bind group"),
         layout,
@@ -622,6 +858,10 @@ fn create_bind_group(
                 binding: 3,
                 resource: wgpu::BindingResource::Sampler(sampler),
             },
+            wgpu::BindGroupEntry {
+                binding: 4,
+                resource: wgpu::BindingResource::TextureView(&mask_view),
+            },
         ],
     })
 }
@@ -635,6 +875,13 @@ pub struct ViewportCallback {
     /// Raymarch at this size and stretch it over the viewport, or `None` to raymarch at
     /// the viewport's own resolution.
     pub render_size: Option<[u32; 2]>,
+    /// The painted region to tint, if any.
+    pub region: Option<Arc<RegionOverlay>>,
+    /// A preview mesh to draw instead of the raymarched TSDF (mesh mode), if any.
+    pub preview: Option<Arc<PreviewMesh>>,
+    /// The viewport's size in physical pixels (the mesh mode's target size without a
+    /// `render_size`).
+    pub native_size: [u32; 2],
 }
 
 impl egui_wgpu::CallbackTrait for ViewportCallback {
@@ -647,13 +894,23 @@ impl egui_wgpu::CallbackTrait for ViewportCallback {
         callback_resources: &mut egui_wgpu::CallbackResources,
     ) -> Vec<wgpu::CommandBuffer> {
         if let Some(renderer) = callback_resources.get_mut::<SdfRenderer>() {
+            renderer.set_region(device, queue, self.region.as_deref());
+            renderer.set_preview(device, queue, self.preview.as_deref());
+            // Mesh mode always renders into a target (it needs a depth buffer egui's pass
+            // lacks); the uniforms were built for the native size when there is no
+            // render size.
+            let render_size = if renderer.shows_preview() {
+                Some(self.render_size.unwrap_or(self.native_size))
+            } else {
+                self.render_size
+            };
             renderer.prepare(
                 device,
                 queue,
                 egui_encoder,
                 self.scene.as_deref(),
                 &self.uniforms,
-                self.render_size,
+                render_size,
             );
         }
         Vec::new()

@@ -16,6 +16,7 @@ const SOURCES: &[(&str, &str)] = &[
         include_str!("../../../shaders/raymarch.wgsl"),
     ),
     ("blit.wgsl", include_str!("../../../shaders/blit.wgsl")),
+    ("mesh.wgsl", include_str!("../../../shaders/mesh.wgsl")),
     (
         "lib/fullscreen.wgsl",
         include_str!("../../../shaders/lib/fullscreen.wgsl"),
@@ -29,6 +30,10 @@ const SOURCES: &[(&str, &str)] = &[
         include_str!("../../../shaders/lib/sdf.wgsl"),
     ),
     (
+        "lib/overlay.wgsl",
+        include_str!("../../../shaders/lib/overlay.wgsl"),
+    ),
+    (
         "lib/shading.wgsl",
         include_str!("../../../shaders/lib/shading.wgsl"),
     ),
@@ -38,6 +43,8 @@ const SOURCES: &[(&str, &str)] = &[
 pub const RAYMARCH: &str = "raymarch.wgsl";
 /// The upscaling blit's entry shader.
 pub const BLIT: &str = "blit.wgsl";
+/// The preview mesh's entry shader.
+pub const MESH: &str = "mesh.wgsl";
 
 /// Why a shader could not be assembled.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -101,6 +108,11 @@ pub fn raymarch_wgsl() -> Result<String, ShaderSourceError> {
 /// The blit shader, ready for `create_shader_module`.
 pub fn blit_wgsl() -> Result<String, ShaderSourceError> {
     expand_embedded(BLIT)
+}
+
+/// The preview-mesh shader, ready for `create_shader_module`.
+pub fn mesh_wgsl() -> Result<String, ShaderSourceError> {
+    expand_embedded(MESH)
 }
 
 /// `entry` with its includes expanded, reading files through `load` (path relative to the

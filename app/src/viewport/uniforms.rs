@@ -94,7 +94,8 @@ pub struct ViewUniforms {
     pub march: [f32; 4],
     /// Encode sRGB in the shader, draw the grid, a volume is bound, alpha = hit mask.
     pub flags: [u32; 4],
-    /// Lower corner of the box rays are clipped to (the shape's bounds within [-1, 1]^3).
+    /// Lower corner of the box rays are clipped to (the shape's bounds within [-1, 1]^3);
+    /// lane 3: cells per axis of the painted-region mask, 0 without one.
     pub clip_min: [f32; 4],
     /// Upper corner of that box.
     pub clip_max: [f32; 4],
@@ -166,6 +167,13 @@ impl ViewUniforms {
     /// tests that compare masks.
     pub fn with_hit_mask_alpha(mut self) -> Self {
         self.flags[3] = 1;
+        self
+    }
+
+    /// The same uniforms with the painted-region mask of `cells_per_axis`^3 cells bound
+    /// (0: no region).
+    pub fn with_region_mask(mut self, cells_per_axis: usize) -> Self {
+        self.clip_min[3] = cells_per_axis as f32;
         self
     }
 

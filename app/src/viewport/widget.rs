@@ -11,6 +11,8 @@ use eframe::egui_wgpu;
 use glam::{Vec2, Vec3};
 
 use super::camera::OrbitCamera;
+use super::overlay::{self, Marker, RegionOverlay};
+use super::preview::PreviewMesh;
 use super::renderer::ViewportCallback;
 use super::scene::SdfScene;
 use super::uniforms::{ViewSettings, ViewUniforms};
@@ -24,6 +26,15 @@ pub struct Viewport {
     pub camera: OrbitCamera,
     /// Display settings.
     pub settings: ViewSettings,
+    /// The painted region tinted on the surface, if any.
+    pub region: Option<Arc<RegionOverlay>>,
+    /// A mesh drawn instead of the raymarched TSDF (the engine's preview while an edit runs).
+    pub preview: Option<Arc<PreviewMesh>>,
+    /// Tool markers painted over the image.
+    pub markers: Vec<Marker>,
+    /// Whether a primary-button drag navigates (orbit, Shift: pan); tools that use the
+    /// primary button turn it off, the right and middle buttons still navigate.
+    pub primary_navigates: bool,
     scene: Option<Arc<SdfScene>>,
     encode_srgb: bool,
     frame_on_next_draw: bool,
@@ -38,6 +49,10 @@ impl Viewport {
         Self {
             camera: OrbitCamera::default(),
             settings: ViewSettings::default(),
+            region: None,
+            preview: None,
+            markers: Vec::new(),
+            primary_navigates: true,
             scene: None,
             encode_srgb,
             frame_on_next_draw: false,
@@ -49,6 +64,11 @@ impl Viewport {
     pub fn set_scene(&mut self, scene: Arc<SdfScene>, frame: bool) {
         self.scene = Some(scene);
         self.frame_on_next_draw |= frame;
+    }
+
+    /// Re-aims the camera at the shape on the next draw (the F key, the View menu).
+    pub fn request_frame(&mut self) {
+        self.frame_on_next_draw = true;
     }
 
     /// The scene on show.
@@ -76,6 +96,7 @@ impl Viewport {
             &self.settings,
             self.encode_srgb,
         )
+        .with_region_mask(self.region.as_ref().map_or(0, |r| r.n))
     }
 
     /// Fills the available space with the viewport, handles navigation and draws.
@@ -111,20 +132,34 @@ impl Viewport {
                 uniforms,
                 scene: self.scene.clone(),
                 render_size,
+                region: self.region.clone(),
+                preview: self.preview.clone(),
+                native_size: [native.x.max(1.0) as u32, native.y.max(1.0) as u32],
             },
         ));
-        paint_axis_gizmo(&ui.painter_at(rect), rect, &self.camera);
+        let painter = ui.painter_at(rect);
+        let (right, _, _) = self.camera.basis();
+        overlay::paint_markers(
+            &painter,
+            rect,
+            self.camera.clip_from_world(size.x / size.y),
+            right,
+            &self.markers,
+        );
+        paint_axis_gizmo(&painter, rect, &self.camera);
         response
     }
 
     fn navigate(&mut self, ui: &egui::Ui, response: &egui::Response, rect: egui::Rect, size: Vec2) {
         let (shift, drag) = ui.input(|i| (i.modifiers.shift, i.pointer.delta()));
         let drag = Vec2::new(drag.x, drag.y);
-        let orbit_drag = response.dragged_by(egui::PointerButton::Primary)
+        let orbit_drag = (self.primary_navigates
+            && response.dragged_by(egui::PointerButton::Primary))
             || response.dragged_by(egui::PointerButton::Middle);
-        if response.dragged_by(egui::PointerButton::Secondary) || (orbit_drag && shift) {
+        let right_drag = response.dragged_by(egui::PointerButton::Secondary);
+        if (right_drag && (shift || self.primary_navigates)) || (orbit_drag && shift) {
             self.camera.pan(drag, size.y);
-        } else if orbit_drag {
+        } else if orbit_drag || right_drag {
             self.camera.orbit(drag);
         }
         if response.hovered() {

@@ -1,0 +1,243 @@
+//! The editor's link to the engine thread: the trained model is loaded once, an
+//! [`EngineBackend`] runs it on a [`Worker`], and the editor submits encode and edit jobs
+//! and polls their events each frame. Nothing here blocks the UI: submitting is a bounded
+//! `try_send`, polling a `try_recv`.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context as _, Result, anyhow};
+use cns_edit_engine::candle_core::Device;
+use cns_edit_engine::edit::backend::{EngineBackend, EngineRequest};
+use cns_edit_engine::edit::{EditConfig, EditEngine, ShapeLatent, ShapeState};
+use cns_edit_engine::geometry::Volume;
+use cns_edit_engine::model::weights::ShapeModel;
+use cns_edit_engine::ops::Operation;
+use cns_edit_engine::worker::{Event, JobId, Worker};
+
+/// Environment variable naming the model folder (default: [`default_model_dir`]).
+pub const MODEL_DIR_ENV: &str = "CNS_EDIT_MODEL";
+
+/// The model the editor uses: `CNS_EDIT_MODEL` when set, else the shipped bench model.
+pub fn default_model_dir() -> PathBuf {
+    std::env::var_os(MODEL_DIR_ENV).map_or_else(|| crate::assets::model_dir("bench"), PathBuf::from)
+}
+
+/// The shipped default latent of a model folder: the demo bench's code, decoded at startup
+/// instead of encoding the procedural bench (a decode is several times faster).
+pub fn default_latent_path(model_dir: &Path) -> PathBuf {
+    model_dir.join("latents").join("demo_bench.cnslatent")
+}
+
+/// A loaded model, ready to start a worker around (loading takes a moment: do it once).
+pub struct LoadedModel {
+    engine: EditEngine,
+    /// The folder it came from.
+    pub dir: PathBuf,
+}
+
+impl LoadedModel {
+    /// Loads the model in `dir` with the default edit settings.
+    pub fn load(dir: &Path) -> Result<Self> {
+        Self::load_with(dir, EditConfig::default())
+    }
+
+    /// Loads the model in `dir` with edit settings `config` (e.g. fewer steps, for tests).
+    pub fn load_with(dir: &Path, config: EditConfig) -> Result<Self> {
+        let model = ShapeModel::load(dir, &Device::Cpu)
+            .with_context(|| format!("loading the model in {}", dir.display()))?;
+        let engine = EditEngine::new(model, config)?;
+        Ok(Self {
+            engine,
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// The TSDF resolution the model works at.
+    pub fn resolution(&self) -> usize {
+        self.engine.resolution()
+    }
+}
+
+/// What the running job is for.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum JobKind {
+    /// Encoding a shape into the latent space; the label names it in the history.
+    Encode(String),
+    /// An edit; the label names it in the history.
+    Edit(String),
+    /// Decoding a saved latent (a new document from that file).
+    Decode(PathBuf),
+}
+
+/// The job in flight and its last progress.
+#[derive(Clone, Debug)]
+pub struct RunningJob {
+    /// Its id.
+    pub id: JobId,
+    /// What it is for.
+    pub kind: JobKind,
+    /// Last step reported (0 before the first).
+    pub step: usize,
+    /// Steps at most.
+    pub max_steps: usize,
+    /// Loss at the last step.
+    pub loss: Option<f32>,
+    /// When it was submitted.
+    pub started: std::time::Instant,
+    /// Whether the user asked to cancel.
+    pub cancelling: bool,
+}
+
+/// What a finished job left.
+pub enum JobResult {
+    /// It produced a shape, after this many seconds.
+    Done(JobKind, Box<ShapeState>, f32),
+    /// The user cancelled it.
+    Cancelled(JobKind),
+    /// It failed (the message says why).
+    Failed(JobKind, String),
+}
+
+/// The worker and its job.
+pub struct EngineLink {
+    worker: Worker<EngineRequest>,
+    resolution: usize,
+    running: Option<RunningJob>,
+    /// The newest preview mesh of the running edit.
+    pub preview: Option<Arc<cns_edit_engine::geometry::TriMesh>>,
+}
+
+impl EngineLink {
+    /// Starts the engine thread around `model`; `wake` runs after each event (the UI passes
+    /// `ctx.request_repaint()`).
+    pub fn start(model: LoadedModel, wake: impl Fn() + Send + Sync + 'static) -> Result<Self> {
+        let resolution = model.resolution();
+        let worker = Worker::spawn(EngineBackend::new(model.engine), wake)?;
+        Ok(Self {
+            worker,
+            resolution,
+            running: None,
+            preview: None,
+        })
+    }
+
+    /// The TSDF resolution the model works at.
+    pub fn resolution(&self) -> usize {
+        self.resolution
+    }
+
+    /// The job in flight.
+    pub fn running(&self) -> Option<&RunningJob> {
+        self.running.as_ref()
+    }
+
+    /// Whether a job is in flight.
+    pub fn is_busy(&self) -> bool {
+        self.running.is_some()
+    }
+
+    fn submit(&mut self, kind: JobKind, request: EngineRequest) -> Result<JobId> {
+        if self.running.is_some() {
+            return Err(anyhow!(
+                "the engine is busy: wait for the running job or cancel it"
+            ));
+        }
+        let id = self.worker.submit(request)?;
+        self.preview = None;
+        self.running = Some(RunningJob {
+            id,
+            kind,
+            step: 0,
+            max_steps: 0,
+            loss: None,
+            started: std::time::Instant::now(),
+            cancelling: false,
+        });
+        Ok(id)
+    }
+
+    /// Encodes `volume` (at [`Self::resolution`]); `label` names the result in the history.
+    pub fn encode(&mut self, label: String, volume: Arc<Volume>) -> Result<JobId> {
+        self.submit(JobKind::Encode(label), EngineRequest::LoadVolume(volume))
+    }
+
+    /// Decodes `latent` in place of encoding the current shape: the result replaces the
+    /// current state like an [`Self::encode`] does.
+    pub fn decode_as(&mut self, label: String, latent: ShapeLatent) -> Result<JobId> {
+        self.submit(JobKind::Encode(label), EngineRequest::LoadLatent(latent))
+    }
+
+    /// Decodes the latent read from `path` into a new document.
+    pub fn decode(&mut self, path: PathBuf, latent: ShapeLatent) -> Result<JobId> {
+        self.submit(JobKind::Decode(path), EngineRequest::LoadLatent(latent))
+    }
+
+    /// Runs `ops` on `shape`; `label` names the result in the history.
+    pub fn edit(
+        &mut self,
+        label: String,
+        shape: Arc<ShapeState>,
+        ops: Vec<Operation>,
+    ) -> Result<JobId> {
+        self.submit(JobKind::Edit(label), EngineRequest::Edit { shape, ops })
+    }
+
+    /// Asks the running job to stop at its next step.
+    pub fn cancel(&mut self) {
+        if let Some(job) = &mut self.running {
+            job.cancelling = true;
+            self.worker.cancel();
+        }
+    }
+
+    /// Reads the waiting events: progress updates the running job, a final event ends it
+    /// and is returned.
+    pub fn poll(&mut self) -> Option<JobResult> {
+        while let Some(event) = self.worker.try_recv() {
+            let Some(job) = &mut self.running else {
+                continue;
+            };
+            match event {
+                Event::Progress {
+                    job: id,
+                    step,
+                    max_steps,
+                    loss,
+                    preview,
+                } if id == job.id => {
+                    job.step = step;
+                    job.max_steps = max_steps;
+                    job.loss = Some(loss);
+                    if preview.is_some() {
+                        self.preview = preview;
+                    }
+                }
+                Event::Done { job: id, output } if id == job.id => {
+                    let kind = job.kind.clone();
+                    let secs = job.started.elapsed().as_secs_f32();
+                    self.running = None;
+                    self.preview = None;
+                    return Some(match ShapeState::from_output(&output) {
+                        Some(shape) => JobResult::Done(kind, Box::new(shape), secs),
+                        None => JobResult::Failed(kind, "the engine returned no latent".into()),
+                    });
+                }
+                Event::Cancelled { job: id } if id == job.id => {
+                    let kind = job.kind.clone();
+                    self.running = None;
+                    self.preview = None;
+                    return Some(JobResult::Cancelled(kind));
+                }
+                Event::Failed { job: id, error } if id == job.id => {
+                    let kind = job.kind.clone();
+                    self.running = None;
+                    self.preview = None;
+                    return Some(JobResult::Failed(kind, error));
+                }
+                other => tracing::debug!(?other, "event of an earlier job ignored"),
+            }
+        }
+        None
+    }
+}

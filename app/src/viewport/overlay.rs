@@ -1,0 +1,158 @@
+//! What the viewport overlays on the shape: the painted region as a voxel mask (uploaded as
+//! a 3D texture and tinted in the raymarch, `shaders/lib/overlay.wgsl`) and the tool markers
+//! (hover point, brush circle, handle, target, arrows, anchor) painted with egui over the
+//! image after projecting their world positions.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use eframe::egui;
+use glam::{Mat4, Vec3};
+
+static NEXT_GENERATION: AtomicU64 = AtomicU64::new(1);
+
+/// A painted region ready for upload: one byte per cell (255 = painted), x-major.
+#[derive(Debug)]
+pub struct RegionOverlay {
+    /// Cells per axis.
+    pub n: usize,
+    /// `n^3` bytes.
+    pub texels: Vec<u8>,
+    /// Unique per overlay, so the renderer uploads each once.
+    pub generation: u64,
+}
+
+impl RegionOverlay {
+    /// An overlay of `n^3` mask bytes.
+    pub fn new(n: usize, texels: Vec<u8>) -> Self {
+        Self {
+            n,
+            texels,
+            generation: NEXT_GENERATION.fetch_add(1, Ordering::Relaxed),
+        }
+    }
+}
+
+/// A marker drawn over the viewport.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Marker {
+    /// A dot at a world point.
+    Point {
+        /// Where.
+        at: Vec3,
+        /// Its colour.
+        color: egui::Color32,
+        /// Radius in points.
+        radius: f32,
+    },
+    /// A circle of world radius `radius` about `at`, facing the camera (the brush).
+    Ring {
+        /// Centre.
+        at: Vec3,
+        /// World radius.
+        radius: f32,
+        /// Its colour.
+        color: egui::Color32,
+    },
+    /// An arrow between two world points.
+    Arrow {
+        /// Tail.
+        from: Vec3,
+        /// Head.
+        to: Vec3,
+        /// Its colour.
+        color: egui::Color32,
+    },
+    /// The outline of an axis-aligned box.
+    Box {
+        /// Lower corner.
+        min: Vec3,
+        /// Upper corner.
+        max: Vec3,
+        /// Its colour.
+        color: egui::Color32,
+    },
+}
+
+/// Screen position (points) of world point `p` under `clip_from_world` in `rect`, or `None`
+/// behind the camera.
+pub fn project(clip_from_world: Mat4, rect: egui::Rect, p: Vec3) -> Option<egui::Pos2> {
+    let clip = clip_from_world * p.extend(1.0);
+    if clip.w <= 1e-6 {
+        return None;
+    }
+    let ndc = clip.truncate() / clip.w;
+    Some(egui::pos2(
+        rect.left() + (ndc.x * 0.5 + 0.5) * rect.width(),
+        rect.top() + (0.5 - ndc.y * 0.5) * rect.height(),
+    ))
+}
+
+/// Paints `markers` over the viewport `rect`; `right` is the camera's right vector (for the
+/// brush ring's screen radius).
+pub fn paint_markers(
+    painter: &egui::Painter,
+    rect: egui::Rect,
+    clip_from_world: Mat4,
+    right: Vec3,
+    markers: &[Marker],
+) {
+    let proj = |p: Vec3| project(clip_from_world, rect, p);
+    let outline = egui::Stroke::new(1.5, egui::Color32::BLACK);
+    for marker in markers {
+        match *marker {
+            Marker::Point { at, color, radius } => {
+                if let Some(c) = proj(at) {
+                    painter.circle(c, radius, color, outline);
+                }
+            }
+            Marker::Ring { at, radius, color } => {
+                if let (Some(c), Some(edge)) = (proj(at), proj(at + right * radius)) {
+                    painter.circle_stroke(c, c.distance(edge), egui::Stroke::new(1.5, color));
+                }
+            }
+            Marker::Arrow { from, to, color } => {
+                if let (Some(a), Some(b)) = (proj(from), proj(to)) {
+                    painter.arrow(a, b - a, egui::Stroke::new(2.5, color));
+                }
+            }
+            Marker::Box { min, max, color } => {
+                let corner = |c: usize| {
+                    Vec3::new(
+                        if c & 1 == 0 { min.x } else { max.x },
+                        if c & 2 == 0 { min.y } else { max.y },
+                        if c & 4 == 0 { min.z } else { max.z },
+                    )
+                };
+                for a in 0..8usize {
+                    for bit in [1usize, 2, 4] {
+                        if a & bit == 0
+                            && let (Some(p), Some(q)) = (proj(corner(a)), proj(corner(a | bit)))
+                        {
+                            painter.line_segment([p, q], egui::Stroke::new(1.5, color));
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::viewport::OrbitCamera;
+
+    #[test]
+    fn projection_puts_the_target_at_the_centre() {
+        let camera = OrbitCamera::default();
+        let rect = egui::Rect::from_min_size(egui::pos2(10.0, 20.0), egui::vec2(200.0, 100.0));
+        let m = camera.clip_from_world(2.0);
+        let c = project(m, rect, camera.target).expect("in front");
+        assert!((c - rect.center()).length() < 1e-3, "{c:?}");
+        let behind = camera.eye() + camera.backward();
+        assert!(project(m, rect, behind).is_none());
+        // Up in the world is up on screen.
+        let up = project(m, rect, camera.target + Vec3::Y * 0.1).expect("in front");
+        assert!(up.y < c.y);
+    }
+}
