@@ -8,7 +8,11 @@ use cns_edit_engine::geometry::{TriMesh, export, primitives};
 use glam::Vec3;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let out = PathBuf::from(std::env::args().nth(1).ok_or("usage: demo_shapes OUT_DIR")?);
+    let out = PathBuf::from(
+        std::env::args()
+            .nth(1)
+            .ok_or("usage: demo_shapes OUT_DIR")?,
+    );
     std::fs::create_dir_all(&out)?;
     let long_bench = {
         // A longer, lower bench: a seat slab on four legs.
