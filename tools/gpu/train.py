@@ -1,0 +1,390 @@
+#!/usr/bin/env python3
+"""Continue training the shape model on a GPU (the PyTorch twin of engine/src/train/mod.rs).
+
+One step, as the Rust ``Trainer::step_on``:
+
+* a batch of normalised coarse volumes x0 (drawn uniformly with replacement);
+* ``z = encoder(x0)`` conditions the U-Net (DiffAE: encoder and U-Net trained jointly);
+* timesteps from the ``Weighted`` sampler (``t <= small_t_max`` with probability
+  ``small_t_prob``, uniform within each part), loss weights ``(1/T) / p(t)``
+  (engine/src/diffusion/timestep_sampler.rs), linear betas (schedule.rs),
+  ``x_t = sqrt(abar) x0 + sqrt(1 - abar) noise``;
+* ``loss = mean_b(w_b * mean(eps_pred - noise)^2)`` (+ detail-decoder MSE when the pack has
+  ``detail_input`` / ``detail_target``; the default pack has not, so the detail decoder is
+  frozen and exported as it was loaded);
+* global-norm clipping (scale ``clip / norm`` when the norm exceeds ``clip``), AdamW
+  (decoupled decay, bias-corrected moments: the same update as optim.rs), learning rate
+  ``lr * min(1, step / warmup_steps)`` on the run's global step times an extra linear ramp
+  over this run's first ``--warmup`` steps (for a raised GPU learning rate);
+* EMA ``shadow = d shadow + (1 - d) param`` with ``d = min(decay, (1 + k) / (10 + k))`` at
+  update ``k = global step - 1`` (ema.rs).
+
+Initialisation (``--init``): a model folder (``config.json`` + ``model.safetensors``: the
+weights start both the live and the EMA copy; the step count is ``training.step`` of the
+config) or a training checkpoint folder (``checkpoint.json`` + ``checkpoint.safetensors``:
+``p.`` live weights, ``ema.`` averages, ``m.`` / ``v.`` Adam moments, the step), so the GPU
+run continues the CPU run.
+
+Outputs under ``--out``: ``model/config.json`` + ``model/model.safetensors`` (the EMA weights
+by default, f32 by default, names and config exactly as engine/src/model/weights.rs writes
+them, so ``ShapeModel::load`` reads the folder), ``losses.csv`` (the Rust trainer's
+columns: step,loss_eps,loss_detail,grad_norm,lr,elapsed_secs) and ``summary.json``.
+
+``--minutes`` bounds the wall time: training stops when the next step would end past the
+budget minus the time the export needs, then exports.
+"""
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import model as M  # noqa: E402
+from pack_data import load_coarse  # noqa: E402
+
+
+def linear_alphas_cumprod(sched):
+    """``abar_t`` of the linear beta schedule (numpy linspace, both ends), in f64."""
+    n = sched["num_train_timesteps"]
+    betas = np.linspace(sched["beta_start"], sched["beta_end"], n, dtype=np.float64)
+    return np.cumprod(1.0 - betas)
+
+
+class TimestepSampler:
+    """engine/src/diffusion/timestep_sampler.rs: uniform or ``weighted`` timesteps."""
+
+    def __init__(self, spec, T):
+        self.T = T
+        self.kind = spec.get("kind", "uniform")
+        if self.kind == "weighted":
+            self.small = int(spec["small_t_max"])
+            self.p = float(spec["small_t_prob"])
+            if not (0.0 < self.p < 1.0) or self.small + 1 >= T:
+                raise ValueError(f"bad timestep sampling {spec}")
+
+    def sample(self, b, gen, device):
+        """``b`` timesteps (int64) and their importance weights (f32), drawn on ``device``
+        with generator ``gen`` (so a CUDA step never waits for a host copy)."""
+        if self.kind != "weighted":
+            t = torch.randint(0, self.T, (b,), generator=gen, device=device)
+            return t, torch.ones(b, device=device)
+        small = torch.rand(b, generator=gen, device=device) < self.p
+        t_small = torch.randint(0, self.small + 1, (b,), generator=gen, device=device)
+        t_large = torch.randint(self.small + 1, self.T, (b,), generator=gen, device=device)
+        t = torch.where(small, t_small, t_large)
+        p_small = self.p / (self.small + 1)
+        p_large = (1 - self.p) / (self.T - self.small - 1)
+        w_small, w_large = 1.0 / (self.T * p_small), 1.0 / (self.T * p_large)
+        w = torch.where(small, torch.full((b,), w_small, device=device),
+                        torch.full((b,), w_large, device=device))
+        return t, w
+
+
+def load_init(path):
+    """(model config, live state, ema state, adam moments {name: (m, v)} or None, step,
+    train config or None) from a model folder or a checkpoint folder."""
+    ckpt_json = os.path.join(path, "checkpoint.json")
+    if os.path.exists(ckpt_json):
+        with open(ckpt_json) as f:
+            state = json.load(f)
+        tensors = M.load_safetensors_state(os.path.join(path, "checkpoint.safetensors"))
+        pick = lambda p: {k[len(p):]: v for k, v in tensors.items() if k.startswith(p)}  # noqa: E731
+        live, ema = pick("p."), pick("ema.")
+        m, v = pick("m."), pick("v.")
+        moments = {k: (m[k], v[k]) for k in live if k in m and k in v}
+        return state["model"], live, ema, moments, int(state["step"]), state.get("train")
+    cfg = M.load_config(path)
+    live = M.load_safetensors_state(os.path.join(path, "model.safetensors"))
+    training = cfg.get("training") or {}
+    step = int(training.get("step", 0)) if isinstance(training, dict) else 0
+    return cfg, live, {k: v.clone() for k, v in live.items()}, None, step, None
+
+
+def validation_loss(unet, encoder, x0, sqrt_ab, sqrt_1mab, amp, batch=64, seed=1234):
+    """Mean eps-MSE on ``x0`` at fixed timesteps (an even grid over 0..T, so it estimates the
+    uniform-t objective) and fixed noise: comparable across steps and runs."""
+    n = x0.shape[0]
+    T = sqrt_ab.shape[0]
+    g = torch.Generator(device=x0.device).manual_seed(seed)
+    t_all = (torch.arange(n, device=x0.device) * T // max(1, n)).clamp_max(T - 1)
+    total = 0.0
+    with torch.no_grad():
+        for i in range(0, n, batch):
+            x = x0[i:i + batch].float()
+            t = t_all[i:i + batch]
+            noise = torch.randn(x.shape, generator=g, device=x.device)
+            xt = sqrt_ab[t].view(-1, 1, 1, 1, 1) * x + sqrt_1mab[t].view(-1, 1, 1, 1, 1) * noise
+            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+                eps = unet(xt, t.float(), encoder(x))
+            total += (eps.float() - noise).pow(2).flatten(1).mean(1).sum().item()
+    return total / n
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--pack", required=True, help="bench_pack.npz from pack_data.py")
+    ap.add_argument("--init", required=True, help="model folder or checkpoint folder")
+    ap.add_argument("--out", required=True, help="output folder")
+    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--minutes", type=float, default=9.0, help="wall-clock budget")
+    ap.add_argument("--steps", type=int, default=0, help="stop after this many steps (0: budget)")
+    ap.add_argument("--batch", type=int, default=128)
+    ap.add_argument("--lr", type=float, default=None, help="default: the checkpoint's, else 2e-4")
+    ap.add_argument("--warmup", type=int, default=100,
+                    help="linear ramp over this run's first steps (0: none)")
+    ap.add_argument("--ema-decay", type=float, default=None, help="default: checkpoint's or 0.999")
+    ap.add_argument("--grad-clip", type=float, default=1.0)
+    ap.add_argument("--weight-decay", type=float, default=0.0)
+    ap.add_argument("--small-t-max", type=int, default=250)
+    ap.add_argument("--small-t-prob", type=float, default=0.5)
+    ap.add_argument("--detail-batch", type=int, default=8)
+    ap.add_argument("--amp", choices=["none", "bf16"], default="bf16",
+                    help="bf16 autocast on CUDA (ignored on the CPU)")
+    ap.add_argument("--compile", action="store_true", help="torch.compile the networks")
+    ap.add_argument("--export", choices=["ema", "live"], default="ema")
+    ap.add_argument("--dtype", choices=["f32", "f16"], default="f32")
+    ap.add_argument("--export-live-too", action="store_true",
+                    help="also write the live weights to OUT/model_live")
+    ap.add_argument("--valid", help="validation pack (pack_data.py --split validation)")
+    ap.add_argument("--valid-every", type=int, default=1000, help="steps between validations")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1, help="CPU threads (torch)")
+    ap.add_argument("--log-every", type=int, default=50)
+    args = ap.parse_args()
+
+    t_start = time.time()
+    torch.set_num_threads(args.threads)
+    dev = torch.device(args.device)
+    cuda = dev.type == "cuda"
+    if cuda:
+        torch.backends.cudnn.benchmark = True
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
+    torch.manual_seed(args.seed)
+    dev_gen = torch.Generator(device=dev).manual_seed(args.seed)
+
+    os.makedirs(args.out, exist_ok=True)
+    cfg, live, ema_init, moments, step0, train_cfg = load_init(args.init)
+    train_cfg = train_cfg or {}
+    adam = train_cfg.get("adamw", {})
+    lr = args.lr if args.lr is not None else adam.get("lr", 2e-4)
+    beta1, beta2, eps_adam = adam.get("beta1", 0.9), adam.get("beta2", 0.999), adam.get("eps", 1e-8)
+    ema_decay = args.ema_decay if args.ema_decay is not None else train_cfg.get("ema_decay", 0.999)
+    warmup_global = train_cfg.get("warmup_steps", 200)
+
+    pack = np.load(args.pack)
+    meta = json.loads(str(pack["meta"]))
+    if cfg.get("coarse_norm") and meta["coarse_norm"] != cfg["coarse_norm"]:
+        raise SystemExit("the pack was normalised with other statistics than the model's")
+    coarse = torch.from_numpy(load_coarse(pack)).to(dev)  # f16, stays on the device
+    n_shapes = coarse.shape[0]
+    has_detail = "detail_input" in pack.files and "detail_target" in pack.files
+    if has_detail:
+        d_in = torch.from_numpy(pack["detail_input"].astype(np.float16)).to(dev)
+        d_tg = torch.from_numpy(pack["detail_target"].astype(np.float16)).to(dev)
+    valid = None
+    if args.valid:
+        valid = torch.from_numpy(load_coarse(np.load(args.valid))).to(dev)
+    print(f"data: {n_shapes} shapes {tuple(coarse.shape[1:])}, detail "
+          f"{'%d shapes' % d_in.shape[0] if has_detail else 'none (decoder frozen)'}; "
+          f"init {args.init} at step {step0}", flush=True)
+
+    net = M.ShapeModel(cfg)
+    net.load_state_dict(live, strict=True)
+    net.to(dev).train()
+    if not has_detail:
+        net.detail.requires_grad_(False)
+    params = [(k, p) for k, p in net.named_parameters() if p.requires_grad]
+    shadow = {k: ema_init[k].to(dev).float().clone() for k, _ in net.named_parameters()}
+    opt = torch.optim.AdamW([p for _, p in params], lr=lr, betas=(beta1, beta2), eps=eps_adam,
+                            weight_decay=args.weight_decay, foreach=cuda)
+    if moments:
+        for k, p in params:
+            m, v = moments[k]
+            opt.state[p] = {"step": torch.tensor(float(step0)),
+                            "exp_avg": m.to(dev).float().clone(),
+                            "exp_avg_sq": v.to(dev).float().clone()}
+        print(f"adam moments restored (step {step0})", flush=True)
+
+    unet, encoder, detail = net.unet, net.encoder, net.detail
+    if args.compile:
+        unet, encoder = torch.compile(unet), torch.compile(encoder)
+        detail = torch.compile(detail)
+
+    abar = torch.tensor(linear_alphas_cumprod(cfg["schedule"]), dtype=torch.float64)
+    sqrt_ab = abar.sqrt().float().to(dev)
+    sqrt_1mab = (1.0 - abar).sqrt().float().to(dev)
+    sampler = TimestepSampler({"kind": "weighted", "small_t_max": args.small_t_max,
+                               "small_t_prob": args.small_t_prob},
+                              cfg["schedule"]["num_train_timesteps"])
+    amp = cuda and args.amp == "bf16"
+
+    def ema_view():
+        """The U-Net and encoder with the EMA weights (copies; the live ones stay)."""
+        import copy
+        u, e = copy.deepcopy(net.unet), copy.deepcopy(net.encoder)
+        u.load_state_dict({k[5:]: v for k, v in shadow.items() if k.startswith("unet.")})
+        e.load_state_dict({k[8:]: v for k, v in shadow.items() if k.startswith("encoder.")})
+        return u.eval(), e.eval()
+
+    vlog = vfile = None
+    if valid is not None:
+        vfile = open(os.path.join(args.out, "valid.csv"), "w", newline="")
+        vlog = csv.writer(vfile)
+        vlog.writerow(["step", "weights", "valid_loss_eps", "elapsed_secs"])
+
+    valid_secs = [0.0]
+
+    def validate(step, which):
+        tv = time.time()
+        if which == "ema":
+            u, e = ema_view()
+        else:
+            u, e = net.unet.eval(), net.encoder.eval()
+        v = validation_loss(u, e, valid, sqrt_ab, sqrt_1mab, amp)
+        net.train()
+        vlog.writerow([step, which, f"{v:.7g}", f"{time.time() - t_start:.1f}"])
+        vfile.flush()
+        print(f"validation step {step} {which}: loss_eps {v:.4f}", flush=True)
+        valid_secs[0] += time.time() - tv
+        return v
+
+    log = open(os.path.join(args.out, "losses.csv"), "w", newline="")
+    writer = csv.writer(log)
+    writer.writerow(["step", "loss_eps", "loss_detail", "grad_norm", "lr", "elapsed_secs"])
+    budget = args.minutes * 60.0
+    export_margin = 20.0
+    b = args.batch
+    step = step0
+    local = 0
+    step_times = []
+    if valid is not None:
+        validate(step, "live")
+        export_margin += 10.0
+        valid_secs[0] = 0.0
+    t_loop = time.time()
+    while True:
+        if args.steps and local >= args.steps:
+            break
+        elapsed = time.time() - t_start
+        per_step = (sum(step_times[-20:]) / len(step_times[-20:])) if step_times else 0.0
+        if not args.steps and elapsed + per_step + export_margin > budget:
+            break
+        ts = time.time()
+        idx = torch.randint(0, n_shapes, (b,), generator=dev_gen, device=dev)
+        x0 = coarse[idx].float()
+        t, w = sampler.sample(b, dev_gen, dev)
+        noise = torch.randn(x0.shape, generator=dev_gen, device=dev)
+        x_t = sqrt_ab[t].view(-1, 1, 1, 1, 1) * x0 + sqrt_1mab[t].view(-1, 1, 1, 1, 1) * noise
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+            z = encoder(x0)
+            eps = unet(x_t, t.float(), z)
+        per_item = (eps.float() - noise).pow(2).flatten(1).mean(1)
+        loss_eps = (per_item * w).mean()
+        loss = loss_eps
+        loss_detail = torch.zeros((), device=dev)
+        if has_detail:
+            k = min(args.detail_batch, b)
+            didx = torch.randint(0, d_in.shape[0], (k,), generator=dev_gen, device=dev)
+            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+                pred = detail(d_in[didx].float())
+            loss_detail = F.mse_loss(pred.float(), d_tg[didx].float())
+            loss = loss + loss_detail
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grads = [p.grad for _, p in params if p.grad is not None]
+        gnorm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+        scale = torch.where(gnorm > args.grad_clip, args.grad_clip / gnorm.clamp_min(1e-30),
+                            torch.ones_like(gnorm))
+        torch._foreach_mul_(grads, scale)
+        step += 1
+        local += 1
+        step_lr = lr * min(1.0, step / max(1, warmup_global))
+        if args.warmup > 0:
+            step_lr *= min(1.0, local / args.warmup)
+        for group in opt.param_groups:
+            group["lr"] = step_lr
+        opt.step()
+        d = min(ema_decay, (1.0 + (step - 1)) / (10.0 + (step - 1)))
+        with torch.no_grad():
+            live_t = [p.detach() for _, p in params]
+            sh = [shadow[k] for k, _ in params]
+            torch._foreach_mul_(sh, d)
+            torch._foreach_add_(sh, live_t, alpha=1.0 - d)
+        if local % args.log_every == 0 or local <= 3 or args.steps:
+            writer.writerow([step, f"{loss_eps.item():.7g}", f"{loss_detail.item():.7g}",
+                             f"{gnorm.item():.7g}", f"{step_lr:.7g}",
+                             f"{time.time() - t_start:.1f}"])
+            log.flush()
+        if valid is not None and local % args.valid_every == 0:
+            validate(step, "live")
+        if cuda and local <= 2:
+            torch.cuda.synchronize()
+        step_times.append(time.time() - ts)
+        if local % (args.log_every * 4) == 0 or local <= 3:
+            print(f"step {step} loss_eps {loss_eps.item():.4f} detail {loss_detail.item():.4f} "
+                  f"gnorm {gnorm.item():.3f} lr {step_lr:.2e} "
+                  f"{time.time() - t_start:.0f}s", flush=True)
+    if cuda:
+        torch.cuda.synchronize()
+    loop_secs = time.time() - t_loop - valid_secs[0]
+    log.close()
+    final_valid = {}
+    if valid is not None:
+        final_valid = {"live": validate(step, "live"), "ema": validate(step, "ema")}
+        vfile.close()
+
+    out_cfg = json.loads(json.dumps(cfg))
+    record = out_cfg.get("training") if isinstance(out_cfg.get("training"), dict) else {}
+    record = dict(record)
+    record.update({
+        "batch_size": b, "step": step, "weights": args.export, "train_shapes": n_shapes,
+        "gpu_run": {"init": os.path.abspath(args.init), "init_step": step0, "steps": local,
+                    "device": torch.cuda.get_device_name(dev) if cuda else "cpu",
+                    "lr": lr, "amp": args.amp if cuda else "none",
+                    "secs": round(loop_secs, 1), "detail_trained": has_detail},
+    })
+    out_cfg["training"] = record
+
+    def export(folder, source):
+        os.makedirs(folder, exist_ok=True)
+        from safetensors.torch import save_file
+        dt = torch.float16 if args.dtype == "f16" else torch.float32
+        tensors = {}
+        for k, p in net.named_parameters():
+            v = shadow[k] if source == "ema" else p.detach()
+            tensors[k] = v.to(dt).contiguous().cpu()
+        save_file(tensors, os.path.join(folder, ".model.safetensors.tmp"))
+        os.replace(os.path.join(folder, ".model.safetensors.tmp"),
+                   os.path.join(folder, "model.safetensors"))
+        c = dict(out_cfg)
+        c["training"] = dict(record, weights=source)
+        with open(os.path.join(folder, "config.json"), "w") as f:
+            json.dump(c, f, indent=2)
+
+    export(os.path.join(args.out, "model"), args.export)
+    if args.export_live_too:
+        export(os.path.join(args.out, "model_live"), "live")
+    shapes_per_s = local * b / loop_secs if loop_secs > 0 else 0.0
+    summary = {"steps": local, "final_step": step, "batch": b, "loop_secs": loop_secs,
+               "steps_per_s": local / loop_secs if loop_secs > 0 else 0.0,
+               "shapes_per_s": shapes_per_s, "device": record["gpu_run"]["device"],
+               "last_loss_eps": float(loss_eps.item()) if local else None,
+               "valid_loss_eps": final_valid, "total_secs": time.time() - t_start}
+    with open(os.path.join(args.out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    print(f"done: {local} steps in {loop_secs:.1f}s ({summary['steps_per_s']:.2f} steps/s, "
+          f"{shapes_per_s:.1f} shapes/s), exported {args.export} weights to "
+          f"{os.path.join(args.out, 'model')}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
