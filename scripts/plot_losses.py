@@ -1,9 +1,11 @@
 #!/usr/bin/env python3
-"""Plots a training run's losses.csv (written by `cns-edit train`) as a PNG.
+"""Plots training loss logs (`losses.csv` of `cns-edit train` or tools/gpu/train.py) as a PNG.
 
-Usage: scripts/plot_losses.py RUN/losses.csv OUT.png
+Usage: scripts/plot_losses.py OUT.png LOG.csv[=LABEL] [LOG.csv[=LABEL] ...]
 
-Rows repeated by a resumed run keep their last value. Needs matplotlib.
+Several logs are drawn one after the other on the same step axis (a run continued by
+another trainer). Rows repeated by a resumed run keep their last value; detail losses of 0
+(a phase that did not train the detail decoder) are left out. Needs matplotlib.
 """
 import csv
 import sys
@@ -14,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
-def smooth(values, k=25):
+def smooth(values, k=50):
     out, acc = [], []
     for v in values:
         acc.append(v)
@@ -24,30 +26,45 @@ def smooth(values, k=25):
     return out
 
 
-def main():
-    if len(sys.argv) != 3:
-        sys.exit(__doc__)
+def read(path):
     rows = {}
-    with open(sys.argv[1], newline="") as f:
+    with open(path, newline="") as f:
         for row in csv.DictReader(f):
             rows[int(row["step"])] = row
-    steps = sorted(rows)
-    eps = [float(rows[s]["loss_eps"]) for s in steps]
-    detail = [float(rows[s]["loss_detail"]) for s in steps]
-    hours = float(rows[steps[-1]]["elapsed_secs"]) / 3600 if steps else 0.0
-    fig, ax = plt.subplots(figsize=(7, 3.6), dpi=110)
-    ax.plot(steps, eps, color="#4a7bd0", alpha=0.25, lw=0.8)
-    ax.plot(steps, smooth(eps), color="#4a7bd0", lw=1.8, label="diffusion eps-MSE (weighted t)")
-    ax.plot(steps, detail, color="#d07b4a", alpha=0.25, lw=0.8)
-    ax.plot(steps, smooth(detail), color="#d07b4a", lw=1.8, label="detail decoder MSE (normalised)")
+    return [rows[s] for s in sorted(rows)]
+
+
+def main():
+    if len(sys.argv) < 3:
+        sys.exit(__doc__)
+    fig, ax = plt.subplots(figsize=(8, 4), dpi=110)
+    colors = ["#4a7bd0", "#2a9d6f", "#8e5bd0"]
+    for i, arg in enumerate(sys.argv[2:]):
+        path, _, label = arg.partition("=")
+        rows = read(path)
+        steps = [int(r["step"]) for r in rows]
+        eps = [float(r["loss_eps"]) for r in rows]
+        c = colors[i % len(colors)]
+        name = label or path
+        ax.plot(steps, eps, color=c, alpha=0.2, lw=0.6)
+        ax.plot(steps, smooth(eps), color=c, lw=1.8, label=f"eps-MSE (weighted t): {name}")
+        detail = [(int(r["step"]), float(r["loss_detail"])) for r in rows if float(r["loss_detail"]) > 0]
+        if detail:
+            ax.plot(
+                [s for s, _ in detail],
+                smooth([d for _, d in detail]),
+                color="#d07b4a",
+                lw=1.4,
+                label=f"detail decoder MSE: {name}",
+            )
     ax.set_xlabel("step (batch 8)")
-    ax.set_ylabel("loss")
-    ax.set_ylim(bottom=0)
-    ax.set_title(f"bench model training: {len(steps)} steps, {hours:.1f} h on 1 CPU thread")
+    ax.set_ylabel("loss (normalised units)")
+    ax.set_ylim(0, 1.2)
+    ax.set_title("bench model training on CPU")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(sys.argv[2])
+    fig.savefig(sys.argv[1])
 
 
 if __name__ == "__main__":
