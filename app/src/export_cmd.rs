@@ -6,10 +6,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use cns_edit_engine::candle_core::{DType, Device, Tensor};
+use cns_edit_engine::candle_core::{self, DType, Device, Tensor};
 use cns_edit_engine::data::BenchDataset;
 use cns_edit_engine::model::ShapeModel;
 use cns_edit_engine::model::prior::LatentPrior;
+use cns_edit_engine::model::weights::{WEIGHTS_FILE, load_config, save};
 use cns_edit_engine::train::{CHECKPOINT_STATE, Trainer, WeightSource};
 use indicatif::ProgressBar;
 
@@ -26,10 +27,15 @@ pub enum Weights {
 
 /// Arguments of `cns-edit export-model`.
 #[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["run", "from_model"])))]
 pub struct ExportArgs {
     /// The training run folder (holding `checkpoint/`).
     #[arg(long)]
-    pub run: PathBuf,
+    pub run: Option<PathBuf>,
+    /// Instead of a run: a model folder (e.g. written by `tools/gpu/train.py`), stored as
+    /// f16 with a code prior fitted for it.
+    #[arg(long)]
+    pub from_model: Option<PathBuf>,
     /// The model folder to write.
     #[arg(long)]
     pub out: PathBuf,
@@ -53,7 +59,10 @@ pub struct ExportArgs {
 
 /// Runs `cns-edit export-model`.
 pub fn export_model(args: &ExportArgs) -> Result<()> {
-    let checkpoint = args.run.join(CHECKPOINT_DIR);
+    let Some(run) = &args.run else {
+        return export_from_model(args);
+    };
+    let checkpoint = run.join(CHECKPOINT_DIR);
     if !checkpoint.join(CHECKPOINT_STATE).is_file() {
         bail!("{}: no checkpoint there", checkpoint.display());
     }
@@ -96,6 +105,41 @@ pub fn export_model(args: &ExportArgs) -> Result<()> {
         "step {} ({:?} weights) -> {}",
         trainer.step(),
         args.weights,
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// `export-model --from-model`: re-stores a model folder's weights as f16 and fits its prior.
+fn export_from_model(args: &ExportArgs) -> Result<()> {
+    let Some(src) = &args.from_model else {
+        bail!("pass --run or --from-model");
+    };
+    let config = load_config(src).with_context(|| format!("reading {}", src.display()))?;
+    if config.coarse_norm.is_none() {
+        bail!(
+            "{}: the model config has no normalisation (coarse_norm)",
+            src.display()
+        );
+    }
+    // Loading checks every tensor against the config before anything is written.
+    ShapeModel::load(src, &Device::Cpu).with_context(|| format!("loading {}", src.display()))?;
+    let path = src.join(WEIGHTS_FILE);
+    let tensors = candle_core::safetensors::load(&path, &Device::Cpu)
+        .with_context(|| format!("reading {}", path.display()))?;
+    let dataset = load_dataset(
+        &args.data,
+        &config.category,
+        args.cache.as_deref(),
+        &config.representation,
+        args.max_shapes,
+    )?;
+    save(&args.out, &config, &tensors, DType::F16, args.force)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    write_prior(&args.out, &dataset)?;
+    println!(
+        "{} -> {} (f16, with a code prior)",
+        src.display(),
         args.out.display()
     );
     Ok(())

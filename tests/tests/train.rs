@@ -125,6 +125,36 @@ fn export_and_sample_a_tiny_run() {
         "normalisation travels with the model"
     );
 
+    // A model folder (e.g. from tools/gpu/train.py) re-stored as f16 with its own prior.
+    let restored = tmp.path().join("restored");
+    cns_edit_app::cli::run_args([
+        "cns-edit",
+        "export-model",
+        "--from-model",
+        &s(&exported),
+        "--out",
+        &s(&restored),
+        "--data",
+        &s(&data),
+        "--cache",
+        &s(&cache),
+        "--max-shapes",
+        "6",
+    ])
+    .expect("export --from-model");
+    assert!(restored.join("prior.safetensors").is_file());
+    ShapeModel::load(&restored, &Device::Cpu).expect("re-stored model loads");
+    let err = cns_edit_app::cli::run_args([
+        "cns-edit",
+        "export-model",
+        "--out",
+        &s(&restored),
+        "--data",
+        &s(&data),
+    ])
+    .expect_err("needs --run or --from-model");
+    assert!(format!("{err:#}").contains("--run"), "{err:#}");
+
     let samples = tmp.path().join("samples");
     cns_edit_app::cli::run_args([
         "cns-edit",
