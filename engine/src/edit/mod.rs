@@ -15,7 +15,7 @@ pub mod spec;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use candle_core::{Device, Tensor, Var};
+use candle_core::{Device, Tensor};
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
@@ -25,8 +25,8 @@ use crate::data::representation::{self, ShapeLayout};
 use crate::diffusion::{NoiseSchedule, SeededRng, randn, respaced_timesteps};
 use crate::geometry::{TriMesh, Volume, marching_cubes};
 use crate::model::ShapeModel;
+use crate::model::generate::RefineConfig;
 use crate::ops::{self, EditTargets, Operation, Region};
-use crate::train::optim::{AdamW, AdamWConfig};
 use crate::{Error, Result};
 pub use latent::{LATENT_EXTENSION, ShapeLatent};
 
@@ -470,54 +470,22 @@ impl EditEngine {
         representation::decode(&raw, None, &self.model.config.representation)
     }
 
-    /// Adam on z against the diffusion loss of x0 (seeded noise and timesteps).
+    /// Adam on z against the diffusion loss of x0 (seeded noise, timesteps in `0..=t`): the
+    /// model's [`ShapeModel::refine_code`] with this engine's settings.
     fn refine_z(
         &self,
         x0: &Tensor,
         z0: &Tensor,
         tick: &mut dyn FnMut() -> Result<()>,
     ) -> Result<Tensor> {
-        if self.config.refine_steps == 0 {
-            return Ok(z0.detach());
-        }
-        let c = cerr("z refinement");
-        let z = Var::from_tensor(&z0.detach()).map_err(&c)?;
-        let mut adam = AdamW::new(
-            vec![("z".into(), z.clone())],
-            AdamWConfig {
-                lr: self.config.refine_lr,
-                weight_decay: 0.0,
-                ..AdamWConfig::default()
-            },
-        )
-        .map_err(&c)?;
-        let b = self.config.refine_batch.max(1);
-        let mut rng = SeededRng::new(self.config.cns.seed ^ 0x5eed_0f2e_f14e);
-        let xb = Tensor::cat(&vec![x0; b], 0).map_err(&c)?;
-        let t_max = self.config.cns.t as u64 + 1;
-        for _ in 0..self.config.refine_steps {
-            tick()?;
-            let ts: Vec<usize> = (0..b)
-                .map(|_| crate::diffusion::RandomSource::below(&mut rng, t_max) as usize)
-                .collect();
-            let noise = randn(&mut rng, xb.dims(), xb.dtype(), &self.device).map_err(&c)?;
-            let x_t = self.schedule.q_sample(&xb, &ts, &noise).map_err(&c)?;
-            let t = Tensor::from_vec(
-                ts.iter().map(|&t| t as f32).collect::<Vec<_>>(),
-                b,
-                &self.device,
-            )
-            .map_err(&c)?;
-            let zb = z.as_tensor().broadcast_as((b, z.dims()[1])).map_err(&c)?;
-            let eps = self.model.unet.forward(&x_t, &t, &zb).map_err(&c)?;
-            let loss = (eps - &noise)
-                .and_then(|d| d.sqr())
-                .and_then(|d| d.mean_all())
-                .map_err(&c)?;
-            let grads = loss.backward().map_err(&c)?;
-            adam.step(&grads, self.config.refine_lr, 1.0).map_err(&c)?;
-        }
-        Ok(z.as_tensor().detach())
+        let config = RefineConfig {
+            steps: self.config.refine_steps,
+            lr: self.config.refine_lr,
+            batch: self.config.refine_batch.max(1),
+            max_t: self.config.cns.t + 1,
+            seed: self.config.cns.seed ^ 0x5eed_0f2e_f14e,
+        };
+        self.model.refine_code(x0, z0, &config, |_, _| tick())
     }
 
     /// x_t of x0 by the configured method.
