@@ -39,6 +39,8 @@ pub enum Command {
     ExportModel(crate::export_cmd::ExportArgs),
     /// Reconstruct the validation split and report IoU, Chamfer distance and time per shape.
     EvalRecon(crate::eval_recon_cmd::EvalReconArgs),
+    /// Run an edit benchmark suite with our method and the baselines: CSV, markdown, renders.
+    Eval(crate::eval_cmd::EvalArgs),
     /// Draw new shapes from a model's prior: meshes and a PNG grid.
     Sample(crate::sample_cmd::SampleArgs),
     /// Render shapes into a PNG grid on the CPU (headless).
@@ -81,6 +83,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Decode(args) => crate::latent_cmd::decode(&args),
         Command::ExportModel(args) => crate::export_cmd::export_model(&args),
         Command::EvalRecon(args) => crate::eval_recon_cmd::eval_recon(&args),
+        Command::Eval(args) => crate::eval_cmd::eval(&args),
         Command::Sample(args) => crate::sample_cmd::sample(&args),
         Command::Render(args) => crate::render_cmd::render(&args),
     }

@@ -6,6 +6,7 @@ pub mod document;
 pub mod edit_cmd;
 pub mod editor;
 pub mod engine_link;
+pub mod eval_cmd;
 pub mod eval_recon_cmd;
 pub mod export_cmd;
 pub mod files;

@@ -8,6 +8,7 @@
 //! - [`data`]: training datasets (binvox benches, npy chairs), caches and splits.
 //! - [`diffusion`]: noise schedules, DDPM/DDIM steps and inversion.
 //! - [`model`]: the z-conditioned U-Net, encoder and detail decoder.
+//! - [`eval`]: the edit benchmark: suites, baselines, metrics and report tables.
 //! - [`metrics`]: occupancy IoU and Chamfer distance between shapes.
 //! - [`train`]: the training loop, optimiser, EMA and checkpoints.
 //! - [`wavelet`]: separable 3D discrete wavelet transforms (bior6.8, Haar).
@@ -20,6 +21,7 @@ pub mod data;
 pub mod diffusion;
 pub mod edit;
 pub mod error;
+pub mod eval;
 pub mod geometry;
 pub mod metrics;
 pub mod model;

@@ -1,0 +1,536 @@
+//! The two baselines `cns-edit eval` compares the coupled optimisation with (issue 7):
+//!
+//! - **wavelet**: the paper's ablation, the operator applied directly to the normalised coarse
+//!   wavelet volume x0 and decoded by the model's detail decoder
+//!   ([`crate::model::ShapeModel::decode`]): delete sets the region's cells to the values of
+//!   empty space (x0 of an all-empty TSDF), copy copies the source cells' values to the
+//!   shifted cells, resize and rotate resample the moved region (trilinear; cells the region
+//!   leaves become empty), cut-paste deletes then copies, drag moves a neighbourhood of the
+//!   handle by the displacement with a smooth falloff;
+//! - **warp**: classical geometric edits on the TSDF itself: a smooth space warp for drag and
+//!   resize, CSG subtraction `max(d, -region)` for delete, CSG union of the moved part
+//!   (`max(d, region)` carried along) for copy and rotate, both for cut-paste.
+//!
+//! Warps are applied backwards: the value at `p` is the input's at `f^-1(p)`, the inverse
+//! found by fixed-point iteration (the falloffs keep `f - id` a contraction). Operations of
+//! one case are applied in order.
+
+use glam::{Quat, Vec3};
+
+use crate::geometry::Volume;
+use crate::geometry::primitives::cuboid_sdf;
+use crate::model::ShapeModel;
+use crate::ops::{Operation, Region};
+use crate::{Error, Result};
+
+/// Smallest falloff radius (world units) of a drag's warp; it grows to twice the drag's
+/// length so that the warp stays invertible.
+pub const DRAG_FALLOFF: f32 = 0.3;
+
+/// Width (world units) over which a resize's stretch fades out beside its region.
+pub const RESIZE_FALLOFF: f32 = 0.25;
+
+/// Fixed-point iterations of a backward warp.
+const WARP_ITERATIONS: usize = 12;
+
+/// The compact smooth falloff `(1 - t^2)^3` for `t = r / radius` below 1, else 0.
+fn falloff(r: f32, radius: f32) -> f32 {
+    let t = (r / radius).clamp(0.0, 1.0);
+    (1.0 - t * t).powi(3)
+}
+
+/// `f^-1(p)` for `f(q) = q + displacement(q)`, by fixed-point iteration.
+fn invert_warp(p: Vec3, displacement: impl Fn(Vec3) -> Vec3) -> Vec3 {
+    let mut q = p;
+    for _ in 0..WARP_ITERATIONS {
+        q = p - displacement(q);
+    }
+    q
+}
+
+/// The drag's displacement field: the handle's neighbourhood moves by `target - handle`.
+fn drag_displacement(handle: Vec3, target: Vec3) -> impl Fn(Vec3) -> Vec3 {
+    let d = target - handle;
+    let radius = DRAG_FALLOFF.max(2.0 * d.length());
+    move |q: Vec3| d * falloff(q.distance(handle), radius)
+}
+
+/// Axis-aligned bounds of a region (a mask's occupied cells).
+pub fn region_bounds(region: &Region) -> Option<(Vec3, Vec3)> {
+    match region {
+        Region::Box { min, max } => Some((*min, *max)),
+        Region::Mask { n, cells } => {
+            let h = 2.0 / *n as f32;
+            let mut lo = Vec3::splat(f32::INFINITY);
+            let mut hi = Vec3::splat(f32::NEG_INFINITY);
+            for i in 0..*n {
+                for j in 0..*n {
+                    for k in 0..*n {
+                        if cells.get((i * n + j) * n + k).copied().unwrap_or(false) {
+                            let c = Vec3::new(i as f32, j as f32, k as f32) * h - Vec3::ONE;
+                            lo = lo.min(c);
+                            hi = hi.max(c + Vec3::splat(h));
+                        }
+                    }
+                }
+            }
+            (lo.cmple(hi).all()).then_some((lo, hi))
+        }
+    }
+}
+
+/// Signed distance to a region (negative inside): exact for boxes, a half-cell step for masks.
+fn region_sdf(region: &Region, p: Vec3) -> f32 {
+    match region {
+        Region::Box { min, max } => cuboid_sdf(p, *min, *max),
+        Region::Mask { n, .. } => {
+            let half = 1.0 / *n as f32;
+            if region.contains(p) { -half } else { half }
+        }
+    }
+}
+
+/// The resize's displacement field: stretch along the axis about the anchor inside the
+/// region's slab (points beyond it move rigidly), fading out beside the region.
+fn resize_displacement(
+    bounds: (Vec3, Vec3),
+    anchor: Vec3,
+    axis: Vec3,
+    factor: f32,
+) -> impl Fn(Vec3) -> Vec3 {
+    let axis = axis.normalize();
+    let (lo, hi) = bounds;
+    let corners = (0..8).map(|c| {
+        Vec3::new(
+            if c & 1 == 0 { lo.x } else { hi.x },
+            if c & 2 == 0 { lo.y } else { hi.y },
+            if c & 4 == 0 { lo.z } else { hi.z },
+        )
+    });
+    let (mut s_lo, mut s_hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for c in corners {
+        let s = (c - anchor).dot(axis);
+        s_lo = s_lo.min(s);
+        s_hi = s_hi.max(s);
+    }
+    move |q: Vec3| {
+        let s = (q - anchor).dot(axis);
+        let clamped = s.clamp(s_lo, s_hi);
+        // Distance to the box across the axis: the axis coordinate moved into its slab.
+        let across = cuboid_sdf(q + (clamped - s) * axis, lo, hi).max(0.0);
+        axis * ((factor - 1.0) * clamped * falloff(across, RESIZE_FALLOFF))
+    }
+}
+
+/// The inverse rotation of a rotate operation as a point map.
+fn unrotate(pivot: Vec3, axis: Vec3, angle_degrees: f32) -> impl Fn(Vec3) -> Vec3 {
+    let inverse = Quat::from_axis_angle(axis.normalize(), -angle_degrees.to_radians());
+    move |p: Vec3| pivot + inverse * (p - pivot)
+}
+
+fn map_cells(volume: &Volume, f: impl Fn(Vec3, f32) -> f32) -> Volume {
+    let n = volume.n;
+    let mut out = volume.clone();
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                let p = volume.cell_center(i, j, k);
+                out.set(i, j, k, f(p, volume.get(i, j, k)));
+            }
+        }
+    }
+    out
+}
+
+/// The classical geometric edit of a TSDF (see the module docs); values stay within
+/// `±truncation`.
+pub fn warp_edit(tsdf: &Volume, ops: &[Operation], truncation: f32) -> Result<Volume> {
+    if ops.is_empty() {
+        return Err(Error::Invalid("the edit has no operations".into()));
+    }
+    let mut volume = tsdf.clone();
+    for op in ops {
+        let src = volume.clone();
+        // The part of `src` in `region`, seen at `q`.
+        let part = |region: &Region, q: Vec3| src.sample(q).max(region_sdf(region, q));
+        volume = match op {
+            Operation::Delete { region } => map_cells(&src, |p, d| d.max(-region_sdf(region, p))),
+            Operation::Copy {
+                region,
+                displacement,
+            } => map_cells(&src, |p, d| d.min(part(region, p - *displacement))),
+            Operation::CutPaste {
+                region,
+                displacement,
+            } => map_cells(&src, |p, d| {
+                d.max(-region_sdf(region, p))
+                    .min(part(region, p - *displacement))
+            }),
+            Operation::Rotate {
+                region,
+                pivot,
+                axis,
+                angle_degrees,
+            } => {
+                let back = unrotate(*pivot, *axis, *angle_degrees);
+                map_cells(&src, |p, d| {
+                    d.max(-region_sdf(region, p)).min(part(region, back(p)))
+                })
+            }
+            Operation::Resize {
+                region,
+                anchor,
+                axis,
+                factor,
+            } => {
+                let bounds = region_bounds(region)
+                    .ok_or_else(|| Error::Invalid("resize: the region is empty".into()))?;
+                let disp = resize_displacement(bounds, *anchor, *axis, *factor);
+                map_cells(&src, |p, _| src.sample(invert_warp(p, &disp)))
+            }
+            Operation::Drag { handle, target } => {
+                let disp = drag_displacement(*handle, *target);
+                map_cells(&src, |p, _| src.sample(invert_warp(p, &disp)))
+            }
+        };
+    }
+    for v in &mut volume.data {
+        *v = v.clamp(-truncation, truncation);
+    }
+    Ok(volume)
+}
+
+/// A coarse wavelet volume: `channels` values per cell of an `s^3` grid over [-1, 1]^3,
+/// channel-major (`data[((c * s + i) * s + j) * s + k]`, the layout of x0 `[1, C, s, s, s]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CoarseVolume {
+    /// Channels (wavelet bands).
+    pub channels: usize,
+    /// Cells per axis.
+    pub size: usize,
+    /// The values.
+    pub data: Vec<f32>,
+}
+
+impl CoarseVolume {
+    fn cell_center(&self, i: usize, j: usize, k: usize) -> Vec3 {
+        let h = 2.0 / self.size as f32;
+        Vec3::new(i as f32 + 0.5, j as f32 + 0.5, k as f32 + 0.5) * h - Vec3::ONE
+    }
+
+    fn channel(&self, c: usize) -> Volume {
+        let len = self.size.pow(3);
+        Volume {
+            n: self.size,
+            data: self.data[c * len..(c + 1) * len].to_vec(),
+        }
+    }
+
+    /// Every channel trilinearly sampled at world point `p`.
+    fn sample(&self, channels: &[Volume], p: Vec3) -> Vec<f32> {
+        channels.iter().map(|v| v.sample(p)).collect()
+    }
+
+    /// Replaces each cell by `f(centre)` where that gives `Some(values)`.
+    fn remap(&self, f: impl Fn(Vec3) -> Option<Vec<f32>>) -> Self {
+        let s = self.size;
+        let mut out = self.clone();
+        for i in 0..s {
+            for j in 0..s {
+                for k in 0..s {
+                    if let Some(values) = f(self.cell_center(i, j, k)) {
+                        for (c, v) in values.into_iter().enumerate() {
+                            out.data[((c * s + i) * s + j) * s + k] = v;
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// The direct wavelet-volume edit of `x0` (see the module docs); `empty` holds the values of
+/// empty space, one per channel.
+pub fn wavelet_edit_coarse(
+    x0: &CoarseVolume,
+    empty: &[f32],
+    ops: &[Operation],
+) -> Result<CoarseVolume> {
+    if empty.len() != x0.channels || x0.data.len() != x0.channels * x0.size.pow(3) {
+        return Err(Error::Invalid(format!(
+            "coarse volume of {} values with {} channels of {}^3 and {} empty values",
+            x0.data.len(),
+            x0.channels,
+            x0.size,
+            empty.len()
+        )));
+    }
+    if ops.is_empty() {
+        return Err(Error::Invalid("the edit has no operations".into()));
+    }
+    let mut current = x0.clone();
+    for op in ops {
+        let src = current.clone();
+        let channels: Vec<Volume> = (0..src.channels).map(|c| src.channel(c)).collect();
+        let empty_at = |p: Vec3, region: &Region| region.contains(p).then(|| empty.to_vec());
+        // Moved region: the cell takes the source's values at `back(p)` when that lies in the
+        // region, else empty space where the region was.
+        let moved = |region: &Region, back: &dyn Fn(Vec3) -> Vec3, clear: bool| {
+            src.remap(|p| {
+                let q = back(p);
+                if region.contains(q) {
+                    Some(src.sample(&channels, q))
+                } else if clear {
+                    empty_at(p, region)
+                } else {
+                    None
+                }
+            })
+        };
+        current = match op {
+            Operation::Delete { region } => src.remap(|p| empty_at(p, region)),
+            Operation::Copy {
+                region,
+                displacement,
+            } => moved(region, &|p| p - *displacement, false),
+            Operation::CutPaste {
+                region,
+                displacement,
+            } => moved(region, &|p| p - *displacement, true),
+            Operation::Rotate {
+                region,
+                pivot,
+                axis,
+                angle_degrees,
+            } => {
+                let back = unrotate(*pivot, *axis, *angle_degrees);
+                moved(region, &back, true)
+            }
+            Operation::Resize {
+                region,
+                anchor,
+                axis,
+                factor,
+            } => {
+                let (lo, hi) = region_bounds(region)
+                    .ok_or_else(|| Error::Invalid("resize: the region is empty".into()))?;
+                let axis = axis.normalize();
+                let back = |p: Vec3| p + (1.0 / factor - 1.0) * (p - *anchor).dot(axis) * axis;
+                let boxed = Region::Box { min: lo, max: hi };
+                moved(&boxed, &back, true)
+            }
+            Operation::Drag { handle, target } => {
+                let disp = drag_displacement(*handle, *target);
+                src.remap(|p| Some(src.sample(&channels, invert_warp(p, &disp))))
+            }
+        };
+    }
+    Ok(current)
+}
+
+/// The wavelet baseline end to end: `tsdf` (at the model's resolution) -> x0 -> edited x0 ->
+/// the detail decoder's TSDF, with the model's weights on `device`.
+pub fn wavelet_edit(
+    model: &ShapeModel,
+    tsdf: &Volume,
+    ops: &[Operation],
+    device: &candle_core::Device,
+) -> Result<Volume> {
+    let c = |e: candle_core::Error| Error::Invalid(format!("wavelet baseline: {e}"));
+    let to_coarse = |volume: &Volume| -> Result<CoarseVolume> {
+        let x0 = model.coarse_of(volume, device)?;
+        let (_, channels, size, _, _) = x0.dims5().map_err(c)?;
+        let data = x0
+            .flatten_all()
+            .and_then(|t| t.to_vec1::<f32>())
+            .map_err(c)?;
+        Ok(CoarseVolume {
+            channels,
+            size,
+            data,
+        })
+    };
+    let x0 = to_coarse(tsdf)?;
+    let truncation = model.config.representation.truncation;
+    let blank = to_coarse(&Volume::filled(tsdf.n, truncation))?;
+    // Empty space is constant: every cell of the blank volume holds the same values.
+    let empty: Vec<f32> = (0..blank.channels)
+        .map(|ch| blank.data[ch * blank.size.pow(3)])
+        .collect();
+    let edited = wavelet_edit_coarse(&x0, &empty, ops)?;
+    let s = edited.size;
+    let tensor = candle_core::Tensor::from_vec(edited.data, (1, edited.channels, s, s, s), device)
+        .map_err(c)?;
+    model.decode(&tensor)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::metrics::{occupancy_left, occupied};
+
+    fn bar(n: usize, lo: Vec3, hi: Vec3) -> Volume {
+        let proto = Volume::filled(n, 0.0);
+        Volume::from_fn(n, |i, j, k| {
+            cuboid_sdf(proto.cell_center(i, j, k), lo, hi).clamp(-0.1, 0.1)
+        })
+    }
+
+    fn two_bars() -> Volume {
+        let a = bar(32, Vec3::new(-0.7, -0.1, -0.1), Vec3::new(-0.3, 0.1, 0.1));
+        let b = bar(32, Vec3::new(0.3, -0.1, -0.1), Vec3::new(0.7, 0.1, 0.1));
+        Volume {
+            n: 32,
+            data: a.data.iter().zip(&b.data).map(|(x, y)| x.min(*y)).collect(),
+        }
+    }
+
+    fn left() -> Region {
+        Region::Box {
+            min: Vec3::new(-0.8, -0.2, -0.2),
+            max: Vec3::new(-0.2, 0.2, 0.2),
+        }
+    }
+
+    #[test]
+    fn csg_delete_empties_the_region_and_keeps_the_rest() {
+        let input = two_bars();
+        let ops = [Operation::Delete { region: left() }];
+        let out = warp_edit(&input, &ops, 0.1).expect("edit");
+        assert_eq!(occupancy_left(&input, &out, &left(), |_| false), Some(0.0));
+        let right = Region::Box {
+            min: Vec3::new(0.2, -0.2, -0.2),
+            max: Vec3::new(0.8, 0.2, 0.2),
+        };
+        assert_eq!(occupancy_left(&input, &out, &right, |_| false), Some(1.0));
+    }
+
+    #[test]
+    fn csg_copy_adds_the_shifted_part() {
+        let input = two_bars();
+        let ops = [Operation::Copy {
+            region: left(),
+            displacement: Vec3::new(0.0, 0.5, 0.0),
+        }];
+        let out = warp_edit(&input, &ops, 0.1).expect("edit");
+        // The copy sits above the left bar; the original parts stay.
+        assert!(occupied(out.sample(Vec3::new(-0.5, 0.5, 0.0))));
+        assert!(!occupied(input.sample(Vec3::new(-0.5, 0.5, 0.0))));
+        assert!(occupied(out.sample(Vec3::new(-0.5, 0.0, 0.0))));
+        assert!(occupied(out.sample(Vec3::new(0.5, 0.0, 0.0))));
+        // Nothing appears above the right bar (outside the copied region).
+        assert!(!occupied(out.sample(Vec3::new(0.5, 0.5, 0.0))));
+    }
+
+    #[test]
+    fn warp_drag_moves_the_handle_toward_the_target() {
+        let input = two_bars();
+        let handle = Vec3::new(-0.3, 0.0, 0.0);
+        let target = Vec3::new(-0.15, 0.0, 0.0);
+        let ops = [Operation::Drag { handle, target }];
+        let out = warp_edit(&input, &ops, 0.1).expect("edit");
+        // The bar's end now reaches past its old end, close to the target.
+        assert!(occupied(out.sample(Vec3::new(-0.2, 0.0, 0.0))));
+        assert!(!occupied(input.sample(Vec3::new(-0.2, 0.0, 0.0))));
+        assert!(out.sample(target).abs() < 0.04, "{}", out.sample(target));
+        // Far away nothing moved.
+        let far = Vec3::new(0.6, 0.0, 0.0);
+        assert_eq!(out.sample(far), input.sample(far));
+    }
+
+    #[test]
+    fn warp_resize_stretches_along_the_axis() {
+        let input = two_bars();
+        let ops = [Operation::Resize {
+            region: left(),
+            anchor: Vec3::new(-0.7, 0.0, 0.0),
+            axis: Vec3::X,
+            factor: 1.5,
+        }];
+        let out = warp_edit(&input, &ops, 0.1).expect("edit");
+        // The left bar (length 0.4 from -0.7) now reaches -0.1.
+        assert!(occupied(out.sample(Vec3::new(-0.15, 0.0, 0.0))));
+        assert!(!occupied(out.sample(Vec3::new(-0.02, 0.0, 0.0))));
+        assert!(occupied(out.sample(Vec3::new(-0.65, 0.0, 0.0))));
+    }
+
+    #[test]
+    fn warp_resize_shortens_legs_toward_the_anchor() {
+        // A post from the floor to a seat; the legs' slab is shortened about the seat's
+        // underside, as the suite's "shorten the legs" cases do.
+        let input = bar(64, Vec3::new(-0.1, -0.35, -0.1), Vec3::new(0.1, 0.35, 0.1));
+        let region = Region::Box {
+            min: Vec3::new(-0.5, -0.38, -0.5),
+            max: Vec3::new(0.5, -0.027, 0.5),
+        };
+        let ops = [Operation::Resize {
+            region: region.clone(),
+            anchor: Vec3::new(0.0, -0.027, 0.0),
+            axis: Vec3::Y,
+            factor: 0.7,
+        }];
+        let out = warp_edit(&input, &ops, 0.1).expect("edit");
+        // New bottom: -0.027 + 0.7 * (-0.35 + 0.027) = -0.253.
+        assert!(!occupied(out.sample(Vec3::new(0.0, -0.3, 0.0))));
+        assert!(occupied(out.sample(Vec3::new(0.0, -0.22, 0.0))));
+        assert!(occupied(out.sample(Vec3::new(0.0, 0.3, 0.0))));
+        let m = crate::eval::metrics::matching(&input, &out, &ops);
+        assert!(m.resize_error.expect("resize") < 0.1, "{m:?}");
+    }
+
+    #[test]
+    fn wavelet_edits_move_cell_values() {
+        let s = 8;
+        let channels = 2;
+        // Channel 0 counts the cell index along x, channel 1 is zero.
+        let mut data = vec![0.0; channels * s * s * s];
+        for i in 0..s {
+            for j in 0..s {
+                for k in 0..s {
+                    data[(i * s + j) * s + k] = i as f32;
+                }
+            }
+        }
+        let x0 = CoarseVolume {
+            channels,
+            size: s,
+            data,
+        };
+        let empty = [-5.0, 1.0];
+        let at = |v: &CoarseVolume, c: usize, i: usize, j: usize, k: usize| {
+            v.data[((c * s + i) * s + j) * s + k]
+        };
+        // Cells 0..3 along x (centres -0.875, -0.625, -0.375, -0.125).
+        let region = Region::Box {
+            min: Vec3::new(-1.0, -1.0, -1.0),
+            max: Vec3::new(-0.5, 1.0, 1.0),
+        };
+        let deleted = wavelet_edit_coarse(
+            &x0,
+            &empty,
+            &[Operation::Delete {
+                region: region.clone(),
+            }],
+        )
+        .expect("delete");
+        assert_eq!(at(&deleted, 0, 1, 3, 3), -5.0);
+        assert_eq!(at(&deleted, 1, 0, 0, 0), 1.0);
+        assert_eq!(at(&deleted, 0, 2, 3, 3), 2.0);
+        // Copy by two cells: cells 2 and 3 take the values of cells 0 and 1.
+        let copied = wavelet_edit_coarse(
+            &x0,
+            &empty,
+            &[Operation::Copy {
+                region,
+                displacement: Vec3::new(0.5, 0.0, 0.0),
+            }],
+        )
+        .expect("copy");
+        assert_eq!(at(&copied, 0, 2, 1, 1), 0.0);
+        assert_eq!(at(&copied, 0, 3, 1, 1), 1.0);
+        assert_eq!(at(&copied, 0, 0, 1, 1), 0.0);
+        assert_eq!(at(&copied, 0, 4, 1, 1), 4.0);
+        assert!(wavelet_edit_coarse(&x0, &[0.0], &[]).is_err());
+    }
+}

@@ -1,0 +1,678 @@
+//! How an edit turned out, on geometry (DESIGN §7): matching per operator, preservation
+//! outside the edited zone, symmetry, plausibility.
+//!
+//! A cell is occupied when its TSDF value is below `-SURFACE_TOLERANCE` (exact zeros on the
+//! surface of resampled binvox solids count as outside, as in `eval-recon`). Matching is
+//! always measured against the *input* (the exact TSDF of the dataset shape):
+//!
+//! - delete: the fraction of the region's occupied cells still occupied (0 is perfect);
+//! - copy (and the paste of cut-paste): occupancy IoU of the shifted region in the result with
+//!   the source region of the input (1 is perfect);
+//! - resize: relative error of the extent ratio along the axis, `|e_out / e_in - f| / f`;
+//! - drag: distance from the target to the result's nearest occupied cell centre;
+//! - rotate: the angle about the axis whose rotation of the input's region best matches the
+//!   result (IoU, searched in 1 degree steps), minus the requested angle, in degrees.
+//!
+//! The edited zone ([`EditZone`]) is every cell an operation may change: the region and
+//! where it goes (shifted, scaled or turned), and for a drag a capsule of radius
+//! [`DRAG_ZONE_RADIUS`] around the segment from handle to target. Preservation is occupancy
+//! IoU and Chamfer distance outside it.
+
+use glam::{Quat, Vec3};
+
+use crate::data::representation::{SURFACE_TOLERANCE, mirror_x};
+use crate::diffusion::SeededRng;
+use crate::geometry::{Volume, marching_cubes};
+use crate::metrics::surface_samples;
+use crate::ops::{Operation, Region};
+
+/// Radius (world units) of the zone a drag counts as edited around its handle-target segment.
+pub const DRAG_ZONE_RADIUS: f32 = 0.25;
+
+/// True when a TSDF value counts as occupied.
+#[inline]
+pub fn occupied(v: f32) -> bool {
+    v < -SURFACE_TOLERANCE
+}
+
+/// Maps a point of the edited shape back to the point of the input it came from (`None`
+/// outside the part that moved).
+fn source_point(op: &Operation, p: Vec3) -> Option<Vec3> {
+    match op {
+        Operation::Copy { displacement, .. } | Operation::CutPaste { displacement, .. } => {
+            Some(p - *displacement)
+        }
+        Operation::Resize {
+            anchor,
+            axis,
+            factor,
+            ..
+        } => {
+            let axis = axis.normalize();
+            Some(p + (1.0 / factor - 1.0) * (p - *anchor).dot(axis) * axis)
+        }
+        Operation::Rotate {
+            pivot,
+            axis,
+            angle_degrees,
+            ..
+        } => {
+            let inverse = Quat::from_axis_angle(axis.normalize(), -angle_degrees.to_radians());
+            Some(*pivot + inverse * (p - *pivot))
+        }
+        Operation::Delete { .. } | Operation::Drag { .. } => None,
+    }
+}
+
+/// True when `p` lies where `op` puts its region (the region moved, scaled or turned).
+pub fn in_target(op: &Operation, p: Vec3) -> bool {
+    match (op.region(), source_point(op, p)) {
+        (Some(region), Some(q)) => region.contains(q),
+        _ => false,
+    }
+}
+
+/// Distance from `p` to the segment `a`-`b`.
+fn segment_distance(p: Vec3, a: Vec3, b: Vec3) -> f32 {
+    let ab = b - a;
+    let t = if ab.length_squared() > 0.0 {
+        ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    p.distance(a + t * ab)
+}
+
+/// The cells an edit may change: the union over its operations (see the module docs).
+#[derive(Clone, Debug)]
+pub struct EditZone<'a> {
+    ops: &'a [Operation],
+}
+
+impl<'a> EditZone<'a> {
+    /// The zone of `ops`.
+    pub fn new(ops: &'a [Operation]) -> Self {
+        Self { ops }
+    }
+
+    /// True when world point `p` is in the zone.
+    pub fn contains(&self, p: Vec3) -> bool {
+        self.ops.iter().any(|op| match op {
+            Operation::Drag { handle, target } => {
+                segment_distance(p, *handle, *target) <= DRAG_ZONE_RADIUS
+            }
+            other => other.region().is_some_and(|r| r.contains(p)) || in_target(other, p),
+        })
+    }
+}
+
+/// Occupancy IoU of `a` and `b` over the cells whose centres satisfy `keep` (1 when neither is
+/// occupied there).
+pub fn iou_where(a: &Volume, b: &Volume, keep: impl Fn(Vec3) -> bool) -> f64 {
+    let n = a.n.min(b.n);
+    let (mut inter, mut union) = (0usize, 0usize);
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                if !keep(a.cell_center(i, j, k)) {
+                    continue;
+                }
+                let (x, y) = (occupied(a.get(i, j, k)), occupied(b.get(i, j, k)));
+                inter += usize::from(x && y);
+                union += usize::from(x || y);
+            }
+        }
+    }
+    if union == 0 {
+        1.0
+    } else {
+        inter as f64 / union as f64
+    }
+}
+
+/// Occupancy IoU of `result` over the cells where `keep` holds against `input` sampled at
+/// `map(p)` (nearest-cell comparison by trilinear sampling of the input).
+fn iou_mapped(
+    result: &Volume,
+    input: &Volume,
+    keep: impl Fn(Vec3) -> bool,
+    map: impl Fn(Vec3) -> Vec3,
+) -> f64 {
+    let n = result.n;
+    let (mut inter, mut union) = (0usize, 0usize);
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                let p = result.cell_center(i, j, k);
+                if !keep(p) {
+                    continue;
+                }
+                let x = occupied(result.get(i, j, k));
+                let y = occupied(input.sample(map(p)));
+                inter += usize::from(x && y);
+                union += usize::from(x || y);
+            }
+        }
+    }
+    if union == 0 {
+        1.0
+    } else {
+        inter as f64 / union as f64
+    }
+}
+
+/// Occupied cells of `volume` whose centres satisfy `keep`.
+fn count_where(volume: &Volume, keep: impl Fn(Vec3) -> bool) -> usize {
+    let n = volume.n;
+    let mut count = 0;
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                if occupied(volume.get(i, j, k)) && keep(volume.cell_center(i, j, k)) {
+                    count += 1;
+                }
+            }
+        }
+    }
+    count
+}
+
+/// Fraction of the input's occupied cells in `region` that are still occupied in `result`
+/// (cells of `except` excluded; `None` when the input has none there).
+pub fn occupancy_left(
+    input: &Volume,
+    result: &Volume,
+    region: &Region,
+    except: impl Fn(Vec3) -> bool,
+) -> Option<f64> {
+    let keep = |p: Vec3| region.contains(p) && !except(p);
+    let before = count_where(input, keep);
+    (before > 0).then(|| count_where(result, keep) as f64 / before as f64)
+}
+
+/// Extent (max - min of occupied cell centres plus one cell) along `axis` of the cells where
+/// `keep` holds, or `None` when none is occupied.
+pub fn extent_where(volume: &Volume, axis: Vec3, keep: impl Fn(Vec3) -> bool) -> Option<f32> {
+    let axis = axis.normalize();
+    let n = volume.n;
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                let p = volume.cell_center(i, j, k);
+                if occupied(volume.get(i, j, k)) && keep(p) {
+                    lo = lo.min(p.dot(axis));
+                    hi = hi.max(p.dot(axis));
+                }
+            }
+        }
+    }
+    (hi >= lo).then(|| hi - lo + volume.voxel_size())
+}
+
+/// Distance from `point` to the nearest occupied cell centre of `volume` (0 inside; `None`
+/// when nothing is occupied).
+pub fn distance_to_shape(volume: &Volume, point: Vec3) -> Option<f32> {
+    let n = volume.n;
+    let mut best = f32::INFINITY;
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                if occupied(volume.get(i, j, k)) {
+                    best = best.min(volume.cell_center(i, j, k).distance(point));
+                }
+            }
+        }
+    }
+    best.is_finite()
+        .then(|| (best - 0.5 * volume.voxel_size()).max(0.0))
+}
+
+/// Matching scores of one edit; each is `None` when the case has no such operation (or it
+/// cannot be measured, e.g. an empty region).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Matching {
+    /// delete / cut-paste source: fraction of the region's occupancy left (lower is better).
+    pub delete_left: Option<f64>,
+    /// copy / cut-paste target: IoU of the shifted region with the source (higher is better).
+    pub copy_iou: Option<f64>,
+    /// resize: relative error of the extent ratio (lower is better).
+    pub resize_error: Option<f64>,
+    /// drag: distance of the target to the result's surface (lower is better).
+    pub drag_distance: Option<f64>,
+    /// rotate: absolute angle error in degrees (lower is better).
+    pub rotate_error: Option<f64>,
+}
+
+/// Mean of the present values (for cases with several operations of a kind).
+fn mean(values: &[f64]) -> Option<f64> {
+    (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
+}
+
+/// Largest angle (degrees) the rotation search tries on either side.
+const ROTATE_SEARCH_DEGREES: i32 = 60;
+
+/// The rotation angle (degrees, 1 degree steps in ±[`ROTATE_SEARCH_DEGREES`]) about the
+/// operation's pivot and axis that maps the input's region best onto the result (IoU over the
+/// union of the region turned by every tried angle).
+fn recovered_angle(
+    input: &Volume,
+    result: &Volume,
+    region: &Region,
+    pivot: Vec3,
+    axis: Vec3,
+) -> f64 {
+    let axis = axis.normalize();
+    let turned =
+        |deg: f32, p: Vec3| pivot + Quat::from_axis_angle(axis, -deg.to_radians()) * (p - pivot);
+    let mut best = (f64::NEG_INFINITY, 0.0);
+    for deg in -ROTATE_SEARCH_DEGREES..=ROTATE_SEARCH_DEGREES {
+        let deg = deg as f32;
+        let iou = iou_mapped(
+            result,
+            input,
+            |p| region.contains(turned(deg, p)),
+            |p| turned(deg, p),
+        );
+        if iou > best.0 {
+            best = (iou, f64::from(deg));
+        }
+    }
+    best.1
+}
+
+/// Matching of `result` to the request `ops` on `input`.
+pub fn matching(input: &Volume, result: &Volume, ops: &[Operation]) -> Matching {
+    let (mut delete, mut copy, mut resize, mut drag, mut rotate) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for op in ops {
+        match op {
+            Operation::Delete { region } => {
+                delete.extend(occupancy_left(input, result, region, |_| false));
+            }
+            Operation::Copy {
+                region,
+                displacement,
+            }
+            | Operation::CutPaste {
+                region,
+                displacement,
+            } => {
+                copy.push(iou_mapped(
+                    result,
+                    input,
+                    |p| region.contains(p - *displacement),
+                    |p| p - *displacement,
+                ));
+                if matches!(op, Operation::CutPaste { .. }) {
+                    delete.extend(occupancy_left(input, result, region, |p| {
+                        region.contains(p - *displacement)
+                    }));
+                }
+            }
+            Operation::Resize {
+                region,
+                axis,
+                factor,
+                ..
+            } => {
+                let before = extent_where(input, *axis, |p| region.contains(p));
+                let after = extent_where(result, *axis, |p| region.contains(p) || in_target(op, p));
+                if let (Some(b), Some(a)) = (before, after) {
+                    let f = f64::from(*factor);
+                    resize.push((f64::from(a / b) - f).abs() / f);
+                }
+            }
+            Operation::Rotate {
+                region,
+                pivot,
+                axis,
+                angle_degrees,
+            } => {
+                let got = recovered_angle(input, result, region, *pivot, *axis);
+                rotate.push((got - f64::from(*angle_degrees)).abs());
+            }
+            Operation::Drag { target, .. } => {
+                drag.extend(distance_to_shape(result, *target).map(f64::from));
+            }
+        }
+    }
+    Matching {
+        delete_left: mean(&delete),
+        copy_iou: mean(&copy),
+        resize_error: mean(&resize),
+        drag_distance: mean(&drag),
+        rotate_error: mean(&rotate),
+    }
+}
+
+/// `volume` with every cell of `zone` set to `empty` (outside), for measures that must ignore
+/// the edited part.
+pub fn masked(volume: &Volume, zone: &EditZone<'_>, empty: f32) -> Volume {
+    let mut out = volume.clone();
+    let n = volume.n;
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                if zone.contains(volume.cell_center(i, j, k)) {
+                    out.set(i, j, k, empty);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// How much of the shape outside the edited zone stayed: occupancy IoU and Chamfer distance of
+/// the parts outside the zone.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Preservation {
+    /// Occupancy IoU outside the zone.
+    pub iou: f64,
+    /// Chamfer distance between the surfaces outside the zone (`None` if one is empty).
+    pub chamfer: Option<f64>,
+}
+
+/// Preservation of `reference` in `result` outside the zone of `ops`; `truncation` is the
+/// empty-space value, `samples` the Chamfer samples per surface.
+pub fn preservation(
+    reference: &Volume,
+    result: &Volume,
+    ops: &[Operation],
+    truncation: f32,
+    samples: usize,
+) -> Preservation {
+    let zone = EditZone::new(ops);
+    let a = masked(reference, &zone, truncation);
+    let b = masked(result, &zone, truncation);
+    Preservation {
+        iou: iou_where(reference, result, |p| !zone.contains(p)),
+        chamfer: crate::metrics::volume_chamfer(&a, &b, samples, 0),
+    }
+}
+
+/// Mirror symmetry of a shape in x: occupancy IoU of the volume with its mirror image.
+pub fn mirror_iou(volume: &Volume) -> f64 {
+    iou_where(volume, &mirror_x(volume), |_| true)
+}
+
+/// Symmetry error of an edit: how much mirror IoU the result lost against the input (0: as
+/// symmetric as before; negative: more symmetric).
+pub fn symmetry_error(input: &Volume, result: &Volume) -> f64 {
+    mirror_iou(input) - mirror_iou(result)
+}
+
+/// Surface samples of a TSDF's zero level set (seeded), for plausibility.
+pub fn shape_samples(volume: &Volume, samples: usize, seed: u64) -> Vec<Vec3> {
+    let mesh = marching_cubes::extract(volume, 0.0);
+    let mut rng = SeededRng::new(seed);
+    surface_samples(&mesh, samples, &mut rng)
+}
+
+/// Symmetric Chamfer distance of two point sets (mean nearest distance both ways; `None` if
+/// either is empty).
+pub fn point_chamfer(a: &[Vec3], b: &[Vec3]) -> Option<f64> {
+    if a.is_empty() || b.is_empty() {
+        return None;
+    }
+    let one_way = |from: &[Vec3], to: &[Vec3]| {
+        from.iter()
+            .map(|p| {
+                f64::from(
+                    to.iter()
+                        .map(|q| p.distance_squared(*q))
+                        .fold(f32::INFINITY, f32::min)
+                        .sqrt(),
+                )
+            })
+            .sum::<f64>()
+            / from.len() as f64
+    };
+    Some(one_way(a, b) + one_way(b, a))
+}
+
+/// Plausibility of a set of edited shapes against real shapes (both as surface samples).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Plausibility {
+    /// Minimum matching distance: mean over the edited shapes of the Chamfer distance to the
+    /// nearest real shape other than the edit's own input (lower is better).
+    pub mmd: f64,
+    /// 1-NN accuracy (leave-one-out, Chamfer) of telling edited from real shapes, edits of
+    /// the same input left out of each other's neighbours; 0.5 means indistinguishable (for
+    /// sets of equal size). `None` when no real shape is left over
+    /// (every loaded one is an edit's input).
+    pub nna: Option<f64>,
+    /// Edited shapes counted.
+    pub edited: usize,
+    /// Real shapes counted in the 1-NN test.
+    pub real: usize,
+}
+
+/// Plausibility of `edited` (samples, and the index in `real` of each one's input, if any)
+/// against `real`. The 1-NN test uses the real shapes that are no edit's input, at most as
+/// many as there are edited shapes. `None` when either side is empty.
+pub fn plausibility(
+    edited: &[(Vec<Vec3>, Option<usize>)],
+    real: &[Vec<Vec3>],
+) -> Option<Plausibility> {
+    let edited: Vec<&(Vec<Vec3>, Option<usize>)> =
+        edited.iter().filter(|(s, _)| !s.is_empty()).collect();
+    if edited.is_empty() || real.is_empty() {
+        return None;
+    }
+    // MMD: nearest real shape, the edit's own input left out.
+    let mut sum = 0.0;
+    let mut counted = 0usize;
+    for (samples, own) in &edited {
+        let best = real
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| Some(*i) != *own)
+            .filter_map(|(_, r)| point_chamfer(samples, r))
+            .fold(f64::INFINITY, f64::min);
+        if best.is_finite() {
+            sum += best;
+            counted += 1;
+        }
+    }
+    if counted == 0 {
+        return None;
+    }
+    let inputs: Vec<usize> = edited.iter().filter_map(|(_, own)| *own).collect();
+    let reference: Vec<&Vec<Vec3>> = real
+        .iter()
+        .enumerate()
+        .filter(|(i, r)| !inputs.contains(i) && !r.is_empty())
+        .map(|(_, r)| r)
+        .take(edited.len())
+        .collect();
+    if reference.is_empty() {
+        return Some(Plausibility {
+            mmd: sum / counted as f64,
+            nna: None,
+            edited: edited.len(),
+            real: 0,
+        });
+    }
+    // Leave-one-out 1-NN over edited (label false) and reference (label true) shapes. Edits of
+    // the same input are left out of each other's neighbours: they would find each other.
+    let pool: Vec<(&[Vec3], bool, Option<usize>)> = edited
+        .iter()
+        .map(|(s, own)| (s.as_slice(), false, *own))
+        .chain(reference.iter().map(|r| (r.as_slice(), true, None)))
+        .collect();
+    let mut correct = 0usize;
+    for (i, (a, label, own)) in pool.iter().enumerate() {
+        let nearest = pool
+            .iter()
+            .enumerate()
+            .filter(|(j, (_, _, other))| *j != i && (own.is_none() || other != own))
+            .filter_map(|(_, (b, l, _))| point_chamfer(a, b).map(|d| (d, *l)))
+            .min_by(|x, y| x.0.total_cmp(&y.0));
+        if nearest.is_some_and(|(_, l)| l == *label) {
+            correct += 1;
+        }
+    }
+    Some(Plausibility {
+        mmd: sum / counted as f64,
+        nna: Some(correct as f64 / pool.len() as f64),
+        edited: edited.len(),
+        real: reference.len(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::primitives::cuboid_sdf;
+
+    fn boxes(n: usize, parts: &[(Vec3, Vec3)]) -> Volume {
+        let proto = Volume::filled(n, 0.0);
+        Volume::from_fn(n, |i, j, k| {
+            let p = proto.cell_center(i, j, k);
+            parts
+                .iter()
+                .map(|(lo, hi)| cuboid_sdf(p, *lo, *hi))
+                .fold(f32::INFINITY, f32::min)
+                .clamp(-0.1, 0.1)
+        })
+    }
+
+    fn bar(x0: f32, x1: f32) -> (Vec3, Vec3) {
+        (Vec3::new(x0, -0.1, -0.1), Vec3::new(x1, 0.1, 0.1))
+    }
+
+    #[test]
+    fn matching_scores_perfect_and_failed_edits() {
+        let input = boxes(32, &[bar(-0.7, -0.3)]);
+        let region = Region::Box {
+            min: Vec3::new(-0.8, -0.2, -0.2),
+            max: Vec3::new(-0.2, 0.2, 0.2),
+        };
+        let copy = [Operation::Copy {
+            region: region.clone(),
+            displacement: Vec3::new(0.8, 0.0, 0.0),
+        }];
+        let copied = boxes(32, &[bar(-0.7, -0.3), bar(0.1, 0.5)]);
+        let m = matching(&input, &copied, &copy);
+        assert!(m.copy_iou.expect("copy") > 0.95, "{m:?}");
+        assert!(matching(&input, &input, &copy).copy_iou.expect("copy") < 0.05);
+        let delete = [Operation::Delete {
+            region: region.clone(),
+        }];
+        let empty = Volume::filled(32, 0.1);
+        assert_eq!(matching(&input, &empty, &delete).delete_left, Some(0.0));
+        assert_eq!(matching(&input, &input, &delete).delete_left, Some(1.0));
+        let resize = [Operation::Resize {
+            region: region.clone(),
+            anchor: Vec3::new(-0.7, 0.0, 0.0),
+            axis: Vec3::X,
+            factor: 1.5,
+        }];
+        let longer = boxes(32, &[bar(-0.7, -0.1)]);
+        let good = matching(&input, &longer, &resize)
+            .resize_error
+            .expect("resize");
+        let bad = matching(&input, &input, &resize)
+            .resize_error
+            .expect("resize");
+        assert!(good < 0.1 && bad > 0.25, "{good} {bad}");
+        let drag = [Operation::Drag {
+            handle: Vec3::new(-0.3, 0.0, 0.0),
+            target: Vec3::new(-0.1, 0.0, 0.0),
+        }];
+        assert!(
+            matching(&input, &longer, &drag)
+                .drag_distance
+                .expect("drag")
+                < 0.05
+        );
+        let far = matching(&input, &input, &drag).drag_distance.expect("drag");
+        assert!((far - 0.2).abs() < 0.07, "{far}");
+        // A bar turned by 30 degrees about z through its left end.
+        let rotate = [Operation::Rotate {
+            region: region.clone(),
+            pivot: Vec3::new(-0.7, 0.0, 0.0),
+            axis: Vec3::Z,
+            angle_degrees: 30.0,
+        }];
+        let q = Quat::from_axis_angle(Vec3::Z, -30f32.to_radians());
+        let proto = Volume::filled(32, 0.0);
+        let (lo, hi) = bar(-0.7, -0.3);
+        let turned = Volume::from_fn(32, |i, j, k| {
+            let p = proto.cell_center(i, j, k);
+            let u = Vec3::new(-0.7, 0.0, 0.0) + q * (p - Vec3::new(-0.7, 0.0, 0.0));
+            cuboid_sdf(u, lo, hi).clamp(-0.1, 0.1)
+        });
+        let err = matching(&input, &turned, &rotate)
+            .rotate_error
+            .expect("rotate");
+        assert!(err <= 3.0, "{err}");
+        assert!(
+            matching(&input, &input, &rotate)
+                .rotate_error
+                .expect("rotate")
+                >= 25.0
+        );
+    }
+
+    #[test]
+    fn preservation_ignores_the_zone_and_symmetry_sees_one_sided_edits() {
+        let input = boxes(32, &[bar(-0.7, -0.3), bar(0.3, 0.7)]);
+        let region = Region::Box {
+            min: Vec3::new(0.2, -0.2, -0.2),
+            max: Vec3::new(0.8, 0.2, 0.2),
+        };
+        let ops = [Operation::Delete { region }];
+        let one_sided = boxes(32, &[bar(-0.7, -0.3)]);
+        let p = preservation(&input, &one_sided, &ops, 0.1, 300);
+        assert_eq!(p.iou, 1.0);
+        assert!(p.chamfer.expect("surfaces") < 1e-3);
+        assert!(mirror_iou(&input) > 0.99);
+        assert!(symmetry_error(&input, &one_sided) > 0.9);
+        assert!(symmetry_error(&input, &input).abs() < 1e-9);
+    }
+
+    #[test]
+    fn plausibility_tells_odd_shapes_from_real_ones() {
+        let real: Vec<Vec<Vec3>> = (0..4)
+            .map(|i| {
+                let w = 0.3 + 0.05 * i as f32;
+                shape_samples(&boxes(24, &[bar(-w, w)]), 200, i)
+            })
+            .collect();
+        let near: Vec<(Vec<Vec3>, Option<usize>)> = (0..4)
+            .map(|i| {
+                let w = 0.32 + 0.05 * i as f32;
+                (shape_samples(&boxes(24, &[bar(-w, w)]), 200, 10 + i), None)
+            })
+            .collect();
+        let odd: Vec<(Vec<Vec3>, Option<usize>)> = (0..4)
+            .map(|i| {
+                let c = Vec3::new(0.0, 0.5, 0.0);
+                let s = 0.1 + 0.02 * i as f32;
+                let v = boxes(24, &[(c - Vec3::splat(s), c + Vec3::splat(s))]);
+                (shape_samples(&v, 200, 20 + i), None)
+            })
+            .collect();
+        let good = plausibility(&near, &real).expect("scores");
+        let bad = plausibility(&odd, &real).expect("scores");
+        assert!(good.mmd < bad.mmd, "{good:?} {bad:?}");
+        let (good_nna, bad_nna) = (good.nna.expect("1-NNA"), bad.nna.expect("1-NNA"));
+        assert!(bad_nna > 0.9 && good_nna < bad_nna, "{good:?} {bad:?}");
+        assert_eq!(bad.real, 4);
+        // Four edits of real shape 0 that barely changed it: they must not count as a
+        // cluster of edited shapes (each other's nearest neighbours), and shape 0 itself is
+        // no reference in the 1-NN test.
+        let same: Vec<(Vec<Vec3>, Option<usize>)> = (0..4)
+            .map(|i| {
+                let v = boxes(24, &[bar(-0.3, 0.3)]);
+                (shape_samples(&v, 200, 30 + i), Some(0))
+            })
+            .collect();
+        let p = plausibility(&same, &real).expect("scores");
+        assert_eq!(p.real, 3);
+        assert!(p.nna.expect("1-NNA") < 0.5, "{p:?}");
+        assert!(p.mmd > 0.0, "the own input is not a match: {p:?}");
+    }
+}

@@ -1,0 +1,339 @@
+//! The edit benchmark (issue 7, DESIGN §7): a suite of edit cases on held-out shapes, run with
+//! the coupled optimisation ("ours") and two baselines, judged on geometry.
+//!
+//! - [`suite`]: the JSON suite format and its loader;
+//! - [`baselines`]: direct wavelet-volume editing and classical geometric edits (warp / CSG);
+//! - [`metrics`]: matching per operator, preservation, symmetry, plausibility;
+//! - [`report`]: the CSV and markdown tables.
+//!
+//! [`Evaluator::run_case`] runs one case with each requested [`Method`] and scores it; the
+//! command `cns-edit eval` loads the data, loops over the cases, renders and writes the report.
+
+pub mod baselines;
+pub mod metrics;
+pub mod report;
+pub mod suite;
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::Instant;
+
+use candle_core::{DType, Device};
+use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
+
+use crate::edit::{EditEngine, ShapeState};
+use crate::geometry::Volume;
+use crate::model::ShapeModel;
+use crate::model::weights::{WEIGHTS_FILE, load_config};
+use crate::{Error, Result};
+use metrics::{Matching, Preservation};
+use suite::EvalCase;
+
+/// An editing method compared by the benchmark.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// The coupled optimisation of z against feature targets ([`EditEngine`]).
+    Ours,
+    /// The operator applied directly to the coarse wavelet volume ([`baselines::wavelet_edit`]).
+    Wavelet,
+    /// Classical geometric edits of the TSDF ([`baselines::warp_edit`]).
+    Warp,
+}
+
+impl Method {
+    /// Every method, in report order.
+    pub const ALL: [Method; 3] = [Method::Ours, Method::Wavelet, Method::Warp];
+
+    /// The method's name on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Ours => "ours",
+            Method::Wavelet => "wavelet",
+            Method::Warp => "warp",
+        }
+    }
+
+    /// Parses a comma-separated list (`ours,wavelet,warp`), keeping report order and
+    /// dropping repeats.
+    pub fn parse_list(text: &str) -> Result<Vec<Method>> {
+        let mut wanted = Vec::new();
+        for part in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            let Some(m) = Method::ALL.iter().find(|m| m.name() == part) else {
+                return Err(Error::Invalid(format!(
+                    "unknown method {part:?} (expected ours, wavelet or warp)"
+                )));
+            };
+            wanted.push(*m);
+        }
+        if wanted.is_empty() {
+            return Err(Error::Invalid("no method given".into()));
+        }
+        Ok(Method::ALL
+            .into_iter()
+            .filter(|m| wanted.contains(m))
+            .collect())
+    }
+}
+
+/// Loads a model folder, optionally with the U-Net's feature block J replaced (the feature
+/// layer ablation: the weights are the same, F is read at another output block).
+pub fn load_model(dir: &Path, feature_block: Option<usize>, device: &Device) -> Result<ShapeModel> {
+    let Some(j) = feature_block else {
+        return ShapeModel::load(dir, device);
+    };
+    let mut config = load_config(dir)?;
+    config.unet.feature_block = j;
+    config
+        .unet
+        .validate()
+        .map_err(|e| Error::Invalid(format!("--feature-block {j}: {e}")))?;
+    let path = dir.join(WEIGHTS_FILE);
+    let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+    let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device)
+        .map_err(|e| Error::import(&path, format!("model weights: {e}")))?;
+    ShapeModel::from_var_builder(vb, config)
+        .map_err(|e| Error::import(&path, format!("model weights: {e}")))
+}
+
+/// One method's result on one case.
+#[derive(Clone, Debug)]
+pub struct MethodRun {
+    /// The method.
+    pub method: Method,
+    /// The edited TSDF.
+    pub volume: Volume,
+    /// Matching to the request.
+    pub matching: Matching,
+    /// Preservation of the input outside the edited zone.
+    pub preservation: Preservation,
+    /// Preservation of the method's own unedited result (ours: the latent's decode; wavelet:
+    /// the decode of the unedited x0; warp: the input), so reconstruction error is not
+    /// counted against the edit.
+    pub preservation_recon: Preservation,
+    /// Mirror IoU lost (cases marked symmetric only).
+    pub symmetry_error: Option<f64>,
+    /// Seconds of the edit itself.
+    pub secs: f64,
+    /// Seconds of the shape's preparation (ours: encoding, counted once per shape).
+    pub setup_secs: f64,
+    /// Optimisation steps (ours only).
+    pub steps: Option<usize>,
+}
+
+/// One case's results.
+#[derive(Clone, Debug)]
+pub struct CaseRun {
+    /// Position in the suite (1-based).
+    pub index: usize,
+    /// A file-name-safe key (`03_delete_107eb4f1`).
+    pub key: String,
+    /// The case.
+    pub case: EvalCase,
+    /// The results, in method order.
+    pub runs: Vec<MethodRun>,
+}
+
+/// The file-name key of case `index` (1-based).
+pub fn case_key(index: usize, case: &EvalCase) -> String {
+    let id: String = case
+        .id
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric())
+        .take(8)
+        .collect();
+    format!("{index:02}_{}_{id}", case.operator())
+}
+
+/// Settings of an [`Evaluator`].
+#[derive(Clone, Debug)]
+pub struct EvalSettings {
+    /// Surface samples per shape of the Chamfer distances.
+    pub chamfer_samples: usize,
+}
+
+impl Default for EvalSettings {
+    fn default() -> Self {
+        Self {
+            chamfer_samples: 1000,
+        }
+    }
+}
+
+/// A shape prepared for every method: its encoded state (ours) and unedited decodes.
+struct PreparedShape {
+    state: Option<ShapeState>,
+    wavelet_recon: Option<Volume>,
+    encode_secs: f64,
+    charged: bool,
+}
+
+/// Runs cases with the methods and scores them, caching each shape's encoding.
+pub struct Evaluator<'a> {
+    engine: &'a EditEngine,
+    methods: Vec<Method>,
+    settings: EvalSettings,
+    device: Device,
+    shapes: HashMap<String, PreparedShape>,
+}
+
+impl<'a> Evaluator<'a> {
+    /// An evaluator of `methods` with the model of `engine`, whose weights are on `device`.
+    pub fn new(
+        engine: &'a EditEngine,
+        methods: Vec<Method>,
+        settings: EvalSettings,
+        device: Device,
+    ) -> Self {
+        Self {
+            engine,
+            methods,
+            settings,
+            device,
+            shapes: HashMap::new(),
+        }
+    }
+
+    /// The methods, in report order.
+    pub fn methods(&self) -> &[Method] {
+        &self.methods
+    }
+
+    fn prepare(
+        &mut self,
+        id: &str,
+        input: &Volume,
+        on_step: &mut dyn FnMut(&str, usize, usize) -> Result<()>,
+    ) -> Result<&mut PreparedShape> {
+        if !self.shapes.contains_key(id) {
+            let start = Instant::now();
+            let state = if self.methods.contains(&Method::Ours) {
+                Some(
+                    self.engine
+                        .from_volume(input, &mut |done, total| on_step("encode", done, total))?,
+                )
+            } else {
+                None
+            };
+            let encode_secs = start.elapsed().as_secs_f64();
+            let wavelet_recon = if self.methods.contains(&Method::Wavelet) {
+                let model = self.engine.model();
+                Some(model.decode(&model.coarse_of(input, &self.device)?)?)
+            } else {
+                None
+            };
+            self.shapes.insert(
+                id.to_owned(),
+                PreparedShape {
+                    state,
+                    wavelet_recon,
+                    encode_secs,
+                    charged: false,
+                },
+            );
+        }
+        self.shapes
+            .get_mut(id)
+            .ok_or_else(|| Error::Invalid(format!("shape {id} was not prepared")))
+    }
+
+    /// Runs case `index` (1-based) on `input`, the exact TSDF of its shape at the model's
+    /// resolution. `on_step(stage, done, total)` sees the encoding's model calls and the
+    /// optimisation's steps; an error from it stops the case.
+    pub fn run_case(
+        &mut self,
+        index: usize,
+        case: &EvalCase,
+        input: &Volume,
+        on_step: &mut dyn FnMut(&str, usize, usize) -> Result<()>,
+    ) -> Result<CaseRun> {
+        let engine = self.engine;
+        engine.validate(&case.operations)?;
+        let truncation = engine.model().config.representation.truncation;
+        let samples = self.settings.chamfer_samples;
+        let methods = self.methods.clone();
+        let device = self.device.clone();
+        let prepared = self.prepare(&case.id, input, on_step)?;
+        let setup_secs = if prepared.charged {
+            0.0
+        } else {
+            prepared.charged = true;
+            prepared.encode_secs
+        };
+        let mut runs = Vec::with_capacity(methods.len());
+        for method in methods {
+            let start = Instant::now();
+            let (volume, recon, steps): (Volume, &Volume, Option<usize>) = match method {
+                Method::Ours => {
+                    let state = prepared.state.as_ref().ok_or_else(|| {
+                        Error::Invalid("the shape was not encoded for ours".into())
+                    })?;
+                    let (edited, outcome) = engine.apply_detailed(
+                        state,
+                        &case.operations,
+                        case.protect.as_ref(),
+                        &mut |p| on_step("edit", p.step, p.max_steps),
+                    )?;
+                    let volume = Volume::clone(&edited.volume);
+                    (volume, &state.volume, Some(outcome.steps))
+                }
+                Method::Wavelet => {
+                    let recon = prepared.wavelet_recon.as_ref().ok_or_else(|| {
+                        Error::Invalid("the shape was not prepared for wavelet".into())
+                    })?;
+                    let volume =
+                        baselines::wavelet_edit(engine.model(), input, &case.operations, &device)?;
+                    (volume, recon, None)
+                }
+                Method::Warp => (
+                    baselines::warp_edit(input, &case.operations, truncation)?,
+                    input,
+                    None,
+                ),
+            };
+            let secs = start.elapsed().as_secs_f64();
+            let ops = &case.operations;
+            runs.push(MethodRun {
+                method,
+                matching: metrics::matching(input, &volume, ops),
+                preservation: metrics::preservation(input, &volume, ops, truncation, samples),
+                preservation_recon: metrics::preservation(recon, &volume, ops, truncation, samples),
+                symmetry_error: case
+                    .symmetric
+                    .then(|| metrics::symmetry_error(input, &volume)),
+                secs,
+                setup_secs: if method == Method::Ours {
+                    setup_secs
+                } else {
+                    0.0
+                },
+                steps,
+                volume,
+            });
+        }
+        tracing::info!(case = index, name = %case.name, "case evaluated");
+        Ok(CaseRun {
+            index,
+            key: case_key(index, case),
+            case: case.clone(),
+            runs,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn method_lists_parse_in_report_order() {
+        assert_eq!(
+            Method::parse_list("warp, ours,warp").expect("parses"),
+            vec![Method::Ours, Method::Warp]
+        );
+        let err = Method::parse_list("ours,magic").expect_err("unknown");
+        assert!(err.to_string().contains("magic"));
+        assert!(Method::parse_list(" , ").is_err());
+    }
+}
