@@ -428,7 +428,7 @@ fn journey_a_paint_delete_apply() {
 }
 
 #[test]
-#[ignore = "interim model: 300 steps left the seat stroke's occupancy at 708 -> 708; rerun with the final model"]
+#[ignore = "measured with the interim 438-step model (not rerun with the shipped one; see tests/edit.rs for its numbers): 300 steps left the seat stroke's occupancy at 708 -> 708; rerun with the final model"]
 fn journey_a_delete_empties_the_region() {
     if let Some((before, after)) = journey_a(EditConfig::default(), "journey_a_delete_quality") {
         assert!(after < before, "occupancy {before} -> {after}");
@@ -480,7 +480,7 @@ fn journey_b_drag_apply() {
 }
 
 #[test]
-#[ignore = "interim model: 300 steps moved the target's surface distance only 0.170 -> 0.162; rerun with the final model"]
+#[ignore = "measured with the interim 438-step model (not rerun with the shipped one): 300 steps moved the target's surface distance only 0.170 -> 0.162; rerun with the final model"]
 fn journey_b_drag_moves_toward_target() {
     if let Some((before, after)) = journey_b(EditConfig::default(), "journey_b_drag_quality") {
         assert!(after < before, "{before} -> {after}");
