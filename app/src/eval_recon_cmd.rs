@@ -5,8 +5,9 @@
 //!
 //! - `coarse`: the true coarse volume with zero details (the representation's own bound);
 //! - `detail`: the true coarse volume through the detail decoder (the decoder's bound);
-//! - `renoise`: the coarse volume noised to t = 200 and denoised with z (what an edit that
-//!   changes nothing returns);
+//! - `renoise`: the coarse volume noised to t = 200 with a fixed seed and denoised with z;
+//! - `invert`: the coarse volume DDIM-inverted to t = 200 with z and denoised again (the edit
+//!   engine's default x_t: what an edit that changes nothing returns);
 //! - `generate`: pure noise denoised with z (the code alone: the latent space's test).
 
 use std::path::PathBuf;
@@ -15,6 +16,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use cns_edit_engine::candle_core::{Device, Tensor};
+use cns_edit_engine::diffusion::InversionTimestep;
 use cns_edit_engine::data::representation::{self, SURFACE_TOLERANCE, occupancy_iou};
 use cns_edit_engine::geometry::Volume;
 use cns_edit_engine::metrics::volume_chamfer;
@@ -50,7 +52,7 @@ pub struct EvalReconArgs {
     /// DDIM steps of the `renoise` and `generate` decodes.
     #[arg(long, default_value_t = 10)]
     pub steps: usize,
-    /// Timestep of the `renoise` decode.
+    /// Timestep of the `renoise` and `invert` decodes.
     #[arg(long, default_value_t = 200)]
     pub t: usize,
     /// Surface samples per shape for the Chamfer distance.
@@ -62,7 +64,7 @@ pub struct EvalReconArgs {
 }
 
 /// The decodes compared, in report order.
-pub const MODES: [&str; 4] = ["coarse", "detail", "renoise", "generate"];
+pub const MODES: [&str; 5] = ["coarse", "detail", "renoise", "invert", "generate"];
 
 /// Scores of one decode of one shape.
 #[derive(Clone, Copy, Debug, Serialize)]
@@ -156,6 +158,21 @@ pub fn evaluate(
         scores.push(score(&truth, &renoised, args.chamfer_samples, secs));
 
         let started = Instant::now();
+        let schedule = model.schedule()?;
+        let x_t = schedule
+            .ddim_invert(
+                |x, t| model.eps(x, t, &z),
+                &x0,
+                args.t,
+                args.steps,
+                InversionTimestep::default(),
+            )
+            .map_err(|e| anyhow::anyhow!("DDIM inversion: {e}"))?;
+        let inverted = model.decode(&model.denoise(&x_t, args.t, &z, args.steps)?)?;
+        let secs = code_secs + started.elapsed().as_secs_f64();
+        scores.push(score(&truth, &inverted, args.chamfer_samples, secs));
+
+        let started = Instant::now();
         let generated = model.generate(&z, 0, args.steps)?;
         let generated = model.decode(&generated)?;
         let secs = code_secs + started.elapsed().as_secs_f64();
@@ -224,7 +241,7 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
     bar.finish_and_clear();
     let summary = summarize(&results);
     println!(
-        "{} validation {}s (never trained on), model {}, refine {} steps, {} DDIM steps, t = {}",
+        "{} validation shapes ({}, never trained on), model {}, refine {} steps, {} DDIM steps, t = {}",
         count,
         model.config.category,
         dir.display(),

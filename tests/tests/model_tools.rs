@@ -107,7 +107,7 @@ fn eval_recon_scores_the_shipped_model() {
             .and_then(|s| s["iou"].as_f64())
             .expect("mode in summary")
     };
-    for mode in ["coarse", "detail", "renoise", "generate"] {
+    for mode in ["coarse", "detail", "renoise", "invert", "generate"] {
         let v = iou(mode);
         assert!((0.0..=1.0).contains(&v), "{mode}: IoU {v}");
     }

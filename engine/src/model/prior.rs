@@ -219,7 +219,8 @@ mod tests {
         let v1 = rows.iter().map(|r| (r[1] - m1).powi(2)).sum::<f32>() / n;
         assert!((c01 - 0.5).abs() < 0.08, "cov(z0, z1) = {c01}");
         assert!((v1 - 1.25).abs() < 0.12, "var(z1) = {v1}");
-        assert!(rows.iter().all(|r| (r[2] - 3.0).abs() < 1e-3));
+        // The constant dimension keeps only the variance floor (1e-6 of the mean variance).
+        assert!(rows.iter().all(|r| (r[2] - 3.0).abs() < 1e-2));
     }
 
     #[test]
