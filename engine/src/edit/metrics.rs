@@ -34,7 +34,17 @@ pub fn occupied_in(volume: &Volume, region: &Region) -> usize {
 
 /// Occupancy IoU of `a` and `b` (same `n`) over the cells where `keep(centre)` holds; 1 when
 /// neither is occupied there.
-pub fn iou_where(a: &Volume, b: &Volume, mut keep: impl FnMut(Vec3) -> bool) -> f64 {
+pub fn iou_where(a: &Volume, b: &Volume, keep: impl FnMut(Vec3) -> bool) -> f64 {
+    iou_where_below(a, b, 0.0, keep)
+}
+
+/// [`iou_where`] with a cell counted as occupied when its value is below `-tolerance`.
+pub fn iou_where_below(
+    a: &Volume,
+    b: &Volume,
+    tolerance: f32,
+    mut keep: impl FnMut(Vec3) -> bool,
+) -> f64 {
     let n = a.n.min(b.n);
     let (mut inter, mut union) = (0usize, 0usize);
     for i in 0..n {
@@ -43,7 +53,7 @@ pub fn iou_where(a: &Volume, b: &Volume, mut keep: impl FnMut(Vec3) -> bool) -> 
                 if !keep(a.cell_center(i, j, k)) {
                     continue;
                 }
-                let (x, y) = (a.get(i, j, k) < 0.0, b.get(i, j, k) < 0.0);
+                let (x, y) = (a.get(i, j, k) < -tolerance, b.get(i, j, k) < -tolerance);
                 inter += usize::from(x && y);
                 union += usize::from(x || y);
             }

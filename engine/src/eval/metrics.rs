@@ -109,25 +109,7 @@ impl<'a> EditZone<'a> {
 /// Occupancy IoU of `a` and `b` over the cells whose centres satisfy `keep` (1 when neither is
 /// occupied there).
 pub fn iou_where(a: &Volume, b: &Volume, keep: impl Fn(Vec3) -> bool) -> f64 {
-    let n = a.n.min(b.n);
-    let (mut inter, mut union) = (0usize, 0usize);
-    for i in 0..n {
-        for j in 0..n {
-            for k in 0..n {
-                if !keep(a.cell_center(i, j, k)) {
-                    continue;
-                }
-                let (x, y) = (occupied(a.get(i, j, k)), occupied(b.get(i, j, k)));
-                inter += usize::from(x && y);
-                union += usize::from(x || y);
-            }
-        }
-    }
-    if union == 0 {
-        1.0
-    } else {
-        inter as f64 / union as f64
-    }
+    crate::edit::metrics::iou_where_below(a, b, SURFACE_TOLERANCE, keep)
 }
 
 /// Occupancy IoU of `result` over the cells where `keep` holds against `input` sampled at
