@@ -45,6 +45,9 @@ pub struct EditArgs {
     /// z refinement steps when encoding a mesh or voxel input.
     #[arg(long)]
     pub refine_steps: Option<usize>,
+    /// What the optimisation moves: x_t near the edit (default) or the paper's code z.
+    #[arg(long, value_enum, default_value_t = crate::eval_cmd::OptimizeArg::XT)]
+    pub optimize: crate::eval_cmd::OptimizeArg,
 }
 
 /// The latent file written beside an output mesh.
@@ -99,6 +102,7 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     if let Some(steps) = args.refine_steps {
         config.refine_steps = steps;
     }
+    args.optimize.apply(&mut config.cns);
     config.preview_every = usize::from(args.previews.is_some());
     let engine = EditEngine::new(model, config)?;
     // The grid-dependent checks, still before any work on the shape.

@@ -17,6 +17,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::representation;
+use cns_edit_engine::cns::{CnsConfig, OptimizedVariables};
 use cns_edit_engine::edit::{EditConfig, EditEngine, XtMethod};
 use cns_edit_engine::eval::metrics::{self, Plausibility};
 use cns_edit_engine::eval::{self, CaseRun, EvalSettings, Evaluator, Method, report, suite};
@@ -36,6 +37,36 @@ pub enum XtArg {
     Inversion,
     /// Forward noising of the input with the seed.
     Forward,
+}
+
+/// What our optimisation moves (the variables ablation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum OptimizeArg {
+    /// x_t near the edit, started from the operator applied to x_t (the default).
+    XT,
+    /// The code z only, from the unedited x_t (the paper).
+    Z,
+    /// z and x_t together, started from the operator applied to x_t.
+    ZAndXT,
+}
+
+impl OptimizeArg {
+    /// Sets the variables (and the x_t start that goes with them) in `cns`.
+    pub fn apply(self, cns: &mut CnsConfig) {
+        cns.variables = match self {
+            OptimizeArg::XT => OptimizedVariables::Xt,
+            OptimizeArg::Z => OptimizedVariables::Z,
+            OptimizeArg::ZAndXT => OptimizedVariables::ZAndXt,
+        };
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            OptimizeArg::XT => "xt",
+            OptimizeArg::Z => "z",
+            OptimizeArg::ZAndXT => "z-and-xt",
+        }
+    }
 }
 
 /// Arguments of `cns-edit eval`.
@@ -78,6 +109,13 @@ pub struct EvalArgs {
     /// How x_t is made from the input (ablation).
     #[arg(long, value_enum, default_value_t = XtArg::Inversion)]
     pub x_t: XtArg,
+    /// What our optimisation moves (ablation: the paper's z, or x_t near the edit).
+    #[arg(long, value_enum, default_value_t = OptimizeArg::XT)]
+    pub optimize: OptimizeArg,
+    /// Start the x_t optimisation from x_t itself instead of the operator applied to it
+    /// (ablation).
+    #[arg(long)]
+    pub no_operator_start: bool,
     /// z refinement steps when encoding a shape (default: the engine's).
     #[arg(long)]
     pub refine_steps: Option<usize>,
@@ -109,6 +147,10 @@ fn edit_config(args: &EvalArgs) -> EditConfig {
         XtArg::Inversion => XtMethod::DdimInversion,
         XtArg::Forward => XtMethod::ForwardNoise,
     };
+    args.optimize.apply(&mut config.cns);
+    if args.no_operator_start {
+        config.cns.x_t_start_from_operator = false;
+    }
     config.preview_every = 0;
     config
 }
@@ -255,7 +297,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let heading = format!(
         "## cns-edit eval: {count} of {} cases{}\n\n\
          Suite `{}`, model `{}` (feature block J = {feature_block}), t = {}, x_t by {:?}, \
-         at most {} optimisation steps, methods {}; {:.0} s in all on this machine.\n\n\
+         ours optimises {:?}{}, at most {} optimisation steps, methods {}; {:.0} s in all on \
+         this machine.\n\n\
          Command: `cns-edit {}`",
         suite.cases.len(),
         if count < suite.cases.len() {
@@ -267,6 +310,12 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         model_dir.display(),
         args.t,
         args.x_t,
+        engine.config().cns.variables,
+        if engine.config().cns.x_t_start_from_operator && args.optimize != OptimizeArg::Z {
+            " from the operator's x_t"
+        } else {
+            ""
+        },
         engine.config().cns.max_steps,
         args.methods,
         edit_secs,
@@ -358,6 +407,7 @@ fn command_line(args: &EvalArgs) -> String {
     flag("feature-block", args.feature_block.map(|v| v.to_string()));
     flag("methods", Some(args.methods.clone()));
     flag("t", Some(args.t.to_string()));
+    flag("optimize", Some(args.optimize.name().into()));
     flag(
         "x-t",
         Some(match args.x_t {
@@ -365,6 +415,9 @@ fn command_line(args: &EvalArgs) -> String {
             XtArg::Forward => "forward".into(),
         }),
     );
+    if args.no_operator_start {
+        parts.push("--no-operator-start".into());
+    }
     parts.join(" ")
 }
 
@@ -425,9 +478,12 @@ mod tests {
             "forward",
             "--max-steps",
             "7",
+            "--optimize",
+            "z",
         ])
         .expect("parses");
         let config = edit_config(&cli.args);
+        assert_eq!(config.cns.variables, OptimizedVariables::Z);
         assert_eq!(config.cns.t, 400);
         assert_eq!(config.cns.max_steps, 7);
         assert_eq!(config.x_t_method, XtMethod::ForwardNoise);

@@ -113,7 +113,6 @@ fn left_end() -> Region {
 }
 
 #[test]
-#[ignore = "shipped model (7773 steps), DDIM-inverted x_t: 300 steps took the region's occupancy 1060 -> 17 but the whole shape went with it (IoU outside 0.000); z-only optimisation still acts globally"]
 fn delete_empties_the_region_and_keeps_the_rest() {
     let Some((engine, shape)) = shared("delete") else {
         return;
@@ -140,7 +139,6 @@ fn delete_empties_the_region_and_keeps_the_rest() {
 }
 
 #[test]
-#[ignore = "shipped model (7773 steps): 300 steps (loss 7.12 -> 4.67) gave target IoU 0.000"]
 fn copy_reproduces_the_source_at_the_target() {
     let Some((engine, shape)) = shared("copy") else {
         return;
@@ -163,7 +161,6 @@ fn copy_reproduces_the_source_at_the_target() {
 }
 
 #[test]
-#[ignore = "shipped model (7773 steps): 300 steps gave extent ratio 1.083 for 1.5"]
 fn resize_scales_the_region_along_the_axis() {
     let Some((engine, shape)) = shared("resize") else {
         return;
@@ -193,7 +190,6 @@ fn resize_scales_the_region_along_the_axis() {
 }
 
 #[test]
-#[ignore = "shipped model (7773 steps): after 300 steps (loss 0.855 -> 0.334) the tracked point is 0.53 (4.2 F cells) from the target"]
 fn drag_brings_the_tracked_point_to_the_target() {
     let Some((engine, shape)) = shared("drag") else {
         return;
@@ -215,7 +211,6 @@ fn drag_brings_the_tracked_point_to_the_target() {
 }
 
 #[test]
-#[ignore = "shipped model (7773 steps): 300 steps turned the axis 1.7 degrees of 30"]
 fn rotate_turns_the_principal_axis() {
     let Some((engine, shape)) = shared("rotate") else {
         return;

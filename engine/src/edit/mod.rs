@@ -181,7 +181,11 @@ impl EditEngine {
                 layout.coarse_size
             )));
         }
-        let grid = EditGrid::new(layout.resolution, layout.coarse_size / stride);
+        let rep = &model.config.representation;
+        // Coarse cell o sits on the TSDF grid where the wavelet puts it; F cell f is coarse
+        // cell f * stride (stride-2 convolutions keep the first cell's centre).
+        let origin = crate::wavelet::approx_center(rep.wavelet, rep.mode, rep.levels, 0.0);
+        let grid = EditGrid::with_origin(layout.resolution, layout.coarse_size / stride, origin);
         Ok(Self {
             model,
             schedule,
@@ -363,7 +367,7 @@ impl EditEngine {
             t,
             ..self.config.cns
         };
-        let session = CnsSession::from_x_t(&self.model.unet, x_t.clone(), &z0, cns)?;
+        let mut session = CnsSession::from_x_t(&self.model.unet, x_t, &z0, cns)?;
         let truncation = self.model.config.representation.truncation;
         let mut source = EditTargets::new(
             ops,
@@ -373,6 +377,12 @@ impl EditEngine {
             truncation,
             self.config.drag_tolerance,
         )?;
+        if cns.x_t_radius > 0.0 {
+            session.set_x_t_support(&source.support(cns.x_t_radius))?;
+        }
+        if cns.x_t_start_from_operator && cns.variables != crate::cns::OptimizedVariables::Z {
+            session.set_x_t_start(source.moves())?;
+        }
         let protect_targets = match protect {
             Some(region) => {
                 let points = region.feature_cells(&self.grid);
@@ -392,7 +402,7 @@ impl EditEngine {
             &mut |view: &StepView<'_>| {
                 let step = view.report.step;
                 let preview = if preview_every > 0 && (step - 1).is_multiple_of(preview_every) {
-                    let mesh = self.preview(view, &x_t, t)?;
+                    let mesh = self.preview(view, t)?;
                     first_preview.get_or_insert_with(|| start.elapsed());
                     Some(Arc::new(mesh))
                 } else {
@@ -416,9 +426,10 @@ impl EditEngine {
             "edit optimised"
         );
         let decode_start = Instant::now();
-        let (volume, mesh) = self.decode_tensors(&x_t, &optimized.z, t, &mut || Ok(()))?;
+        let (volume, mesh) =
+            self.decode_tensors(&optimized.x_t, &optimized.z, t, &mut || Ok(()))?;
         let decode_time = decode_start.elapsed();
-        let latent = ShapeLatent::from_tensors(&optimized.z, &x_t, t, shape.latent.seed)?;
+        let latent = ShapeLatent::from_tensors(&optimized.z, &optimized.x_t, t, shape.latent.seed)?;
         let drag_points = source
             .drag_points()
             .into_iter()
@@ -444,10 +455,13 @@ impl EditEngine {
 
     /// The preview of one optimisation step: x0_hat from the step's own noise prediction,
     /// decoded (with or without the detail decoder) and meshed.
-    fn preview(&self, view: &StepView<'_>, x_t: &Tensor, t: usize) -> Result<TriMesh> {
+    fn preview(&self, view: &StepView<'_>, t: usize) -> Result<TriMesh> {
         let c = cerr("edit preview");
         let eps = self.model.unet.finish(view.cut).map_err(&c)?.detach();
-        let x0_hat = self.schedule.x0_from_eps(x_t, &[t], &eps).map_err(&c)?;
+        let x0_hat = self
+            .schedule
+            .x0_from_eps(&view.x_t.detach(), &[t], &eps)
+            .map_err(&c)?;
         let volume = if self.config.preview_detail {
             self.model.decode(&x0_hat)?
         } else {

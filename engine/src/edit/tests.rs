@@ -66,8 +66,25 @@ fn load_edit_and_chain_with_the_tiny_model() {
     assert_eq!(steps, (1..=outcome.steps).collect::<Vec<_>>());
     assert!(outcome.steps <= 6);
     assert!(outcome.first_preview.is_some());
-    assert_eq!(edited.latent.x_t, shape.latent.x_t, "edits keep x_t");
-    assert_ne!(edited.latent.z, shape.latent.z, "the edit moved z");
+    // The default optimises x_t near the edit only; the paper's variant moves z only.
+    assert_ne!(edited.latent.x_t, shape.latent.x_t, "the edit moved x_t");
+    assert_eq!(edited.latent.z, shape.latent.z, "x_t-only edits keep z");
+    let changed: Vec<usize> = (0..shape.latent.x_t.len())
+        .filter(|&i| edited.latent.x_t[i] != shape.latent.x_t[i])
+        .collect();
+    assert!(
+        changed.len() < shape.latent.x_t.len() / 4,
+        "x_t changed in {} of {} values, not just near the edit",
+        changed.len(),
+        shape.latent.x_t.len()
+    );
+    let mut paper = quick();
+    paper.cns.variables = crate::cns::OptimizedVariables::Z;
+    let (by_z, _) = engine(paper)
+        .apply_detailed(&shape, &ops, None, &mut |_| Ok(()))
+        .expect("edits by z");
+    assert_eq!(by_z.latent.x_t, shape.latent.x_t, "z-only edits keep x_t");
+    assert_ne!(by_z.latent.z, shape.latent.z, "the z-only edit moved z");
     // Cancel on the second step: exactly two steps seen, then Cancelled.
     let mut seen = 0;
     let err = e

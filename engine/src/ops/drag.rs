@@ -56,6 +56,15 @@ pub struct DragState {
 }
 
 impl DragState {
+    /// The path from the start point to the target, every half F cell (F cells): where the
+    /// drag may change the shape.
+    pub fn path(&self) -> Vec<Vec3> {
+        let n = (self.point.distance(self.target) * 2.0).ceil().max(1.0) as usize;
+        (0..=n)
+            .map(|i| self.point.lerp(self.target, i as f32 / n as f32))
+            .collect()
+    }
+
     /// A drag from `handle` to `target` (F-cell coordinates) on a volume whose F0 is `f0`.
     pub fn new(handle: Vec3, target: Vec3, f0: &Tensor, tolerance: f32) -> Result<Self> {
         let c = |e: candle_core::Error| Error::Invalid(format!("drag setup: {e}"));

@@ -272,8 +272,26 @@ pub fn targets(
     tsdf: &Volume,
     truncation: f32,
 ) -> Result<FeatureTargets> {
+    mapped(session, target_pairs(op, grid, tsdf, truncation)?)
+}
+
+/// The (target point, source point) pairs of `op` in F-cell coordinates: Gamma, and where
+/// F0 is read for V (the operator applied to the grid). Never empty.
+pub fn target_pairs(
+    op: &Operation,
+    grid: &EditGrid,
+    tsdf: &Volume,
+    truncation: f32,
+) -> Result<Vec<(Vec3, Vec3)>> {
     validate(op, grid)?;
     let cell = grid.feature_cell_size();
+    let nonempty = |pairs: Vec<(Vec3, Vec3)>, msg: &str| {
+        if pairs.is_empty() {
+            Err(invalid(msg.to_owned()))
+        } else {
+            Ok(pairs)
+        }
+    };
     match op {
         Operation::Copy {
             region,
@@ -286,7 +304,7 @@ pub fn targets(
                 .map(|s| (s + shift, s))
                 .filter(|(t, _)| grid.contains_feature(*t))
                 .collect();
-            mapped(session, pairs, "the copy's target lies outside the grid")
+            nonempty(pairs, "the copy's target lies outside the grid")
         }
         Operation::Delete { region } => {
             let cells = region.feature_cells(grid);
@@ -297,7 +315,7 @@ pub fn targets(
                 None => nearest_empty(&cells, grid, tsdf, truncation)
                     .ok_or_else(|| invalid("no empty space in the grid to delete with"))?,
             };
-            mapped(session, pairs, "")
+            nonempty(pairs, "the region is empty")
         }
         Operation::Resize {
             region,
@@ -313,10 +331,13 @@ pub fn targets(
                 let d = p - *anchor;
                 p + (1.0 / factor - 1.0) * d.dot(axis) * axis
             };
-            resampled(session, grid, |w| {
-                let u = unscale(w);
-                inside_b(u).then_some(u)
-            })
+            nonempty(
+                resampled(grid, |w| {
+                    let u = unscale(w);
+                    inside_b(u).then_some(u)
+                }),
+                "the transformed region lies outside the grid",
+            )
         }
         Operation::Rotate {
             region,
@@ -325,55 +346,44 @@ pub fn targets(
             angle_degrees,
         } => {
             let inverse = Quat::from_axis_angle(axis.normalize(), -angle_degrees.to_radians());
-            resampled(session, grid, |w| {
-                let u = *pivot + inverse * (w - *pivot);
-                region.contains(u).then_some(u)
-            })
+            nonempty(
+                resampled(grid, |w| {
+                    let u = *pivot + inverse * (w - *pivot);
+                    region.contains(u).then_some(u)
+                }),
+                "the transformed region lies outside the grid",
+            )
         }
         Operation::CutPaste {
             region,
             displacement,
         } => {
-            let copy = targets(
+            let mut pairs = target_pairs(
                 &Operation::Copy {
                     region: region.clone(),
                     displacement: *displacement,
                 },
-                session,
                 grid,
                 tsdf,
                 truncation,
             )?;
-            let delete = targets(
+            let delete = target_pairs(
                 &Operation::Delete {
                     region: region.clone(),
                 },
-                session,
                 grid,
                 tsdf,
                 truncation,
             )?;
             // Where the pasted part overlaps the cut, the paste wins.
-            let pasted: Vec<[i32; 3]> = copy
-                .points
-                .iter()
-                .map(|p| p.round().as_ivec3().to_array())
-                .collect();
-            let keep: Vec<usize> = (0..delete.points.len())
-                .filter(|&i| !pasted.contains(&delete.points[i].round().as_ivec3().to_array()))
-                .collect();
-            let c = |e: candle_core::Error| invalid(format!("cut-paste targets: {e}"));
-            let index = Tensor::from_vec(
-                keep.iter().map(|&i| i as u32).collect::<Vec<_>>(),
-                keep.len(),
-                delete.values.device(),
-            )
-            .map_err(c)?;
-            let kept_values = delete.values.index_select(&index, 1).map_err(c)?;
-            let mut points = copy.points;
-            points.extend(keep.iter().map(|&i| delete.points[i]));
-            let values = Tensor::cat(&[&copy.values, &kept_values], 1).map_err(c)?;
-            Ok(FeatureTargets { points, values })
+            let key = |p: &Vec3| p.round().as_ivec3().to_array();
+            let pasted: Vec<[i32; 3]> = pairs.iter().map(|(t, _)| key(t)).collect();
+            pairs.extend(
+                delete
+                    .into_iter()
+                    .filter(|(t, _)| !pasted.contains(&key(t))),
+            );
+            Ok(pairs)
         }
         Operation::Drag { .. } => Err(invalid(
             "drag has per-step targets: build them with EditTargets",
@@ -389,6 +399,8 @@ pub fn targets(
 /// fraction of its first value.
 pub struct EditTargets {
     fixed: Option<FeatureTargets>,
+    /// The fixed targets' (target point, source point) pairs (F cells).
+    moves: Vec<(Vec3, Vec3)>,
     drags: Vec<DragState>,
     first_fixed_loss: Option<f32>,
     stop_ratio: f32,
@@ -407,6 +419,7 @@ impl EditTargets {
         drag_tolerance: f32,
     ) -> Result<Self> {
         let mut fixed: Vec<FeatureTargets> = Vec::new();
+        let mut moves = Vec::new();
         let mut drags = Vec::new();
         for op in ops {
             match op {
@@ -419,7 +432,11 @@ impl EditTargets {
                         drag_tolerance,
                     )?);
                 }
-                other => fixed.push(targets(other, session, grid, tsdf, truncation)?),
+                other => {
+                    let pairs = target_pairs(other, grid, tsdf, truncation)?;
+                    moves.extend(pairs.iter().copied());
+                    fixed.push(mapped(session, pairs)?);
+                }
             }
         }
         let fixed = match fixed.len() {
@@ -441,6 +458,7 @@ impl EditTargets {
         }
         Ok(Self {
             fixed,
+            moves,
             drags,
             first_fixed_loss: None,
             stop_ratio: session.config().stop_ratio,
@@ -450,6 +468,27 @@ impl EditTargets {
     /// The tracked point of each drag (F cells), in the order of the operations.
     pub fn drag_points(&self) -> Vec<Vec3> {
         self.drags.iter().map(DragState::point).collect()
+    }
+
+    /// Where the edit acts (F cells), each point with a reach: the fixed targets' points
+    /// with `radius`, and each drag's path from its point to its target with the point
+    /// tracking radius r2 (the tracked point moves within it).
+    pub fn support(&self, radius: f32) -> Vec<(Vec3, f32)> {
+        let mut out: Vec<(Vec3, f32)> = self
+            .fixed
+            .iter()
+            .flat_map(|f| f.points.iter().map(|&p| (p, radius)))
+            .collect();
+        for d in &self.drags {
+            out.extend(d.path().into_iter().map(|p| (p, drag::R2.max(radius))));
+        }
+        out
+    }
+
+    /// The (target point, source point) pairs of the fixed targets (F cells): where each
+    /// target's values come from.
+    pub fn moves(&self) -> &[(Vec3, Vec3)] {
+        &self.moves
     }
 
     /// The fixed targets, if the edit has any.
@@ -504,14 +543,7 @@ impl TargetSource for EditTargets {
 }
 
 /// Targets from (target point, source point) pairs in F-cell coordinates: V = F0 at sources.
-fn mapped(
-    session: &CnsSession<'_>,
-    pairs: Vec<(Vec3, Vec3)>,
-    empty_msg: &str,
-) -> Result<FeatureTargets> {
-    if pairs.is_empty() {
-        return Err(invalid(empty_msg.to_owned()));
-    }
+fn mapped(session: &CnsSession<'_>, pairs: Vec<(Vec3, Vec3)>) -> Result<FeatureTargets> {
     let (points, sources): (Vec<Vec3>, Vec<Vec3>) = pairs.into_iter().unzip();
     Ok(FeatureTargets {
         values: session.f0_at(&sources)?,
@@ -519,12 +551,9 @@ fn mapped(
     })
 }
 
-/// Targets over every F cell whose world centre `w` maps to a source `Some(u)` (world).
-fn resampled(
-    session: &CnsSession<'_>,
-    grid: &EditGrid,
-    source_of: impl Fn(Vec3) -> Option<Vec3>,
-) -> Result<FeatureTargets> {
+/// The pairs (F cell, its source) over every F cell whose world centre `w` maps to a source
+/// `Some(u)` (world).
+fn resampled(grid: &EditGrid, source_of: impl Fn(Vec3) -> Option<Vec3>) -> Vec<(Vec3, Vec3)> {
     let m = grid.feature_cells;
     let mut pairs = Vec::new();
     for i in 0..m {
@@ -537,11 +566,7 @@ fn resampled(
             }
         }
     }
-    mapped(
-        session,
-        pairs,
-        "the transformed region lies outside the grid",
-    )
+    pairs
 }
 
 /// World bounds of F cells (their full extent, not just the centres).
