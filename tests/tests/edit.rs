@@ -8,8 +8,9 @@
 //! edit. Skipped with a message when `assets/models/bench/config.json` is absent (failure when
 //! `CNS_REQUIRE_MODEL` is set).
 //!
-//! Runtime: the quality tests run the paper's budget (up to 300 steps of ~0.2 s each on
-//! 2 cores) because the thresholds are stated for it; they share one encoded shape.
+//! Runtime: the quality tests run the default settings (the paper's budget of 300 steps, the
+//! loss, plateau and drag stop rules end them after 1-50 steps of ~0.15 s on 2 cores); they
+//! share one encoded shape.
 
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};

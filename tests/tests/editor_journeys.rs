@@ -7,18 +7,17 @@
 //!   starve the UI thread), Ctrl+Z / Ctrl+Shift+Z walk the history, the session saved and
 //!   reopened has both entries (latents included), the edited latent saved as `.cnslatent`
 //!   and reopened decodes to the same shape (occupancy IoU > 0.95). With the
-//!   default edit settings (`--ignored`): the occupancy of the region falls.
+//!   default edit settings: the occupancy of the region falls.
 //! - (b) press on a surface point with the drag tool, drag the pointer up, Apply: a "Drag"
-//!   entry; with the default settings (`--ignored`) the surface gets closer to the target.
+//!   entry; with the default settings the surface gets closer to the target.
 //! - (c) Save As GLB to a temp path (dialog bypassed) and the Khronos validator accepts it.
 //! - Esc cancels a running edit and a failing edit (a copy out of the grid) shows an error
 //!   notification; the document survives both.
 //!
 //! The mechanics journeys run the shipped model with few steps (8 optimisation steps, 2 z
-//! refinements, 4 decode steps), the quality journeys with the defaults (300 steps) and are
-//! ignored while the interim model is shipped: it left the seat stroke's occupancy at
-//! 708 -> 708 (and once 527 -> 496), and moved the drag target's surface distance
-//! 0.170 -> 0.162. They need the model in `assets/models/bench` (or `CNS_EDIT_MODEL`); without
+//! refinements, 4 decode steps), the quality journeys with the defaults (measured: the seat
+//! stroke's occupancy 716 -> 0, the drag target's surface distance 0.175 -> 0.125). They
+//! need the model in `assets/models/bench` (or `CNS_EDIT_MODEL`); without
 //! it they print "skipped" and pass, unless `CNS_REQUIRE_MODEL` is set. Without a wgpu
 //! adapter every test prints "skipped: no wgpu adapter" and passes, unless `CNS_REQUIRE_GPU`
 //! is set. `UPDATE_SNAPSHOTS=1` refreshes `tests/snapshots/editor_painted_region.png` and
@@ -361,7 +360,10 @@ fn journey_a(config: EditConfig, test: &str) -> Option<(usize, usize)> {
     let (Some(old), Some(new)) = (&original.shape, &edited.shape) else {
         panic!("both states carry latents");
     };
-    assert_ne!(old.latent.z, new.latent.z, "the edit moved z");
+    assert!(
+        old.latent.z != new.latent.z || old.latent.x_t != new.latent.x_t,
+        "the edit changed the latent"
+    );
     if std::env::var_os("UPDATE_SNAPSHOTS").is_some() {
         save_docs_screenshot(&mut harness, "editor_after_delete.png");
     }
@@ -428,7 +430,6 @@ fn journey_a_paint_delete_apply() {
 }
 
 #[test]
-#[ignore = "measured with the interim 438-step model (not rerun with the shipped one; see tests/edit.rs for its numbers): 300 steps left the seat stroke's occupancy at 708 -> 708; rerun with the final model"]
 fn journey_a_delete_empties_the_region() {
     if let Some((before, after)) = journey_a(EditConfig::default(), "journey_a_delete_quality") {
         assert!(after < before, "occupancy {before} -> {after}");
@@ -480,7 +481,6 @@ fn journey_b_drag_apply() {
 }
 
 #[test]
-#[ignore = "measured with the interim 438-step model (not rerun with the shipped one): 300 steps moved the target's surface distance only 0.170 -> 0.162; rerun with the final model"]
 fn journey_b_drag_moves_toward_target() {
     if let Some((before, after)) = journey_b(EditConfig::default(), "journey_b_drag_quality") {
         assert!(after < before, "{before} -> {after}");

@@ -357,8 +357,8 @@ impl<'m> CnsSession<'m> {
             weight_decay: 0.0,
             ..AdamWConfig::default()
         };
-        let mut adam = AdamW::new(vec![("z".into(), z.clone())], adam_config(self.config.lr))
-            .map_err(c)?;
+        let mut adam =
+            AdamW::new(vec![("z".into(), z.clone())], adam_config(self.config.lr)).map_err(c)?;
         let variables = self.config.variables;
         // x_t = x_t0 + mask * delta, with Adam on delta.
         let mut x_t = if variables.x_t() {
