@@ -11,6 +11,8 @@
 //! - (b) press on a surface point with the drag tool, drag the pointer up, Apply: a "Drag"
 //!   entry; with the default settings the surface gets closer to the target.
 //! - (c) Save As GLB to a temp path (dialog bypassed) and the Khronos validator accepts it.
+//! - Closing the window with unsaved changes is cancelled and asks first ("Keep editing"
+//!   keeps the document, "Quit without saving" closes); a clean document closes at once.
 //! - Esc cancels a running edit and a failing edit (a copy out of the grid) shows an error
 //!   notification; the document survives both.
 //!
@@ -588,4 +590,69 @@ fn dropping_a_mesh_file_opens_and_encodes_it() {
         "{centre}"
     );
     assert!((hi - lo).x > 40.0, "{lo} {hi}");
+}
+
+/// The window's close button, as eframe reports it to the app.
+fn request_close(harness: &mut Harness<'static, EditorApp>) {
+    harness
+        .input_mut()
+        .viewports
+        .entry(egui::ViewportId::ROOT)
+        .or_default()
+        .events
+        .push(egui::ViewportEvent::Close);
+    harness.step();
+}
+
+/// Whether the app asked eframe, in the last frame, to cancel or to perform a close.
+fn close_commands(harness: &Harness<'static, EditorApp>) -> (bool, bool) {
+    let commands = harness
+        .output()
+        .viewport_output
+        .get(&egui::ViewportId::ROOT)
+        .map(|v| v.commands.clone())
+        .unwrap_or_default();
+    (
+        commands.contains(&egui::ViewportCommand::CancelClose),
+        commands.contains(&egui::ViewportCommand::Close),
+    )
+}
+
+#[test]
+fn closing_with_unsaved_changes_asks_first() {
+    let test = "closing_with_unsaved_changes_asks_first";
+    let Some(model) = model(test, fast_config()) else {
+        return;
+    };
+    if !has_gpu(test) {
+        return;
+    }
+    let mut harness = harness(Some(model));
+    wait_idle(&mut harness);
+    // A clean document closes at once.
+    request_close(&mut harness);
+    assert_eq!(close_commands(&harness), (false, false));
+    assert!(harness.query_by_label("Quit without saving").is_none());
+    // An edit makes it dirty: closing is cancelled and the prompt appears.
+    paint_seat(&mut harness, 0.15);
+    harness.get_by_label("Delete").click();
+    harness.step();
+    harness.get_by_label("Apply").click();
+    harness.step();
+    wait_idle(&mut harness);
+    assert!(harness.state().document().is_dirty());
+    request_close(&mut harness);
+    assert_eq!(close_commands(&harness), (true, false));
+    harness.step();
+    harness.get_by_label("Keep editing").click();
+    harness.run_steps(2);
+    assert!(harness.query_by_label("Quit without saving").is_none());
+    assert!(harness.state().document().is_dirty(), "nothing was lost");
+    // Asked again, "Quit without saving" closes the window.
+    request_close(&mut harness);
+    assert_eq!(close_commands(&harness), (true, false));
+    harness.step();
+    harness.get_by_label("Quit without saving").click();
+    harness.step();
+    assert_eq!(close_commands(&harness), (false, true));
 }
