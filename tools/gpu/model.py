@@ -98,6 +98,29 @@ class ResBlock(nn.Module):
         return s + h
 
 
+class Attention(nn.Module):
+    """engine/src/model/attention.rs ``AttentionBlock``: self-attention over the cells."""
+
+    def __init__(self, ch, groups, heads):
+        super().__init__()
+        self.norm = group_norm(ch, groups)
+        self.qkv = conv3d(ch, 3 * ch, 1)
+        self.proj_out = conv3d(ch, ch, 1)
+        self.heads = heads
+
+    def forward(self, x):
+        b, c, d, h, w = x.shape
+        n = d * h * w
+        dh = c // self.heads
+        qkv = self.qkv(self.norm(x)).reshape(b, 3, self.heads, dh, n)
+        q = qkv[:, 0].transpose(2, 3)
+        k = qkv[:, 1]
+        v = qkv[:, 2].transpose(2, 3)
+        weights = torch.softmax(q @ k / math.sqrt(dh), dim=-1)
+        out = (weights @ v).transpose(2, 3).reshape(b, c, d, h, w)
+        return x + self.proj_out(out)
+
+
 class Upsample(nn.Module):
     """Nearest upsampling by 2, then the 3^3 conv (the U-Net's ``Layer::Up``)."""
 
@@ -119,23 +142,31 @@ class Block(nn.ModuleList):
 
 
 class UpBlock(nn.Module):
-    """An output block: ``0`` the res block, ``1`` (optional) the upsampling conv.
+    """An output block: ``0`` the res block, then (optional) ``1`` attention, then
+    (optional) the upsampling conv at the next index.
 
-    The Rust name of the upsampling conv is ``output_blocks.J.1.weight`` (no ``conv``
-    level), so it is held directly as module ``1``.
+    The Rust name of the upsampling conv is ``output_blocks.J.<i>.weight`` (no ``conv``
+    level), so it is held directly as module ``<i>``.
     """
 
-    def __init__(self, res, up_ch=None):
+    def __init__(self, res, up_ch=None, attn=None):
         super().__init__()
         self.add_module("0", res)
+        self.attn = None
+        if attn is not None:
+            self.add_module("1", attn)
+            self.attn = "1"
+        self.up = None
         if up_ch is not None:
-            self.add_module("1", conv3d(up_ch, up_ch, 3))
-        self.has_up = up_ch is not None
+            self.up = "2" if attn is not None else "1"
+            self.add_module(self.up, conv3d(up_ch, up_ch, 3))
 
     def forward(self, x, emb, z):
         h = getattr(self, "0")(x, emb, z)
-        if self.has_up:
-            h = getattr(self, "1")(F.interpolate(h, scale_factor=2, mode="nearest"))
+        if self.attn is not None:
+            h = getattr(self, self.attn)(h)
+        if self.up is not None:
+            h = getattr(self, self.up)(F.interpolate(h, scale_factor=2, mode="nearest"))
         return h
 
 
@@ -151,6 +182,8 @@ class UNet(nn.Module):
         cond = (ted, cfg["z_dim"])
         mults = cfg["channel_mult"]
         nrb = cfg["num_res_blocks"]
+        attends = set(cfg.get("attention_levels", []))
+        heads = cfg.get("attention_heads", 1)
         self.time_embed = nn.ModuleList([nn.Linear(mc, ted), nn.Linear(ted, ted)])
 
         self.input_blocks = nn.ModuleList([Block([conv3d(cfg["in_channels"], mc, 3)])])
@@ -159,13 +192,19 @@ class UNet(nn.Module):
         for level, mult in enumerate(mults):
             for _ in range(nrb):
                 out = mult * mc
-                self.input_blocks.append(Block([ResBlock(ch, out, g, cond)]))
+                layers = [ResBlock(ch, out, g, cond)]
+                if level in attends:
+                    layers.append(Attention(out, g, heads))
+                self.input_blocks.append(Block(layers))
                 ch = out
                 skips.append(ch)
             if level + 1 < len(mults):
                 self.input_blocks.append(Block([conv3d(ch, ch, 3, stride=2)]))
                 skips.append(ch)
-        self.middle = Block([ResBlock(ch, ch, g, cond), ResBlock(ch, ch, g, cond)])
+        middle = [ResBlock(ch, ch, g, cond), ResBlock(ch, ch, g, cond)]
+        if len(mults) - 1 in attends:
+            middle.insert(1, Attention(ch, g, heads))
+        self.middle = Block(middle)
         self.output_blocks = nn.ModuleList()
         for level in reversed(range(len(mults))):
             for r in range(nrb + 1):
@@ -174,7 +213,8 @@ class UNet(nn.Module):
                 res = ResBlock(ch + skip, out, g, cond)
                 ch = out
                 up = ch if (level > 0 and r == nrb) else None
-                self.output_blocks.append(UpBlock(res, up))
+                attn = Attention(ch, g, heads) if level in attends else None
+                self.output_blocks.append(UpBlock(res, up, attn))
         # Rust names: out.0 (norm), out.2 (conv); index 1 is the SiLU.
         self.out = nn.ModuleDict({"0": group_norm(ch, g), "2": conv3d(ch, cfg["in_channels"], 3)})
 

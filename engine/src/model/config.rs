@@ -22,6 +22,18 @@ pub struct UNetConfig {
     pub groups: usize,
     /// Output block whose activation is the feature volume F that edits act on.
     pub feature_block: usize,
+    /// Levels (0 = full resolution) whose res blocks are each followed by self-attention
+    /// over the level's cells (guided-diffusion's `attention_resolutions`); the middle block
+    /// has one when the deepest level is listed. Empty: none (the shipped model).
+    #[serde(default)]
+    pub attention_levels: Vec<usize>,
+    /// Heads of every attention block (must divide the widths of the attended levels).
+    #[serde(default = "default_attention_heads")]
+    pub attention_heads: usize,
+}
+
+fn default_attention_heads() -> usize {
+    1
 }
 
 impl Default for UNetConfig {
@@ -40,11 +52,18 @@ impl Default for UNetConfig {
             time_embed_dim: 64,
             groups: 8,
             feature_block: 5,
+            attention_levels: Vec::new(),
+            attention_heads: 1,
         }
     }
 }
 
 impl UNetConfig {
+    /// Whether the res blocks of `level` are followed by attention.
+    pub fn attends(&self, level: usize) -> bool {
+        self.attention_levels.contains(&level)
+    }
+
     /// Number of output blocks: `levels * (num_res_blocks + 1)`.
     pub fn num_output_blocks(&self) -> usize {
         self.channel_mult.len() * (self.num_res_blocks + 1)
@@ -84,6 +103,23 @@ impl UNetConfig {
                 self.groups
             ));
         }
+        for &level in &self.attention_levels {
+            let Some(mult) = self.channel_mult.get(level) else {
+                return bad(format!(
+                    "attention level {level} does not exist (the U-Net has {} levels)",
+                    self.channel_mult.len()
+                ));
+            };
+            if self.attention_heads == 0
+                || !(mult * self.model_channels).is_multiple_of(self.attention_heads)
+            {
+                return bad(format!(
+                    "{} attention heads do not divide level {level}'s {} channels",
+                    self.attention_heads,
+                    mult * self.model_channels
+                ));
+            }
+        }
         if self.feature_block >= self.num_output_blocks() {
             return bad(format!(
                 "feature block {} is past the last output block {}",
@@ -108,6 +144,8 @@ impl UNetConfig {
             time_embed_dim: 16,
             groups: 4,
             feature_block: 1,
+            attention_levels: Vec::new(),
+            attention_heads: 1,
         }
     }
 }

@@ -1,5 +1,6 @@
-//! FLOP counts (multiply-adds x 2) of one pass, from the configs alone: convolutions only,
-//! since norms, activations and the small linear layers are a few percent at most.
+//! FLOP counts (multiply-adds x 2) of one pass, from the configs alone: convolutions and the
+//! attention products only, since norms, activations and the small linear layers are a few
+//! percent at most.
 
 use super::config::{DetailConfig, EncoderConfig, UNetConfig};
 
@@ -16,6 +17,14 @@ fn res_flops(c_in: usize, c_out: usize, voxels: usize) -> f64 {
         } else {
             conv_flops(c_in, c_out, 1, voxels)
         }
+}
+
+/// FLOPs of an attention block over `voxels` cells of `c` channels: the qkv and output 1^3
+/// convolutions plus the two `voxels x voxels` products (scores and weighted values).
+pub fn attention_flops(c: usize, voxels: usize) -> f64 {
+    conv_flops(c, 3 * c, 1, voxels)
+        + conv_flops(c, c, 1, voxels)
+        + 4.0 * (voxels * voxels * c) as f64
 }
 
 /// FLOPs of a U-Net pass on an `n^3` input, split where [`super::UNet::features`] cuts.
@@ -56,6 +65,9 @@ pub fn unet_flops(cfg: &UNetConfig, n: usize) -> UNetFlops {
         for _ in 0..cfg.num_res_blocks {
             down += res_flops(ch, mult * mc, vox(l));
             ch = mult * mc;
+            if cfg.attends(l) {
+                down += attention_flops(ch, vox(l));
+            }
             skips.push(ch);
         }
         if l + 1 < levels {
@@ -64,12 +76,18 @@ pub fn unet_flops(cfg: &UNetConfig, n: usize) -> UNetFlops {
         }
     }
     down += 2.0 * res_flops(ch, ch, vox(levels - 1));
+    if cfg.attends(levels - 1) {
+        down += attention_flops(ch, vox(levels - 1));
+    }
     let mut output_blocks = Vec::new();
     for (l, &mult) in cfg.channel_mult.iter().enumerate().rev() {
         for r in 0..=cfg.num_res_blocks {
             let skip = skips.pop().unwrap_or(0);
             let mut f = res_flops(ch + skip, mult * mc, vox(l));
             ch = mult * mc;
+            if cfg.attends(l) {
+                f += attention_flops(ch, vox(l));
+            }
             if l > 0 && r == cfg.num_res_blocks {
                 f += conv_flops(ch, ch, 3, vox(l - 1));
             }
@@ -120,5 +138,18 @@ mod tests {
         assert!((f.features(15) + f.out - f.total()).abs() < 1.0);
         // One 32->32 3^3 conv at 16^3: 2 * 32 * 32 * 27 * 4096.
         assert_eq!(conv_flops(32, 32, 3, 4096), 226_492_416.0);
+        // Attention at the deepest level (4^3 cells of 32 channels): 2 input res blocks, the
+        // middle and 3 output blocks.
+        let with = UNetConfig {
+            attention_levels: vec![2],
+            ..cfg.clone()
+        };
+        let one = attention_flops(32, 64);
+        assert_eq!(
+            one,
+            2.0 * 32.0 * 96.0 * 64.0 + 2.0 * 32.0 * 32.0 * 64.0 + 4.0 * 64.0 * 64.0 * 32.0
+        );
+        let g = unet_flops(&with, 16);
+        assert!((g.total() - f.total() - 6.0 * one).abs() < 1.0);
     }
 }

@@ -13,6 +13,7 @@
 //! - [`prior`]: a Gaussian over codes for sampling new shapes;
 //! - [`weights`]: the model folder (JSON config + safetensors) and [`ShapeModel`].
 
+pub mod attention;
 pub mod codec;
 pub mod config;
 pub mod detail;

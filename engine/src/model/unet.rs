@@ -7,6 +7,7 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder};
 
+use super::attention::AttentionBlock;
 use super::config::UNetConfig;
 use super::embedding::timestep_embedding;
 use super::resblock::{Cond, ResBlock, norm, zero_conv3d};
@@ -15,6 +16,7 @@ use crate::nn::{Conv3d, Conv3dConfig, GroupNorm, upsample_nearest2x};
 #[derive(Clone, Debug)]
 enum Layer {
     Res(ResBlock),
+    Attn(AttentionBlock),
     Down(Conv3d),
     /// Nearest upsampling by 2 followed by a 3^3 convolution.
     Up(Conv3d),
@@ -25,6 +27,7 @@ impl Layer {
     fn forward(&self, x: &Tensor, cond: Cond<'_>) -> Result<Tensor> {
         match self {
             Layer::Res(r) => r.forward(x, Some(cond)),
+            Layer::Attn(a) => a.forward(x),
             Layer::Down(c) | Layer::Conv(c) => c.forward(x),
             Layer::Up(c) => c.forward(&upsample_nearest2x(x)?),
         }
@@ -98,13 +101,16 @@ impl UNet {
             for _ in 0..cfg.num_res_blocks {
                 let vbb = vbi.pp(input_blocks.len().to_string());
                 let out = mult * mc;
-                input_blocks.push(Block(vec![Layer::Res(ResBlock::new(
-                    vbb.pp("0"),
-                    ch,
-                    out,
-                    g,
-                    cond,
-                )?)]));
+                let mut layers = vec![Layer::Res(ResBlock::new(vbb.pp("0"), ch, out, g, cond)?)];
+                if cfg.attends(level) {
+                    layers.push(Layer::Attn(AttentionBlock::new(
+                        vbb.pp("1"),
+                        out,
+                        g,
+                        cfg.attention_heads,
+                    )?));
+                }
+                input_blocks.push(Block(layers));
                 ch = out;
                 skip_channels.push(ch);
             }
@@ -121,10 +127,23 @@ impl UNet {
             }
         }
         let vbm = vb.pp("middle");
-        let middle = Block(vec![
-            Layer::Res(ResBlock::new(vbm.pp("0"), ch, ch, g, cond)?),
-            Layer::Res(ResBlock::new(vbm.pp("1"), ch, ch, g, cond)?),
-        ]);
+        let middle = if cfg.attends(levels - 1) {
+            Block(vec![
+                Layer::Res(ResBlock::new(vbm.pp("0"), ch, ch, g, cond)?),
+                Layer::Attn(AttentionBlock::new(
+                    vbm.pp("1"),
+                    ch,
+                    g,
+                    cfg.attention_heads,
+                )?),
+                Layer::Res(ResBlock::new(vbm.pp("2"), ch, ch, g, cond)?),
+            ])
+        } else {
+            Block(vec![
+                Layer::Res(ResBlock::new(vbm.pp("0"), ch, ch, g, cond)?),
+                Layer::Res(ResBlock::new(vbm.pp("1"), ch, ch, g, cond)?),
+            ])
+        };
         let vbo = vb.pp("output_blocks");
         let mut output_blocks = Vec::new();
         for (level, &mult) in cfg.channel_mult.iter().enumerate().rev() {
@@ -142,9 +161,18 @@ impl UNet {
                     cond,
                 )?)];
                 ch = out;
+                // Layer names as guided-diffusion's: res block, attention, upsample.
+                if cfg.attends(level) {
+                    layers.push(Layer::Attn(AttentionBlock::new(
+                        vbb.pp("1"),
+                        ch,
+                        g,
+                        cfg.attention_heads,
+                    )?));
+                }
                 if level > 0 && r == cfg.num_res_blocks {
                     layers.push(Layer::Up(Conv3d::new(
-                        vbb.pp("1"),
+                        vbb.pp(layers.len().to_string()),
                         ch,
                         ch,
                         3,
@@ -285,6 +313,64 @@ mod tests {
         // Output block 0 sits at the coarsest level.
         let c0 = net.features(&x, &t, &z, 0).expect("features");
         assert_eq!(c0.features.dims()[2], 4);
+    }
+
+    #[test]
+    fn attention_levels_add_blocks_and_keep_the_cut() {
+        let dev = Device::Cpu;
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+        let cfg = UNetConfig {
+            attention_levels: vec![1],
+            attention_heads: 2,
+            ..tiny()
+        };
+        let net = UNet::new(vb, &cfg).expect("builds");
+        let names: Vec<String> = varmap
+            .data()
+            .lock()
+            .expect("lock")
+            .keys()
+            .cloned()
+            .collect();
+        // Level 1 (the deepest): its input res block, the middle and its output blocks.
+        for name in [
+            "input_blocks.3.1.qkv.weight",
+            "middle.1.proj_out.weight",
+            "middle.2.conv1.weight",
+            "output_blocks.0.1.norm.weight",
+            "output_blocks.1.1.qkv.bias",
+            "output_blocks.1.2.weight",
+        ] {
+            assert!(names.iter().any(|n| n == name), "{name} missing: {names:?}");
+        }
+        assert!(!names.iter().any(|n| n.starts_with("output_blocks.2.1.qkv")));
+        for v in varmap.all_vars() {
+            let noise = v.as_tensor().randn_like(0.0, 0.1).expect("noise");
+            v.set(&noise).expect("set");
+        }
+        let x = Tensor::randn(0f32, 1.0, (1, 1, 8, 8, 8), &dev).expect("x");
+        let t = Tensor::new(&[300f32], &dev).expect("t");
+        let z = Tensor::randn(0f32, 1.0, (1, 4), &dev).expect("z");
+        let eps = net.forward(&x, &t, &z).expect("forward");
+        let cut = net.features(&x, &t, &z, 1).expect("features");
+        let diff = (eps - net.finish(&cut).expect("finish"))
+            .expect("sub")
+            .abs()
+            .expect("abs")
+            .max_all()
+            .expect("max")
+            .to_scalar::<f32>()
+            .expect("s");
+        assert!(diff < 1e-5);
+        assert!(
+            UNetConfig {
+                attention_levels: vec![2],
+                ..tiny()
+            }
+            .validate()
+            .is_err()
+        );
     }
 
     #[test]
