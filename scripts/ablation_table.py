@@ -29,7 +29,7 @@ def mean(values):
 
 
 def main():
-    runs = [arg.split("=", 1) for arg in sys.argv[1:]]
+    runs = [arg.rsplit("=", 1) for arg in sys.argv[1:]]
     data = [(name, load(path)) for name, path in runs]
     common = set.intersection(*(set(d) for _, d in data))
     ops = [op for op in METRIC if any(d[k]["operator"] == op for k in common for _, d in data[:1])]

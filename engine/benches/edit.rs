@@ -5,7 +5,8 @@
 //! DDIM inversion, by reconstruction IoU and by preservation outside a delete.
 //!
 //! `cargo bench -p cns-edit-engine --bench edit -- [--model DIR] [--reps R] [--steps S]
-//! [--preview-every K] [--coarse-preview] [--only OPERATOR] [--xt N]` (a plain `main`).
+//! [--preview-every K] [--coarse-preview] [--plateau R] [--only OPERATOR] [--xt N]` (a plain
+//! `main`).
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -191,6 +192,9 @@ fn main() -> Result<()> {
     let mut config = EditConfig::default();
     if let Some(s) = arg(&args, "--steps") {
         config.cns.max_steps = s;
+    }
+    if let Some(r) = arg(&args, "--plateau") {
+        config.cns.plateau_ratio = r;
     }
     if let Some(k) = arg(&args, "--preview-every") {
         config.preview_every = k;

@@ -63,6 +63,17 @@ const CASES: &[Case] = &[
     case("3^3 s2", 8, 64, 64, 16, 3, 2),
     case("1^3", 8, 64, 128, 16, 1, 1),
     case("1^3", 1, 128, 64, 8, 1, 1),
+    // The default U-Net's own shapes (width 16, multipliers 1, 2, 2, 8 channels at 16^3).
+    case("U-Net in 3^3", 1, 8, 16, 16, 3, 1),
+    case("U-Net 3^3", 1, 16, 16, 16, 3, 1),
+    case("U-Net 3^3", 8, 16, 16, 16, 3, 1),
+    case("U-Net 3^3", 1, 48, 16, 16, 3, 1),
+    case("U-Net 3^3", 1, 32, 32, 8, 3, 1),
+    case("U-Net 3^3", 8, 32, 32, 8, 3, 1),
+    case("U-Net 3^3", 8, 32, 32, 4, 3, 1),
+    case("U-Net 3^3 s2", 1, 16, 16, 16, 3, 2),
+    case("U-Net 3^3 s2", 8, 16, 16, 16, 3, 2),
+    case("U-Net 1^3", 1, 48, 16, 16, 1, 1),
 ];
 
 fn seconds(f: impl FnOnce() -> Result<()>) -> Result<f64> {
