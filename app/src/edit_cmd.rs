@@ -10,8 +10,9 @@ use clap::Args;
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::edit::spec::{self, EditSpec};
 use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLatent, ShapeState};
+use cns_edit_engine::geometry::frame::CanonicalFrame;
 use cns_edit_engine::geometry::tsdf::TsdfParams;
-use cns_edit_engine::geometry::{export, import, pipeline};
+use cns_edit_engine::geometry::{TriMesh, export, import, pipeline};
 use cns_edit_engine::model::ShapeModel;
 
 use crate::progress::Progress;
@@ -26,8 +27,9 @@ pub struct EditArgs {
     /// The edit spec (JSON: one operation, a list, or {"operations": [..], "protect": ..}).
     #[arg(long)]
     pub spec: PathBuf,
-    /// Output mesh (.glb, .gltf, .obj, .stl), in the canonical frame; the latent is written
-    /// beside it with the extension .cnslatent.
+    /// Output mesh (.glb, .gltf, .obj, .stl), in the input's frame (where the input file had
+    /// the shape; see `--canonical`); the latent is written beside it with the extension
+    /// .cnslatent and remembers that frame, so chained edits keep it.
     #[arg(long)]
     pub out: PathBuf,
     /// Folder for the streamed preview meshes (one per optimisation step).
@@ -45,6 +47,10 @@ pub struct EditArgs {
     /// z refinement steps when encoding a mesh or voxel input.
     #[arg(long)]
     pub refine_steps: Option<usize>,
+    /// Write the output (and previews) in the canonical frame the spec's coordinates use,
+    /// instead of the input's.
+    #[arg(long)]
+    pub canonical: bool,
     /// What the optimisation moves: x_t near the edit (default) or the paper's code z.
     #[arg(long, value_enum, default_value_t = crate::eval_cmd::OptimizeArg::XT)]
     pub optimize: crate::eval_cmd::OptimizeArg,
@@ -140,7 +146,8 @@ pub fn edit(args: &EditArgs) -> Result<()> {
                 && !mesh.is_empty()
             {
                 let path = dir.join(format!("step_{:03}.{ext}", p.step));
-                if let Err(e) = export::save_mesh(mesh, &path, args.force) {
+                let mesh = in_frame(mesh, shape.latent.frame, args.canonical);
+                if let Err(e) = export::save_mesh(&mesh, &path, args.force) {
                     preview_error = Some(e);
                 }
             }
@@ -153,7 +160,8 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     if edited.mesh.is_empty() {
         bail!("the edited shape has an empty surface (nothing left to write)");
     }
-    export::save_mesh(&edited.mesh, &args.out, args.force)?;
+    let out_mesh = in_frame(&edited.mesh, edited.latent.frame, args.canonical);
+    export::save_mesh(&out_mesh, &args.out, args.force)?;
     edited.latent.save_with(&latent_out, args.force)?;
     let first = outcome.losses.first().copied().unwrap_or(0.0);
     let last = outcome.losses.last().copied().unwrap_or(0.0);
@@ -173,10 +181,11 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     for (i, p) in outcome.drag_points.iter().enumerate() {
         println!("drag {}: tracked point ended at {:?}", i + 1, p.to_array());
     }
-    let stats = edited.mesh.stats();
+    let stats = out_mesh.stats();
     println!(
-        "wrote {} ({} vertices, {} triangles, watertight: {}) and {}",
+        "wrote {} ({} frame; {} vertices, {} triangles, watertight: {}) and {}",
         args.out.display(),
+        frame_name(edited.latent.frame, args.canonical),
         stats.vertices,
         stats.triangles,
         stats.watertight,
@@ -185,8 +194,28 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     Ok(())
 }
 
-/// A mesh or voxel file through the geometry pipeline at the model's resolution, or a saved
-/// latent.
+/// `mesh` (canonical frame) moved into `frame` (the input's), unless `canonical` or the frame
+/// is unknown.
+pub fn in_frame(mesh: &TriMesh, frame: Option<CanonicalFrame>, canonical: bool) -> TriMesh {
+    let mut mesh = mesh.clone();
+    if let (Some(frame), false) = (frame, canonical) {
+        for p in &mut mesh.positions {
+            *p = frame.input_from_canonical(*p);
+        }
+    }
+    mesh
+}
+
+/// Which frame [`in_frame`] writes in, for messages.
+pub fn frame_name(frame: Option<CanonicalFrame>, canonical: bool) -> &'static str {
+    match (frame, canonical) {
+        (Some(_), false) => "input",
+        _ => "canonical",
+    }
+}
+
+/// A mesh or voxel file through the geometry pipeline at the model's resolution (the latent
+/// remembers the file's frame), or a saved latent.
 pub fn load_input(engine: &EditEngine, input: &Path) -> Result<ShapeState> {
     if is_latent(input) {
         let latent = ShapeLatent::load(input)?;
@@ -202,12 +231,13 @@ pub fn load_input(engine: &EditEngine, input: &Path) -> Result<ShapeState> {
     let progress = Progress::new("load");
     let tsdf = pipeline::shape_tsdf(&shape, &params, &|stage, f| progress.set(stage, f * 0.5))
         .with_context(|| format!("{}: building the TSDF failed", input.display()))?;
-    let state = engine
+    let mut state = engine
         .from_volume(&tsdf.volume, &mut |done, total| {
             progress.set("encoding", 0.5 + 0.5 * done as f32 / total.max(1) as f32);
             Ok(())
         })
         .with_context(|| format!("{}: encoding the shape failed", input.display()))?;
     progress.finish();
+    state.latent.frame = Some(tsdf.frame);
     Ok(state)
 }

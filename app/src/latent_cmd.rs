@@ -11,7 +11,7 @@ use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLaten
 use cns_edit_engine::geometry::export;
 use cns_edit_engine::model::ShapeModel;
 
-use crate::edit_cmd::{is_latent, load_input};
+use crate::edit_cmd::{frame_name, in_frame, is_latent, load_input};
 
 /// Arguments of `cns-edit encode`.
 #[derive(Debug, Args)]
@@ -21,9 +21,13 @@ pub struct EncodeArgs {
     /// The latent to write (.cnslatent).
     #[arg(long)]
     pub out: PathBuf,
-    /// Also write the decoded shape as a mesh here (.glb, .gltf, .obj, .stl).
+    /// Also write the decoded shape as a mesh here (.glb, .gltf, .obj, .stl), in the input's
+    /// frame unless `--canonical`.
     #[arg(long)]
     pub mesh: Option<PathBuf>,
+    /// Write `--mesh` in the canonical frame instead of the input's.
+    #[arg(long)]
+    pub canonical: bool,
     /// Model folder; default: the shipped bench model.
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -40,9 +44,13 @@ pub struct EncodeArgs {
 pub struct DecodeArgs {
     /// A saved latent (.cnslatent).
     pub input: PathBuf,
-    /// The mesh to write (.glb, .gltf, .obj, .stl).
+    /// The mesh to write (.glb, .gltf, .obj, .stl), in the frame of the file the latent was
+    /// encoded from when it records one, else canonical.
     #[arg(long)]
     pub out: PathBuf,
+    /// Write the canonical frame even when the latent records the input's.
+    #[arg(long)]
+    pub canonical: bool,
     /// Model folder; default: the shipped bench model.
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -88,7 +96,8 @@ pub fn encode(args: &EncodeArgs) -> Result<()> {
     let state = load_input(&engine, &args.input)?;
     state.latent.save_with(&args.out, args.force)?;
     if let Some(mesh) = &args.mesh {
-        export::save_mesh(&state.mesh, mesh, args.force)?;
+        let m = in_frame(&state.mesh, state.latent.frame, args.canonical);
+        export::save_mesh(&m, mesh, args.force)?;
     }
     println!(
         "{} -> {} (z: {} values, x_t at t = {})",
@@ -113,7 +122,13 @@ pub fn decode(args: &DecodeArgs) -> Result<()> {
     let state = engine
         .from_latent(&latent)
         .with_context(|| format!("{}: decoding the latent failed", args.input.display()))?;
-    export::save_mesh(&state.mesh, &args.out, args.force)?;
-    println!("{} -> {}", args.input.display(), args.out.display());
+    let mesh = in_frame(&state.mesh, latent.frame, args.canonical);
+    export::save_mesh(&mesh, &args.out, args.force)?;
+    println!(
+        "{} -> {} ({} frame)",
+        args.input.display(),
+        args.out.display(),
+        frame_name(latent.frame, args.canonical)
+    );
     Ok(())
 }

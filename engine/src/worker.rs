@@ -304,6 +304,7 @@ mod tests {
                             x_t_dims: [1, 1, 1, 1, 1],
                             t: 200,
                             seed: 0,
+                            frame: None,
                         })),
                     })
                 }

@@ -346,8 +346,14 @@ fn cli_runs_every_operator_and_chains_latents() {
         return;
     }
     let dir = tempfile::tempdir().expect("tempdir");
+    // The demo bench in its own frame: ten times larger and off the origin.
     let input = dir.path().join("bench.obj");
-    cns_edit_engine::geometry::export::save_mesh(&primitives::demo_bench(), &input, false)
+    let mut bench = primitives::demo_bench();
+    for p in &mut bench.positions {
+        *p = *p * 10.0 + Vec3::new(5.0, 2.0, -3.0);
+    }
+    let (in_min, in_max) = bench.bounds().expect("bounds");
+    cns_edit_engine::geometry::export::save_mesh(&bench, &input, false)
         .expect("writes the demo bench");
     let specs = [
         (
@@ -409,6 +415,46 @@ fn cli_runs_every_operator_and_chains_latents() {
             assert!(ok, "{name}: glTF validator: {report}");
         }
         current = latent;
+    }
+    // The chain kept the input's frame, and decoding writes the shape where the input was
+    // (the copy keeps the bench's bounds), or in the canonical frame with --canonical.
+    let frame_of = |path: &std::path::Path| {
+        cns_edit_engine::edit::ShapeLatent::load(path)
+            .expect("loads")
+            .frame
+            .expect("the latent remembers the input's frame")
+    };
+    let frame = frame_of(&current);
+    assert!((frame.scale - 1.8 / (in_max - in_min).max_element()).abs() < 1e-4);
+    let copied = dir.path().join("copy.cnslatent");
+    assert_eq!(frame_of(&copied), frame);
+    let canonical = (
+        frame.canonical_from_input(in_min),
+        frame.canonical_from_input(in_max),
+    );
+    for (flag, lo, hi) in [
+        (None, in_min, in_max),
+        (Some("--canonical"), canonical.0, canonical.1),
+    ] {
+        let obj = dir
+            .path()
+            .join(format!("decoded{}.obj", flag.unwrap_or("")));
+        let mut args = vec![
+            "cns-edit".to_string(),
+            "decode".into(),
+            copied.to_string_lossy().into_owned(),
+            "--out".into(),
+            obj.to_string_lossy().into_owned(),
+        ];
+        args.extend(flag.map(String::from));
+        cns_edit_app::cli::run_args(args).expect("decodes");
+        let mesh = cns_edit_engine::geometry::import::load_mesh(&obj).expect("reads the OBJ");
+        let (min, max) = mesh.bounds().expect("bounds");
+        let slack = 0.15 * (hi - lo).max_element();
+        assert!(
+            (min - lo).abs().max_element() < slack && (max - hi).abs().max_element() < slack,
+            "{flag:?}: bounds {min:?}..{max:?}, expected about {lo:?}..{hi:?}"
+        );
     }
     // No silent overwrite.
     let spec = dir.path().join("drag.json");

@@ -12,6 +12,7 @@ use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::atomic::write_atomic;
+use crate::geometry::frame::CanonicalFrame;
 use crate::{Error, Result};
 
 /// The file extension of saved latents (without the dot).
@@ -36,6 +37,9 @@ pub struct ShapeLatent {
     pub t: usize,
     /// The seed of the noise that made x_t (forward noising), recorded for reproducibility.
     pub seed: u64,
+    /// The frame of the file the shape came from (canonical -> its coordinates), when known:
+    /// meshes made from this latent can be written back where the input was.
+    pub frame: Option<CanonicalFrame>,
 }
 
 /// The on-disk form.
@@ -48,6 +52,8 @@ struct LatentFile {
     x_t_dims: [usize; 5],
     z: Vec<f32>,
     x_t: Vec<f32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    frame: Option<CanonicalFrame>,
 }
 
 impl ShapeLatent {
@@ -73,6 +79,14 @@ impl ShapeLatent {
         if !self.z.iter().chain(&self.x_t).all(|v| v.is_finite()) {
             return Err(Error::Invalid("latent: non-finite values".into()));
         }
+        if let Some(f) = &self.frame
+            && !(f.center.is_finite() && f.scale.is_finite() && f.scale > 0.0)
+        {
+            return Err(Error::Invalid(format!(
+                "latent: bad frame (centre {:?}, scale {})",
+                f.center, f.scale
+            )));
+        }
         Ok(())
     }
 
@@ -94,6 +108,7 @@ impl ShapeLatent {
             x_t_dims: self.x_t_dims,
             z: self.z.clone(),
             x_t: self.x_t.clone(),
+            frame: self.frame,
         };
         let json = serde_json::to_vec(&file)
             .map_err(|e| Error::Invalid(format!("{}: latent: {e}", path.display())))?;
@@ -126,6 +141,7 @@ impl ShapeLatent {
             x_t_dims: file.x_t_dims,
             t: file.t,
             seed: file.seed,
+            frame: file.frame,
         };
         latent
             .validate()
@@ -157,6 +173,7 @@ impl ShapeLatent {
             x_t_dims: [b, ch, s0, s1, s2],
             t,
             seed,
+            frame: None,
         };
         latent.validate()?;
         Ok(latent)
@@ -174,6 +191,10 @@ mod tests {
             x_t_dims: [1, 2, 3, 3, 3],
             t: 200,
             seed: 42,
+            frame: Some(CanonicalFrame {
+                center: glam::Vec3::new(1.0, -2.0, 0.5),
+                scale: 0.25,
+            }),
         }
     }
 
@@ -193,7 +214,35 @@ mod tests {
         assert_eq!(z.dims(), &[1, 8]);
         assert_eq!(x_t.dims(), &[1, 2, 3, 3, 3]);
         let back = ShapeLatent::from_tensors(&z, &x_t, 200, 42).expect("back");
-        assert_eq!(back, latent);
+        assert_eq!(back.frame, None, "tensors carry no frame");
+        assert_eq!(
+            ShapeLatent {
+                frame: latent.frame,
+                ..back
+            },
+            latent
+        );
+        // A file without a frame (as the shipped latents are) loads with none; a bad frame is
+        // an error.
+        let plain = ShapeLatent {
+            frame: None,
+            ..latent.clone()
+        };
+        plain.save(&path).expect("saves");
+        assert!(
+            !std::fs::read_to_string(&path)
+                .expect("read")
+                .contains("frame")
+        );
+        assert_eq!(ShapeLatent::load(&path).expect("loads").frame, None);
+        let bad = ShapeLatent {
+            frame: Some(CanonicalFrame {
+                center: glam::Vec3::ZERO,
+                scale: 0.0,
+            }),
+            ..latent
+        };
+        assert!(bad.save(&path).is_err());
     }
 
     #[test]

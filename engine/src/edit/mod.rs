@@ -429,7 +429,10 @@ impl EditEngine {
         let (volume, mesh) =
             self.decode_tensors(&optimized.x_t, &optimized.z, t, &mut || Ok(()))?;
         let decode_time = decode_start.elapsed();
-        let latent = ShapeLatent::from_tensors(&optimized.z, &optimized.x_t, t, shape.latent.seed)?;
+        let latent = ShapeLatent {
+            frame: shape.latent.frame,
+            ..ShapeLatent::from_tensors(&optimized.z, &optimized.x_t, t, shape.latent.seed)?
+        };
         let drag_points = source
             .drag_points()
             .into_iter()
