@@ -1,7 +1,7 @@
 //! The CNS-Edit engine: everything that is not UI.
 //!
 //! - [`geometry`]: meshes, import/export, the canonical frame, TSDF volumes, surface extraction.
-//! - [`cns`]: the coupled optimisation of z against feature targets (the edits' core).
+//! - [`cns`]: the coupled optimisation of x_t and/or z against feature targets (the edits' core).
 //! - [`edit`]: whole edits on a trained model: encode, decode, apply operations; latent files.
 //! - [`ops`]: the editing operators (copy, delete, resize, rotate, cut-paste) as feature targets.
 //! - [`nn`]: neural network layers candle lacks (3D convolution with backward, norms, resampling).

@@ -1,7 +1,7 @@
 //! Whole edits on a trained shape model: a TSDF -> its latent (encoder, z refinement, x_t),
 //! a latent -> its shape (DDIM from x_t, detail decoder, marching cubes), and a list of
-//! operations -> the edited shape (feature targets, the coupled optimisation of z with a
-//! preview mesh per step, the final decode).
+//! operations -> the edited shape (feature targets, the coupled optimisation of x_t near the
+//! edit and/or z with a preview mesh per step, the final decode).
 //!
 //! [`EditEngine`] owns the model and is what the worker thread ([`backend::EngineBackend`])
 //! and `cns-edit edit` drive. Every long loop calls back once per step; an error from the

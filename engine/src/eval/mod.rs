@@ -34,7 +34,7 @@ use suite::EvalCase;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
-    /// The coupled optimisation of z against feature targets ([`EditEngine`]).
+    /// The coupled optimisation against feature targets ([`EditEngine`]'s settings).
     Ours,
     /// The operator applied directly to the coarse wavelet volume ([`baselines::wavelet_edit`]).
     Wavelet,
