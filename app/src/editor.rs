@@ -131,7 +131,13 @@ enum Gesture {
     Box { start: Vec3, end: Vec3 },
     /// Moving the drag tool's target.
     Dragging,
+    /// Moving the tip of the copy / cut-paste displacement arrow (the region's centre stays;
+    /// the tip moves in the camera plane through where it was grabbed, Shift: along an axis).
+    Displacing { centre: Vec3, grabbed: Vec3 },
 }
+
+/// How close (pixels) a press must be to the displacement arrow's tip to grab it.
+const GIZMO_GRAB_PX: f32 = 12.0;
 
 /// The editor's state.
 pub struct EditorApp {
@@ -1098,7 +1104,6 @@ impl EditorApp {
             _ => None,
         };
         let tool = self.tools.tool;
-        self.viewport.primary_navigates = tool == Tool::Orbit;
         let (pressed, down, released, shift) = ui.input(|i| {
             (
                 i.pointer.primary_pressed(),
@@ -1107,7 +1112,22 @@ impl EditorApp {
                 i.modifiers.shift,
             )
         });
-        if pressed && response.hovered() && tool != Tool::Orbit {
+        // The displacement arrow's tip can be grabbed whatever the tool.
+        if pressed
+            && response.hovered()
+            && let (Some((centre, tip)), Some(at)) = (self.displacement_gizmo(), pointer)
+            && self
+                .screen_position(tip)
+                .is_some_and(|px| px.distance(at) <= GIZMO_GRAB_PX)
+        {
+            self.gesture = Some(Gesture::Displacing {
+                centre,
+                grabbed: tip,
+            });
+        }
+        let displacing = matches!(self.gesture, Some(Gesture::Displacing { .. }));
+        self.viewport.primary_navigates = tool == Tool::Orbit && !displacing;
+        if pressed && response.hovered() && tool != Tool::Orbit && !displacing {
             self.gesture = match (tool, self.hover) {
                 (Tool::Brush, _) => Some(Gesture::Painting),
                 (Tool::Box, Some(hit)) => Some(Gesture::Box {
@@ -1144,6 +1164,14 @@ impl EditorApp {
                     });
                 }
             }
+            Some(Gesture::Displacing { centre, grabbed }) if down => {
+                if let Some((origin, dir)) = ray {
+                    let (_, _, forward) = self.viewport.camera.basis();
+                    if let Some(tip) = tools::drag_target(grabbed, origin, dir, forward, shift) {
+                        self.tools.displacement = tip - centre;
+                    }
+                }
+            }
             Some(Gesture::Dragging) if down => {
                 if let (Some(d), Some((origin, dir))) = (&mut self.tools.drag, ray) {
                     let (_, _, forward) = self.viewport.camera.basis();
@@ -1163,6 +1191,16 @@ impl EditorApp {
             self.gesture = None;
         }
         self.update_overlays();
+    }
+
+    /// The copy / cut-paste arrow, when one is shown: the region's centre and the arrow's tip.
+    pub fn displacement_gizmo(&self) -> Option<(Vec3, Vec3)> {
+        if !matches!(self.tools.op, RegionOp::Copy | RegionOp::CutPaste) {
+            return None;
+        }
+        let (lo, hi) = self.tools.mask.bounds()?;
+        let centre = 0.5 * (lo + hi);
+        Some((centre, centre + self.tools.displacement))
     }
 
     fn update_overlays(&mut self) {
@@ -1227,11 +1265,19 @@ impl EditorApp {
         } else if let Some((lo, hi)) = self.tools.mask.bounds() {
             let centre = 0.5 * (lo + hi);
             match self.tools.op {
-                RegionOp::Copy | RegionOp::CutPaste => markers.push(Marker::Arrow {
-                    from: centre,
-                    to: centre + self.tools.displacement,
-                    color: REGION_COLOR,
-                }),
+                RegionOp::Copy | RegionOp::CutPaste => {
+                    markers.push(Marker::Arrow {
+                        from: centre,
+                        to: centre + self.tools.displacement,
+                        color: REGION_COLOR,
+                    });
+                    // The grab handle of the tip.
+                    markers.push(Marker::Point {
+                        at: centre + self.tools.displacement,
+                        color: REGION_COLOR,
+                        radius: GIZMO_GRAB_PX * 0.6,
+                    });
+                }
                 RegionOp::Resize | RegionOp::Rotate => {
                     let pivot = self.tools.pivot_or_center().unwrap_or(centre);
                     let reach = 0.5 * (hi - lo).max_element().max(0.2);

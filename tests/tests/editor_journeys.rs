@@ -11,6 +11,8 @@
 //! - (b) press on a surface point with the drag tool, drag the pointer up, Apply: a "Drag"
 //!   entry; with the default settings the surface gets closer to the target.
 //! - (c) Save As GLB to a temp path (dialog bypassed) and the Khronos validator accepts it.
+//! - The copy arrow's tip drags the displacement (in the camera plane, with the Orbit tool
+//!   too, without moving the camera); a press away from it still orbits.
 //! - Closing the window with unsaved changes is cancelled and asks first ("Keep editing"
 //!   keeps the document, "Quit without saving" closes); a clean document closes at once.
 //! - Esc cancels a running edit and a failing edit (a copy out of the grid) shows an error
@@ -655,4 +657,47 @@ fn closing_with_unsaved_changes_asks_first() {
     harness.get_by_label("Quit without saving").click();
     harness.step();
     assert_eq!(close_commands(&harness), (false, true));
+}
+
+#[test]
+fn the_copy_arrow_tip_drags_the_displacement() {
+    let test = "the_copy_arrow_tip_drags_the_displacement";
+    if !has_gpu(test) {
+        return;
+    }
+    let mut harness = harness(None);
+    paint_seat(&mut harness, 0.1);
+    harness.get_by_label("Copy").click();
+    harness.step();
+    // With the Orbit tool, so grabbing the tip must also keep the camera still.
+    harness.get_by_label("Orbit").click();
+    harness.step();
+    let (centre, tip) = harness
+        .state()
+        .displacement_gizmo()
+        .expect("the copy shows its arrow");
+    let before = harness.state().tools().displacement;
+    let centre_px = screen(&harness, centre);
+    let from = screen(&harness, tip);
+    let to = from + egui::vec2(-20.0, -60.0);
+    drag(&mut harness, from, to, 6);
+    let after = harness.state().tools().displacement;
+    assert_ne!(after, before, "the displacement follows the tip");
+    let tip_px = screen(&harness, centre + after);
+    assert!(
+        tip_px.distance(to) < 2.0,
+        "tip at {tip_px:?}, released at {to:?}"
+    );
+    assert!(
+        screen(&harness, centre).distance(centre_px) < 0.01,
+        "the camera moved"
+    );
+    // A press away from the tip orbits as before.
+    let away = from + egui::vec2(150.0, 80.0);
+    drag(&mut harness, away, away + egui::vec2(40.0, 0.0), 4);
+    assert_eq!(harness.state().tools().displacement, after);
+    assert!(
+        screen(&harness, centre).distance(centre_px) > 1.0,
+        "orbit still works"
+    );
 }

@@ -105,9 +105,11 @@ impl RegionOp {
     pub fn help(self) -> &'static str {
         match self {
             RegionOp::Delete => "Remove the painted region (Delete key).",
-            RegionOp::Copy => "Copy the region by the displacement.",
+            RegionOp::Copy => {
+                "Copy the region by the displacement (drag the arrow's tip in the viewport; Shift: along an axis)."
+            }
             RegionOp::CutPaste => {
-                "Move the region by the displacement (copy, then delete the source)."
+                "Move the region by the displacement (copy, then delete the source; drag the arrow's tip)."
             }
             RegionOp::Resize => "Scale the region about the anchor along the axis by the factor.",
             RegionOp::Rotate => "Turn the region about the pivot and axis by the angle.",
