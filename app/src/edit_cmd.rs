@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use clap::Args;
+use clap::{Args, ValueEnum};
 use cns_edit_engine::candle_core::Device;
+use cns_edit_engine::cns::{CnsConfig, OptimizedVariables};
 use cns_edit_engine::edit::spec::{self, EditSpec};
 use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLatent, ShapeState};
 use cns_edit_engine::geometry::frame::CanonicalFrame;
@@ -52,8 +53,39 @@ pub struct EditArgs {
     #[arg(long)]
     pub canonical: bool,
     /// What the optimisation moves: x_t near the edit (default) or the paper's code z.
-    #[arg(long, value_enum, default_value_t = crate::eval_cmd::OptimizeArg::XT)]
-    pub optimize: crate::eval_cmd::OptimizeArg,
+    #[arg(long, value_enum, default_value_t = OptimizeArg::XT)]
+    pub optimize: OptimizeArg,
+}
+
+/// What the optimisation moves (`--optimize`; `eval` ablates it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum OptimizeArg {
+    /// x_t near the edit, started from the operator applied to x_t (the default).
+    XT,
+    /// The code z only, from the unedited x_t (the paper).
+    Z,
+    /// z and x_t together, started from the operator applied to x_t.
+    ZAndXT,
+}
+
+impl OptimizeArg {
+    /// Sets the variables (and the x_t start that goes with them) in `cns`.
+    pub fn apply(self, cns: &mut CnsConfig) {
+        cns.variables = match self {
+            OptimizeArg::XT => OptimizedVariables::Xt,
+            OptimizeArg::Z => OptimizedVariables::Z,
+            OptimizeArg::ZAndXT => OptimizedVariables::ZAndXt,
+        };
+    }
+
+    /// The flag's value as written on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            OptimizeArg::XT => "xt",
+            OptimizeArg::Z => "z",
+            OptimizeArg::ZAndXT => "z-and-xt",
+        }
+    }
 }
 
 /// The latent file written beside an output mesh.

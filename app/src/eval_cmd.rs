@@ -16,7 +16,6 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use cns_edit_engine::candle_core::Device;
-use cns_edit_engine::cns::{CnsConfig, OptimizedVariables};
 use cns_edit_engine::data::representation;
 use cns_edit_engine::edit::{EditConfig, EditEngine, XtMethod};
 use cns_edit_engine::eval::metrics::{self, Plausibility};
@@ -26,6 +25,7 @@ use cns_edit_engine::geometry::atomic::write_atomic;
 use image::{Rgba, RgbaImage};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::edit_cmd::OptimizeArg;
 use crate::render_cmd::save_png;
 use crate::train_cmd::load_dataset;
 use crate::viewport::{OrbitCamera, SdfScene, ViewSettings, ViewUniforms, cpu_reference};
@@ -37,36 +37,6 @@ pub enum XtArg {
     Inversion,
     /// Forward noising of the input with the seed.
     Forward,
-}
-
-/// What our optimisation moves (the variables ablation).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum OptimizeArg {
-    /// x_t near the edit, started from the operator applied to x_t (the default).
-    XT,
-    /// The code z only, from the unedited x_t (the paper).
-    Z,
-    /// z and x_t together, started from the operator applied to x_t.
-    ZAndXT,
-}
-
-impl OptimizeArg {
-    /// Sets the variables (and the x_t start that goes with them) in `cns`.
-    pub fn apply(self, cns: &mut CnsConfig) {
-        cns.variables = match self {
-            OptimizeArg::XT => OptimizedVariables::Xt,
-            OptimizeArg::Z => OptimizedVariables::Z,
-            OptimizeArg::ZAndXT => OptimizedVariables::ZAndXt,
-        };
-    }
-
-    fn name(self) -> &'static str {
-        match self {
-            OptimizeArg::XT => "xt",
-            OptimizeArg::Z => "z",
-            OptimizeArg::ZAndXT => "z-and-xt",
-        }
-    }
 }
 
 /// Arguments of `cns-edit eval`.
@@ -457,6 +427,7 @@ fn plausibility_of(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cns_edit_engine::cns::OptimizedVariables;
 
     #[test]
     fn the_ablation_flags_reach_the_edit_config() {

@@ -15,12 +15,12 @@
 //! found by fixed-point iteration (the falloffs keep `f - id` a contraction). Operations of
 //! one case are applied in order.
 
-use glam::{Quat, Vec3};
+use glam::Vec3;
 
 use crate::geometry::Volume;
 use crate::geometry::primitives::cuboid_sdf;
 use crate::model::ShapeModel;
-use crate::ops::{Operation, Region};
+use crate::ops::{Operation, Region, unrotate};
 use crate::{Error, Result};
 
 /// Smallest falloff radius (world units) of a drag's warp; it grows to twice the drag's
@@ -123,11 +123,6 @@ fn resize_displacement(
 }
 
 /// The inverse rotation of a rotate operation as a point map.
-fn unrotate(pivot: Vec3, axis: Vec3, angle_degrees: f32) -> impl Fn(Vec3) -> Vec3 {
-    let inverse = Quat::from_axis_angle(axis.normalize(), -angle_degrees.to_radians());
-    move |p: Vec3| pivot + inverse * (p - pivot)
-}
-
 fn map_cells(volume: &Volume, f: impl Fn(Vec3, f32) -> f32) -> Volume {
     let n = volume.n;
     let mut out = volume.clone();

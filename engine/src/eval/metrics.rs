@@ -24,7 +24,7 @@ use crate::data::representation::{SURFACE_TOLERANCE, mirror_x};
 use crate::diffusion::SeededRng;
 use crate::geometry::{Volume, marching_cubes};
 use crate::metrics::surface_samples;
-use crate::ops::{Operation, Region};
+use crate::ops::{Operation, Region, unrotate};
 
 /// Radius (world units) of the zone a drag counts as edited around its handle-target segment.
 pub const DRAG_ZONE_RADIUS: f32 = 0.25;
@@ -56,10 +56,7 @@ fn source_point(op: &Operation, p: Vec3) -> Option<Vec3> {
             axis,
             angle_degrees,
             ..
-        } => {
-            let inverse = Quat::from_axis_angle(axis.normalize(), -angle_degrees.to_radians());
-            Some(*pivot + inverse * (p - *pivot))
-        }
+        } => Some(unrotate(*pivot, *axis, *angle_degrees)(p)),
         Operation::Delete { .. } | Operation::Drag { .. } => None,
     }
 }

@@ -275,6 +275,13 @@ pub fn targets(
     mapped(session, target_pairs(op, grid, tsdf, truncation)?)
 }
 
+/// The inverse of a rotate operation: a point of the turned part -> the point of the region
+/// it came from (the turn about `pivot` and `axis` by `-angle_degrees`).
+pub fn unrotate(pivot: Vec3, axis: Vec3, angle_degrees: f32) -> impl Fn(Vec3) -> Vec3 {
+    let inverse = Quat::from_axis_angle(axis.normalize(), -angle_degrees.to_radians());
+    move |p: Vec3| pivot + inverse * (p - pivot)
+}
+
 /// The (target point, source point) pairs of `op` in F-cell coordinates: Gamma, and where
 /// F0 is read for V (the operator applied to the grid). Never empty.
 pub fn target_pairs(
@@ -345,10 +352,10 @@ pub fn target_pairs(
             axis,
             angle_degrees,
         } => {
-            let inverse = Quat::from_axis_angle(axis.normalize(), -angle_degrees.to_radians());
+            let back = unrotate(*pivot, *axis, *angle_degrees);
             nonempty(
                 resampled(grid, |w| {
-                    let u = *pivot + inverse * (w - *pivot);
+                    let u = back(w);
                     region.contains(u).then_some(u)
                 }),
                 "the transformed region lies outside the grid",
