@@ -1,6 +1,7 @@
 //! `cns-edit train`: prepares (or loads the cached) dataset, trains for a number of steps with
 //! a progress bar, logs losses to CSV, checkpoints every few minutes and at the end, resumes
-//! exactly with `--resume`, and exports the EMA weights as a model folder.
+//! exactly with `--resume`, and exports the EMA weights as a model folder. `--init-model`
+//! starts from a trained model folder, and `--only detail` trains its detail decoder alone.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -12,7 +13,7 @@ use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::{BenchDataset, DatasetOptions};
 use cns_edit_engine::model::weights::{ModelConfig, RepresentationConfig};
 use cns_edit_engine::train::bench_set::SplitTrainingSet;
-use cns_edit_engine::train::{CHECKPOINT_STATE, TrainConfig, Trainer};
+use cns_edit_engine::train::{CHECKPOINT_STATE, TrainConfig, TrainNetworks, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// The shape categories there is training data for.
@@ -67,6 +68,35 @@ pub struct TrainArgs {
     /// Use only the first N shapes (quick experiments).
     #[arg(long)]
     pub max_shapes: Option<usize>,
+    /// Start a new run from this model folder's weights and architecture (e.g.
+    /// `assets/models/bench`) instead of a random initialisation.
+    #[arg(long, conflicts_with_all = ["resume", "width"])]
+    pub init_model: Option<PathBuf>,
+    /// Which networks to train: `all`, or `detail` (the detail decoder alone, the encoder and
+    /// U-Net kept; needs `--init-model`). Stored in the checkpoint.
+    #[arg(long, value_enum, default_value_t = OnlyArg::All, conflicts_with = "resume")]
+    pub only: OnlyArg,
+    /// Learning-rate warm-up steps of a new run.
+    #[arg(long, default_value_t = 200)]
+    pub warmup: u64,
+}
+
+/// `--only`: the networks a run trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum OnlyArg {
+    /// Encoder, U-Net and detail decoder.
+    All,
+    /// The detail decoder alone.
+    Detail,
+}
+
+impl From<OnlyArg> for TrainNetworks {
+    fn from(v: OnlyArg) -> Self {
+        match v {
+            OnlyArg::All => Self::All,
+            OnlyArg::Detail => Self::Detail,
+        }
+    }
 }
 
 /// The model configuration for a category (the defaults: the representation's 8 coarse
@@ -112,6 +142,11 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     if args.resume && !has_checkpoint {
         bail!("--resume: no checkpoint in {}", checkpoint_dir.display());
     }
+    if args.only == OnlyArg::Detail && args.init_model.is_none() {
+        bail!(
+            "--only detail trains the detail decoder of a trained model: give that model with --init-model DIR"
+        );
+    }
     let device = Device::Cpu;
     let mut trainer = if args.resume {
         let mut t = Trainer::resume(&checkpoint_dir, &device)?;
@@ -128,19 +163,51 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             batch_size: args.batch,
             seed: args.seed,
             detail_batch: args.detail_batch,
+            networks: args.only.into(),
+            warmup_steps: args.warmup,
             adamw: cns_edit_engine::train::optim::AdamWConfig {
                 lr: args.lr,
                 ..Default::default()
             },
             ..TrainConfig::default()
         };
-        Trainer::new(model_config(&args.category, args.width), cfg, &device)?
+        match &args.init_model {
+            Some(dir) => {
+                let t = Trainer::from_model(dir, cfg, &device)
+                    .with_context(|| format!("starting from the model in {}", dir.display()))?;
+                if t.model_config.category != args.category {
+                    tracing::warn!(
+                        model = %t.model_config.category,
+                        data = %args.category,
+                        "the initial model was trained on another category"
+                    );
+                }
+                println!("initialised from {}", dir.display());
+                t
+            }
+            None => Trainer::new(model_config(&args.category, args.width), cfg, &device)?,
+        }
     };
     let representation = trainer.model_config.representation.clone();
     let dataset = prepare_dataset(args, &representation)?;
     // The model works on normalised values: its config carries the statistics it was trained
-    // with, so decoding needs no dataset.
-    trainer.model_config.coarse_norm = Some(dataset.coarse_norm().clone());
+    // with, so decoding needs no dataset. A detail-only run keeps the statistics of the
+    // networks it does not train (the coarse volume's: the decoder's input is unnormalised)
+    // and takes the decoder's target statistics from the data it trains on.
+    let keeps_coarse = trainer.config.networks == TrainNetworks::Detail
+        && trainer.model_config.coarse_norm.is_some();
+    if args.init_model.is_some()
+        && (trainer.model_config.coarse_norm.as_ref() != Some(dataset.coarse_norm())
+            || trainer.model_config.fine_norm != dataset.fine_norm())
+    {
+        tracing::warn!(
+            keeps_coarse,
+            "the initial model's normalisation differs from this dataset's: the run normalises with the dataset's"
+        );
+    }
+    if !keeps_coarse {
+        trainer.model_config.coarse_norm = Some(dataset.coarse_norm().clone());
+    }
     trainer.model_config.fine_norm = dataset.fine_norm().to_vec();
     let train_set = SplitTrainingSet::new(dataset.train(), representation, true);
     println!(

@@ -201,3 +201,88 @@ fn train_a_chair_model() {
     .expect_err("unknown category");
     assert!(format!("{err:#}").contains("table"), "{err:#}");
 }
+
+/// `--init-model` + `--only detail`: a run that starts from the shipped model and trains its
+/// detail decoder alone; the exported model keeps the encoder and U-Net bit for bit (f16, as
+/// shipped) and changes the decoder. `--only detail` without a model to start from is refused.
+#[test]
+fn fine_tune_the_detail_decoder_of_the_shipped_model() {
+    let Some(data) = shared_data("fine_tune_the_detail_decoder_of_the_shipped_model") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/bench");
+    let out = tmp.path().join("detail-run");
+    let s = |p: &std::path::Path| p.display().to_string();
+    let run = |extra: &[&str]| {
+        let mut args: Vec<String> = [
+            "cns-edit",
+            "train",
+            "--data",
+            &s(&data),
+            "--out",
+            &s(&out),
+            "--cache",
+            &s(&tmp.path().join("cache")),
+            "--steps",
+            "2",
+            "--batch",
+            "2",
+            "--max-shapes",
+            "6",
+            "--only",
+            "detail",
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect();
+        args.extend(extra.iter().map(|a| a.to_string()));
+        cns_edit_app::cli::run_args(args)
+    };
+    let err = run(&[]).expect_err("--only detail needs a model");
+    assert!(format!("{err:#}").contains("--init-model"), "{err:#}");
+    run(&[
+        "--init-model",
+        &s(&shipped),
+        "--lr",
+        "1e-3",
+        "--warmup",
+        "1",
+    ])
+    .expect("detail run");
+    let load = |dir: &std::path::Path| {
+        cns_edit_engine::candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu)
+            .expect("weights")
+    };
+    let (before, after) = (load(&shipped), load(&out.join("model")));
+    assert_eq!(before.len(), after.len(), "every tensor is exported");
+    let values = |t: &cns_edit_engine::candle_core::Tensor| {
+        t.to_dtype(cns_edit_engine::candle_core::DType::F32)
+            .and_then(|t| t.flatten_all())
+            .and_then(|t| t.to_vec1::<f32>())
+            .expect("values")
+    };
+    let mut detail_changed = false;
+    for (name, t) in &before {
+        let same = values(t) == values(&after[name]);
+        if name.starts_with("detail.") {
+            detail_changed |= !same;
+        } else {
+            assert!(same, "{name} changed in a detail-only run");
+        }
+    }
+    assert!(detail_changed, "the detail decoder did not train");
+    // The frozen networks keep the statistics they were trained with.
+    let config = |dir: &std::path::Path| {
+        cns_edit_engine::model::weights::load_config(dir).expect("model config")
+    };
+    assert_eq!(
+        config(&out.join("model")).coarse_norm,
+        config(&shipped).coarse_norm
+    );
+    let csv = std::fs::read_to_string(out.join("losses.csv")).expect("loss log");
+    let last = csv.lines().last().expect("a row");
+    let cols: Vec<&str> = last.split(',').collect();
+    assert_eq!(cols[1], "0", "no diffusion loss: {last}");
+    assert!(cols[2].parse::<f32>().expect("detail loss") > 0.0, "{last}");
+}

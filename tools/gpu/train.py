@@ -10,8 +10,13 @@ One step, as the Rust ``Trainer::step_on``:
   (engine/src/diffusion/timestep_sampler.rs), linear betas (schedule.rs),
   ``x_t = sqrt(abar) x0 + sqrt(1 - abar) noise``;
 * ``loss = mean_b(w_b * mean(eps_pred - noise)^2)`` (+ detail-decoder MSE when the pack has
-  ``detail_input`` / ``detail_target``; the default pack has not, so the detail decoder is
-  frozen and exported as it was loaded);
+  ``detail_input`` / ``detail_target``, or ``--detail-pack`` gives them; otherwise the detail
+  decoder is frozen and exported as it was loaded);
+* with ``--only-detail`` (the Rust ``TrainNetworks::Detail``): the detail-decoder MSE alone
+  on a batch of ``--batch`` shapes of ``--detail-pack`` (a safetensors file from
+  ``cargo run -p cns-edit-engine --example detail_pack``), the encoder and U-Net frozen and
+  exported as loaded; ``--detail-valid`` (the same file for the validation split) logs the
+  validation detail MSE of the live and EMA decoders to ``valid.csv``;
 * global-norm clipping (scale ``clip / norm`` when the norm exceeds ``clip``), AdamW
   (decoupled decay, bias-corrected moments: the same update as optim.rs), learning rate
   ``lr * min(1, step / warmup_steps)`` on the run's global step times an extra linear ramp
@@ -130,7 +135,11 @@ def validation_loss(unet, encoder, x0, sqrt_ab, sqrt_1mab, amp, batch=64, seed=1
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--pack", required=True, help="bench_pack.npz from pack_data.py")
+    ap.add_argument("--pack", help="bench_pack.npz from pack_data.py (not with --only-detail)")
+    ap.add_argument("--detail-pack", help="detail_pack example output (detail_input/_target)")
+    ap.add_argument("--detail-valid", help="the same for the validation split")
+    ap.add_argument("--only-detail", action="store_true",
+                    help="train the detail decoder alone (needs --detail-pack)")
     ap.add_argument("--init", required=True, help="model folder or checkpoint folder")
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -180,20 +189,37 @@ def main():
     ema_decay = args.ema_decay if args.ema_decay is not None else train_cfg.get("ema_decay", 0.999)
     warmup_global = train_cfg.get("warmup_steps", 200)
 
-    pack = np.load(args.pack)
-    meta = json.loads(str(pack["meta"]))
-    if cfg.get("coarse_norm") and meta["coarse_norm"] != cfg["coarse_norm"]:
-        raise SystemExit("the pack was normalised with other statistics than the model's")
-    coarse = torch.from_numpy(load_coarse(pack)).to(dev)  # f16, stays on the device
-    n_shapes = coarse.shape[0]
-    has_detail = "detail_input" in pack.files and "detail_target" in pack.files
-    if has_detail:
-        d_in = torch.from_numpy(pack["detail_input"].astype(np.float16)).to(dev)
-        d_tg = torch.from_numpy(pack["detail_target"].astype(np.float16)).to(dev)
+    if args.only_detail and not args.detail_pack:
+        raise SystemExit("--only-detail needs --detail-pack")
+    if not args.only_detail and not args.pack:
+        raise SystemExit("--pack is required (unless --only-detail)")
+    has_detail = False
+    if args.pack:
+        pack = np.load(args.pack)
+        meta = json.loads(str(pack["meta"]))
+        if cfg.get("coarse_norm") and meta["coarse_norm"] != cfg["coarse_norm"]:
+            raise SystemExit("the pack was normalised with other statistics than the model's")
+        coarse = torch.from_numpy(load_coarse(pack)).to(dev)  # f16, stays on the device
+        has_detail = "detail_input" in pack.files and "detail_target" in pack.files
+        if has_detail:
+            d_in = torch.from_numpy(pack["detail_input"].astype(np.float16)).to(dev)
+            d_tg = torch.from_numpy(pack["detail_target"].astype(np.float16)).to(dev)
+    if args.detail_pack:
+        from safetensors.torch import load_file
+        dp = load_file(args.detail_pack)
+        d_in, d_tg = dp["detail_input"].half().to(dev), dp["detail_target"].half().to(dev)
+        has_detail = True
+    n_shapes = d_in.shape[0] if args.only_detail else coarse.shape[0]
     valid = None
-    if args.valid:
+    if args.valid and not args.only_detail:
         valid = torch.from_numpy(load_coarse(np.load(args.valid))).to(dev)
-    print(f"data: {n_shapes} shapes {tuple(coarse.shape[1:])}, detail "
+    d_valid = None
+    if args.detail_valid:
+        from safetensors.torch import load_file
+        dv = load_file(args.detail_valid)
+        d_valid = (dv["detail_input"].half().to(dev), dv["detail_target"].half().to(dev))
+    print(f"data: {n_shapes} shapes "
+          f"{tuple(d_in.shape[1:]) if args.only_detail else tuple(coarse.shape[1:])}, detail "
           f"{'%d shapes' % d_in.shape[0] if has_detail else 'none (decoder frozen)'}; "
           f"init {args.init} at step {step0}", flush=True)
 
@@ -202,6 +228,9 @@ def main():
     net.to(dev).train()
     if not has_detail:
         net.detail.requires_grad_(False)
+    if args.only_detail:
+        net.unet.requires_grad_(False)
+        net.encoder.requires_grad_(False)
     params = [(k, p) for k, p in net.named_parameters() if p.requires_grad]
     shadow = {k: ema_init[k].to(dev).float().clone() for k, _ in net.named_parameters()}
     opt = torch.optim.AdamW([p for _, p in params], lr=lr, betas=(beta1, beta2), eps=eps_adam,
@@ -235,25 +264,47 @@ def main():
         e.load_state_dict({k[8:]: v for k, v in shadow.items() if k.startswith("encoder.")})
         return u.eval(), e.eval()
 
+    def detail_valid_loss(dec):
+        """Mean detail MSE over the validation pack (chunks of 16 shapes)."""
+        total, n = 0.0, 0
+        with torch.no_grad():
+            for i in range(0, d_valid[0].shape[0], 16):
+                x, y = d_valid[0][i:i + 16].float(), d_valid[1][i:i + 16].float()
+                total += F.mse_loss(dec(x), y, reduction="sum").item()
+                n += y.numel()
+        return total / n
+
+    def ema_detail():
+        import copy
+        d = copy.deepcopy(net.detail)
+        d.load_state_dict({k[7:]: v for k, v in shadow.items() if k.startswith("detail.")})
+        return d.eval()
+
     vlog = vfile = None
-    if valid is not None:
+    if valid is not None or d_valid is not None:
         vfile = open(os.path.join(args.out, "valid.csv"), "w", newline="")
         vlog = csv.writer(vfile)
-        vlog.writerow(["step", "weights", "valid_loss_eps", "elapsed_secs"])
+        vlog.writerow(["step", "weights",
+                       "valid_loss_detail" if args.only_detail else "valid_loss_eps",
+                       "elapsed_secs"])
 
     valid_secs = [0.0]
 
     def validate(step, which):
         tv = time.time()
-        if which == "ema":
+        if args.only_detail:
+            v = detail_valid_loss(ema_detail() if which == "ema" else net.detail.eval())
+        elif which == "ema":
             u, e = ema_view()
+            v = validation_loss(u, e, valid, sqrt_ab, sqrt_1mab, amp)
         else:
             u, e = net.unet.eval(), net.encoder.eval()
-        v = validation_loss(u, e, valid, sqrt_ab, sqrt_1mab, amp)
+            v = validation_loss(u, e, valid, sqrt_ab, sqrt_1mab, amp)
         net.train()
         vlog.writerow([step, which, f"{v:.7g}", f"{time.time() - t_start:.1f}"])
         vfile.flush()
-        print(f"validation step {step} {which}: loss_eps {v:.4f}", flush=True)
+        name = "loss_detail" if args.only_detail else "loss_eps"
+        print(f"validation step {step} {which}: {name} {v:.4f}", flush=True)
         valid_secs[0] += time.time() - tv
         return v
 
@@ -266,7 +317,8 @@ def main():
     step = step0
     local = 0
     step_times = []
-    if valid is not None:
+    validating = valid is not None or d_valid is not None
+    if validating:
         validate(step, "live")
         export_margin += 10.0
         valid_secs[0] = 0.0
@@ -279,20 +331,25 @@ def main():
         if not args.steps and elapsed + per_step + export_margin > budget:
             break
         ts = time.time()
-        idx = torch.randint(0, n_shapes, (b,), generator=dev_gen, device=dev)
-        x0 = coarse[idx].float()
-        t, w = sampler.sample(b, dev_gen, dev)
-        noise = torch.randn(x0.shape, generator=dev_gen, device=dev)
-        x_t = sqrt_ab[t].view(-1, 1, 1, 1, 1) * x0 + sqrt_1mab[t].view(-1, 1, 1, 1, 1) * noise
-        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-            z = encoder(x0)
-            eps = unet(x_t, t.float(), z)
-        per_item = (eps.float() - noise).pow(2).flatten(1).mean(1)
-        loss_eps = (per_item * w).mean()
-        loss = loss_eps
+        if args.only_detail:
+            loss_eps = torch.zeros((), device=dev)
+            loss = loss_eps
+        else:
+            idx = torch.randint(0, n_shapes, (b,), generator=dev_gen, device=dev)
+            x0 = coarse[idx].float()
+            t, w = sampler.sample(b, dev_gen, dev)
+            noise = torch.randn(x0.shape, generator=dev_gen, device=dev)
+            x_t = (sqrt_ab[t].view(-1, 1, 1, 1, 1) * x0
+                   + sqrt_1mab[t].view(-1, 1, 1, 1, 1) * noise)
+            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+                z = encoder(x0)
+                eps = unet(x_t, t.float(), z)
+            per_item = (eps.float() - noise).pow(2).flatten(1).mean(1)
+            loss_eps = (per_item * w).mean()
+            loss = loss_eps
         loss_detail = torch.zeros((), device=dev)
         if has_detail:
-            k = min(args.detail_batch, b)
+            k = b if args.only_detail else min(args.detail_batch, b)
             didx = torch.randint(0, d_in.shape[0], (k,), generator=dev_gen, device=dev)
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
                 pred = detail(d_in[didx].float())
@@ -324,7 +381,7 @@ def main():
                              f"{gnorm.item():.7g}", f"{step_lr:.7g}",
                              f"{time.time() - t_start:.1f}"])
             log.flush()
-        if valid is not None and local % args.valid_every == 0:
+        if validating and local % args.valid_every == 0:
             validate(step, "live")
         if cuda and local <= 2:
             torch.cuda.synchronize()
@@ -338,7 +395,7 @@ def main():
     loop_secs = time.time() - t_loop - valid_secs[0]
     log.close()
     final_valid = {}
-    if valid is not None:
+    if validating:
         final_valid = {"live": validate(step, "live"), "ema": validate(step, "ema")}
         vfile.close()
 
@@ -350,7 +407,8 @@ def main():
         "gpu_run": {"init": os.path.abspath(args.init), "init_step": step0, "steps": local,
                     "device": torch.cuda.get_device_name(dev) if cuda else "cpu",
                     "lr": lr, "amp": args.amp if cuda else "none",
-                    "secs": round(loop_secs, 1), "detail_trained": has_detail},
+                    "secs": round(loop_secs, 1), "detail_trained": has_detail,
+                    "only_detail": args.only_detail},
     })
     out_cfg["training"] = record
 

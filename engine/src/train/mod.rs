@@ -2,6 +2,10 @@
 //! (DiffAE style: z = encoder(x0) conditions the denoiser, epsilon-MSE), the detail decoder on
 //! its own loss in the same step, AdamW, an EMA copy of the weights, global-norm clipping,
 //! deterministic batches and noise from a seed, and checkpoints that resume exactly.
+//!
+//! A run can also start from a trained model folder ([`Trainer::from_model`]) and train only
+//! some of its networks ([`TrainNetworks::Detail`]: the detail decoder alone, the encoder and
+//! U-Net kept as they are), e.g. to train the small detail decoder further on its own.
 
 pub mod bench_set;
 pub mod ema;
@@ -48,6 +52,31 @@ pub struct TrainConfig {
     /// about as much per shape as the U-Net and learns from fewer); `None`: all of them.
     #[serde(default)]
     pub detail_batch: Option<usize>,
+    /// Which networks the run trains; the others stay as they were initialised (or loaded).
+    #[serde(default)]
+    pub networks: TrainNetworks,
+}
+
+/// The networks a run trains.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrainNetworks {
+    /// Encoder and U-Net on the epsilon loss, the detail decoder on its own loss.
+    #[default]
+    All,
+    /// Only the detail decoder (tensor prefix `detail.`); no diffusion forward pass at all.
+    Detail,
+}
+
+impl TrainNetworks {
+    /// True when the tensor `name` (a weight-map key such as `detail.conv_in.weight`) is
+    /// trained.
+    pub fn trains(self, name: &str) -> bool {
+        match self {
+            Self::All => true,
+            Self::Detail => name.starts_with("detail."),
+        }
+    }
 }
 
 impl Default for TrainConfig {
@@ -64,6 +93,7 @@ impl Default for TrainConfig {
                 small_t_prob: 0.5,
             },
             detail_batch: None,
+            networks: TrainNetworks::All,
         }
     }
 }
@@ -127,6 +157,8 @@ pub struct Trainer {
     varmap: VarMap,
     model: ShapeModel,
     opt: AdamW,
+    /// The weights this run does not train (see [`TrainNetworks`]), sorted by name.
+    frozen: Vec<(String, Var)>,
     ema: Ema,
     rng: SeededRng,
     schedule: NoiseSchedule,
@@ -169,6 +201,15 @@ impl Trainer {
             };
             p.set(&fresh).map_err(cerr)?;
         }
+        let (params, frozen): (Vec<_>, Vec<_>) = params
+            .into_iter()
+            .partition(|(name, _)| config.networks.trains(name));
+        if params.is_empty() {
+            return Err(Error::Invalid(format!(
+                "training: the model has no {:?} weights to train",
+                config.networks
+            )));
+        }
         let opt = AdamW::new(params, config.adamw).map_err(cerr)?;
         let ema = Ema::new(opt.params(), config.ema_decay).map_err(cerr)?;
         let schedule = NoiseSchedule::new(model_config.schedule)?;
@@ -180,12 +221,47 @@ impl Trainer {
             varmap,
             model,
             opt,
+            frozen,
             ema,
             rng,
             schedule,
             sampler,
             elapsed_before_secs: 0.0,
         })
+    }
+
+    /// A fresh run (step 0, optimiser moments at zero) whose weights are those of the model
+    /// folder `dir` (`config.json` + `model.safetensors`, see [`weights::save`]): the
+    /// architecture comes from its config, and the moving average starts at its weights.
+    /// Every weight the architecture has must be in the file with the same shape.
+    pub fn from_model(dir: &Path, config: TrainConfig, device: &Device) -> Result<Self> {
+        let model_config = weights::load_config(dir)?;
+        let mut trainer = Self::new(model_config, config, device)?;
+        let path = dir.join(weights::WEIGHTS_FILE);
+        let tensors = candle_core::safetensors::load(&path, device)
+            .map_err(|e| Error::import(&path, format!("model weights: {e}")))?;
+        for (name, var) in trainer.opt.params().iter().chain(&trainer.frozen) {
+            let value = tensors
+                .get(name)
+                .ok_or_else(|| Error::import(&path, format!("model weights lack {name}")))?;
+            if value.dims() != var.as_tensor().dims() {
+                return Err(Error::import(
+                    &path,
+                    format!(
+                        "{name} has shape {:?}, the architecture in config.json needs {:?}",
+                        value.dims(),
+                        var.as_tensor().dims()
+                    ),
+                ));
+            }
+            let value = value
+                .to_dtype(DType::F32)
+                .map_err(|e| Error::import(&path, format!("{name}: {e}")))?;
+            var.set(&value)
+                .map_err(|e| Error::import(&path, format!("{name}: {e}")))?;
+        }
+        trainer.reset_ema()?;
+        Ok(trainer)
     }
 
     /// Steps taken so far.
@@ -212,6 +288,9 @@ impl Trainer {
             .map(|_| self.rng.below(data.len() as u64) as usize)
             .collect();
         let batch = data.batch(&indices, &self.device)?;
+        if self.config.networks == TrainNetworks::Detail {
+            return self.detail_step_on(&batch).map_err(cerr)?;
+        }
         let t = self.sampler.sample_batch(b, &mut self.rng);
         let weights = self.sampler.loss_weights(&t);
         let noise = randn_like(&batch.coarse, &mut self.rng).map_err(cerr)?;
@@ -250,6 +329,39 @@ impl Trainer {
             loss_detail_value = ld.to_scalar::<f32>()?;
             loss = (loss + ld)?;
         }
+        let (step, grad_norm, lr) = self.optimise(&loss)?;
+        Ok(StepStats {
+            step,
+            loss_eps: loss_eps.to_scalar::<f32>()?,
+            loss_detail: loss_detail_value,
+            grad_norm,
+            lr,
+        })
+    }
+
+    /// A step of the detail decoder alone ([`TrainNetworks::Detail`]); the outer `Result` is
+    /// candle's, the inner one says the batch has no detail data.
+    fn detail_step_on(&mut self, batch: &TrainBatch) -> candle_core::Result<Result<StepStats>> {
+        let Some((input, target)) = &batch.detail else {
+            return Ok(Err(Error::Invalid(
+                "training the detail decoder alone needs batches with detail data".into(),
+            )));
+        };
+        let pred = self.model.detail.forward(input)?;
+        let loss = (pred - target)?.sqr()?.mean_all()?;
+        let (step, grad_norm, lr) = self.optimise(&loss)?;
+        Ok(Ok(StepStats {
+            step,
+            loss_eps: 0.0,
+            loss_detail: loss.to_scalar::<f32>()?,
+            grad_norm,
+            lr,
+        }))
+    }
+
+    /// Back-propagates `loss`, clips, takes the AdamW step at the warmed-up learning rate and
+    /// updates the moving average; returns (step, gradient norm before clipping, lr).
+    fn optimise(&mut self, loss: &Tensor) -> candle_core::Result<(u64, f64, f64)> {
         let grads = loss.backward()?;
         let grad_norm = self.opt.grad_norm(&grads)?;
         let scale = if grad_norm > self.config.grad_clip && grad_norm > 0.0 {
@@ -262,13 +374,7 @@ impl Trainer {
         let lr = self.config.adamw.lr * (step.min(warm) as f64 / warm as f64);
         self.opt.step(&grads, lr, scale)?;
         self.ema.update(self.opt.params(), step - 1)?;
-        Ok(StepStats {
-            step,
-            loss_eps: loss_eps.to_scalar::<f32>()?,
-            loss_detail: loss_detail_value,
-            grad_norm,
-            lr,
-        })
+        Ok((step, grad_norm, lr))
     }
 
     /// Writes a checkpoint (weights, EMA, optimiser moments, rng, step) to `dir`, atomically
@@ -279,6 +385,9 @@ impl Trainer {
         for ((name, p), e) in self.opt.params().iter().zip(self.ema.tensors()) {
             tensors.insert(format!("p.{name}"), p.as_tensor().clone());
             tensors.insert(format!("ema.{name}"), e.clone());
+        }
+        for (name, p) in &self.frozen {
+            tensors.insert(format!("p.{name}"), p.as_tensor().clone());
         }
         let path = dir.join(CHECKPOINT_TENSORS);
         let tmp = dir.join(format!(".{CHECKPOINT_TENSORS}.tmp"));
@@ -320,6 +429,12 @@ impl Trainer {
             shadow.push(tensors.get(&key).ok_or_else(|| missing(&key))?.clone());
         }
         trainer.ema.set(shadow);
+        for (name, p) in &trainer.frozen {
+            let key = format!("p.{name}");
+            let value = tensors.get(&key).ok_or_else(|| missing(&key))?;
+            p.set(value)
+                .map_err(|e| Error::import(&path, format!("{key}: {e}")))?;
+        }
         trainer
             .opt
             .load_state(&tensors, state.step)
@@ -356,7 +471,7 @@ impl Trainer {
         overwrite: bool,
         source: WeightSource,
     ) -> Result<()> {
-        let tensors: HashMap<String, Tensor> = self
+        let mut tensors: HashMap<String, Tensor> = self
             .opt
             .params()
             .iter()
@@ -369,6 +484,9 @@ impl Trainer {
                 (name.clone(), t)
             })
             .collect();
+        for (name, p) in &self.frozen {
+            tensors.insert(name.clone(), p.as_tensor().detach());
+        }
         weights::save(dir, &self.model_config, &tensors, dtype, overwrite)
     }
 

@@ -198,3 +198,126 @@ fn reset_ema_restarts_the_average_at_the_weights() {
     };
     assert_eq!(w(&ema), w(&live));
 }
+
+/// Every tensor of a model folder's weights, flattened, by name.
+fn folder_tensors(dir: &Path) -> HashMap<String, Vec<f32>> {
+    candle_core::safetensors::load(dir.join(weights::WEIGHTS_FILE), &Device::Cpu)
+        .expect("weights load")
+        .into_iter()
+        .map(|(k, v)| {
+            let v = v
+                .to_dtype(DType::F32)
+                .and_then(|v| v.flatten_all())
+                .and_then(|v| v.to_vec1::<f32>())
+                .expect("values");
+            (k, v)
+        })
+        .collect()
+}
+
+#[test]
+fn detail_only_run_from_a_model_folder_trains_the_decoder_and_keeps_the_rest() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    // A "trained" model folder: a few joint steps, exported.
+    let mut base = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+    for _ in 0..3 {
+        base.train_step(&data).expect("step");
+    }
+    let base_dir = tempfile::tempdir().expect("tempdir");
+    base.export_weights(base_dir.path(), DType::F32, true, WeightSource::Live)
+        .expect("export");
+    let before = folder_tensors(base_dir.path());
+
+    let cfg = TrainConfig {
+        networks: TrainNetworks::Detail,
+        ..train_config()
+    };
+    let mut t = Trainer::from_model(base_dir.path(), cfg.clone(), &dev).expect("from model");
+    assert_eq!(t.step(), 0);
+    assert!(t.opt.params().iter().all(|(k, _)| k.starts_with("detail.")));
+    // Loaded exactly: exporting before any step gives the folder's weights back.
+    let loaded_dir = tempfile::tempdir().expect("tempdir");
+    t.export(loaded_dir.path(), DType::F32, true)
+        .expect("export");
+    assert_eq!(folder_tensors(loaded_dir.path()), before);
+
+    let mut first = Vec::new();
+    let mut last = Vec::new();
+    for i in 0..60 {
+        let s = t.train_step(&data).expect("step");
+        assert_eq!(s.loss_eps, 0.0, "no diffusion loss in a detail-only step");
+        if i < 10 {
+            first.push(s.loss_detail);
+        }
+        if i >= 50 {
+            last.push(s.loss_detail);
+        }
+    }
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    assert!(
+        mean(&last) < 0.5 * mean(&first),
+        "{} -> {}",
+        mean(&first),
+        mean(&last)
+    );
+    // The export has every tensor: the encoder and U-Net as loaded, the decoder changed.
+    let out = tempfile::tempdir().expect("tempdir");
+    t.export(out.path(), DType::F32, true).expect("export");
+    let after = folder_tensors(out.path());
+    assert_eq!(after.len(), before.len());
+    let mut changed = 0;
+    for (k, v) in &after {
+        if k.starts_with("detail.") {
+            changed += usize::from(v != &before[k]);
+        } else {
+            assert_eq!(v, &before[k], "{k} changed in a detail-only run");
+        }
+    }
+    assert!(changed > 0, "the detail decoder did not change");
+
+    // A detail-only checkpoint resumes exactly, frozen weights included.
+    let ck = tempfile::tempdir().expect("tempdir");
+    t.save_checkpoint(ck.path(), 1.0).expect("checkpoint");
+    let mut resumed = Trainer::resume(ck.path(), &dev).expect("resume");
+    assert_eq!(resumed.config.networks, TrainNetworks::Detail);
+    let a = t.train_step(&data).expect("step");
+    let b = resumed.train_step(&data).expect("step");
+    assert_eq!(a.loss_detail, b.loss_detail);
+    let re = tempfile::tempdir().expect("tempdir");
+    resumed.export(re.path(), DType::F32, true).expect("export");
+    for (k, v) in folder_tensors(re.path()) {
+        if !k.starts_with("detail.") {
+            assert_eq!(v, before[&k], "{k} lost on resume");
+        }
+    }
+}
+
+#[test]
+fn from_model_names_a_missing_or_misshaped_tensor() {
+    let dev = Device::Cpu;
+    let base = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+    let dir = tempfile::tempdir().expect("tempdir");
+    base.export(dir.path(), DType::F32, true).expect("export");
+    let path = dir.path().join(weights::WEIGHTS_FILE);
+    let mut tensors = candle_core::safetensors::load(&path, &dev).expect("load");
+    let name = "detail.conv_out.weight";
+    let good = tensors
+        .remove(name)
+        .expect("the tiny model has a detail conv_out");
+    candle_core::safetensors::save(&tensors, &path).expect("save");
+    let err = Trainer::from_model(dir.path(), train_config(), &dev)
+        .err()
+        .expect("a missing tensor is an error")
+        .to_string();
+    assert!(err.contains(name), "{err}");
+    let wrong = Tensor::zeros((1, 1, 1), DType::F32, &dev).expect("zeros");
+    tensors.insert(name.to_string(), wrong);
+    drop(good);
+    candle_core::safetensors::save(&tensors, &path).expect("save");
+    let err = Trainer::from_model(dir.path(), train_config(), &dev)
+        .err()
+        .expect("a mis-shaped tensor is an error")
+        .to_string();
+    assert!(err.contains(name) && err.contains("shape"), "{err}");
+}
