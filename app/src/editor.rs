@@ -1,7 +1,9 @@
 //! The desktop editor window (eframe): the shape in the wgpu SDF viewport
 //! ([`crate::viewport`]), the tools panel ([`crate::tools`]), the history panel, a status bar
 //! and toasts. Apply sends the edit to the engine thread ([`crate::engine_link`]); the UI only
-//! polls it, so frames keep coming while the model runs.
+//! polls it, so frames keep coming while the model runs. The region operations' viewport
+//! gizmos ([`tools::Gizmo`]: the copy arrow's tip, the resize handle, the rotate ring's handle)
+//! are grabbed and dragged whatever the tool; they edit the panel's values, not the history.
 //!
 //! Shortcuts: Ctrl+O open, Ctrl+S save as, Ctrl+Z undo, Ctrl+Shift+Z redo, Delete delete the
 //! region, Esc cancel the running job, F frame the shape.
@@ -25,7 +27,7 @@ use crate::files::{self, LoadPoll, LoadTask};
 use crate::notifications::{Level, Notifications};
 use crate::picking::{Pick, Picker};
 use crate::session;
-use crate::tools::{self, Axis, DragPoints, RegionOp, Tool, ToolState};
+use crate::tools::{self, Axis, DragPoints, Gizmo, RegionOp, Tool, ToolState};
 use crate::viewport::{
     Marker, PreviewMesh, RegionOverlay, SdfRenderer, SdfScene, Viewport, adapter,
 };
@@ -131,12 +133,13 @@ enum Gesture {
     Box { start: Vec3, end: Vec3 },
     /// Moving the drag tool's target.
     Dragging,
-    /// Moving the tip of the copy / cut-paste displacement arrow (the region's centre stays;
-    /// the tip moves in the camera plane through where it was grabbed, Shift: along an axis).
-    Displacing { centre: Vec3, grabbed: Vec3 },
+    /// Moving the handle of the region operation's gizmo, as it was when grabbed
+    /// ([`ToolState::drag_gizmo`]): the copy arrow's tip, the resize handle or the rotate
+    /// ring's handle.
+    Gizmo(Gizmo),
 }
 
-/// How close (pixels) a press must be to the displacement arrow's tip to grab it.
+/// How close (pixels) a press must be to a gizmo's handle to grab it.
 const GIZMO_GRAB_PX: f32 = 12.0;
 
 /// The editor's state.
@@ -949,15 +952,18 @@ impl EditorApp {
                             ui.selectable_value(&mut self.tools.axis, axis, axis.label());
                         }
                     });
-                    if self.tools.op == RegionOp::Resize {
-                        ui.add(
-                            egui::Slider::new(&mut self.tools.factor, 0.25..=3.0).text("Factor"),
-                        );
+                    // The gizmo edits the same value: its hint tells how.
+                    let hint = self.tools.gizmo().map(Gizmo::hint);
+                    let slider = if self.tools.op == RegionOp::Resize {
+                        egui::Slider::new(&mut self.tools.factor, tools::FACTOR_RANGE)
+                            .text("Factor")
                     } else {
-                        ui.add(
-                            egui::Slider::new(&mut self.tools.angle_degrees, -180.0..=180.0)
-                                .text("Angle °"),
-                        );
+                        egui::Slider::new(&mut self.tools.angle_degrees, tools::ANGLE_RANGE)
+                            .text("Angle °")
+                    };
+                    let slider = ui.add(slider);
+                    if let Some(hint) = hint {
+                        slider.on_hover_text(hint);
                     }
                 }
             }
@@ -1067,6 +1073,10 @@ impl EditorApp {
         ui.horizontal(|ui| {
             ui.label(self.tools.tool.help());
             ui.separator();
+            if let Some(gizmo) = self.tools.gizmo() {
+                ui.label(gizmo.hint());
+                ui.separator();
+            }
             let state = self.doc.current();
             let encoded = if state.shape.is_some() {
                 "encoded"
@@ -1112,22 +1122,19 @@ impl EditorApp {
                 i.modifiers.shift,
             )
         });
-        // The displacement arrow's tip can be grabbed whatever the tool.
+        // The gizmo's handle can be grabbed whatever the tool.
         if pressed
             && response.hovered()
-            && let (Some((centre, tip)), Some(at)) = (self.displacement_gizmo(), pointer)
+            && let (Some(gizmo), Some(at)) = (self.tools.gizmo(), pointer)
             && self
-                .screen_position(tip)
+                .screen_position(gizmo.handle())
                 .is_some_and(|px| px.distance(at) <= GIZMO_GRAB_PX)
         {
-            self.gesture = Some(Gesture::Displacing {
-                centre,
-                grabbed: tip,
-            });
+            self.gesture = Some(Gesture::Gizmo(gizmo));
         }
-        let displacing = matches!(self.gesture, Some(Gesture::Displacing { .. }));
-        self.viewport.primary_navigates = tool == Tool::Orbit && !displacing;
-        if pressed && response.hovered() && tool != Tool::Orbit && !displacing {
+        let on_gizmo = matches!(self.gesture, Some(Gesture::Gizmo(_)));
+        self.viewport.primary_navigates = tool == Tool::Orbit && !on_gizmo;
+        if pressed && response.hovered() && tool != Tool::Orbit && !on_gizmo {
             self.gesture = match (tool, self.hover) {
                 (Tool::Brush, _) => Some(Gesture::Painting),
                 (Tool::Box, Some(hit)) => Some(Gesture::Box {
@@ -1164,12 +1171,10 @@ impl EditorApp {
                     });
                 }
             }
-            Some(Gesture::Displacing { centre, grabbed }) if down => {
+            Some(Gesture::Gizmo(gizmo)) if down => {
                 if let Some((origin, dir)) = ray {
                     let (_, _, forward) = self.viewport.camera.basis();
-                    if let Some(tip) = tools::drag_target(grabbed, origin, dir, forward, shift) {
-                        self.tools.displacement = tip - centre;
-                    }
+                    self.tools.drag_gizmo(gizmo, origin, dir, forward, shift);
                 }
             }
             Some(Gesture::Dragging) if down => {
@@ -1191,16 +1196,6 @@ impl EditorApp {
             self.gesture = None;
         }
         self.update_overlays();
-    }
-
-    /// The copy / cut-paste arrow, when one is shown: the region's centre and the arrow's tip.
-    pub fn displacement_gizmo(&self) -> Option<(Vec3, Vec3)> {
-        if !matches!(self.tools.op, RegionOp::Copy | RegionOp::CutPaste) {
-            return None;
-        }
-        let (lo, hi) = self.tools.mask.bounds()?;
-        let centre = 0.5 * (lo + hi);
-        Some((centre, centre + self.tools.displacement))
     }
 
     fn update_overlays(&mut self) {
@@ -1262,28 +1257,56 @@ impl EditorApp {
                 color: TARGET_COLOR,
                 radius: 6.0,
             });
-        } else if let Some((lo, hi)) = self.tools.mask.bounds() {
-            let centre = 0.5 * (lo + hi);
-            match self.tools.op {
-                RegionOp::Copy | RegionOp::CutPaste => {
+        } else if let Some(gizmo) = self.tools.gizmo() {
+            let color = match gizmo {
+                Gizmo::Displacement { centre, tip } => {
                     markers.push(Marker::Arrow {
                         from: centre,
-                        to: centre + self.tools.displacement,
+                        to: tip,
                         color: REGION_COLOR,
                     });
-                    // The grab handle of the tip.
-                    markers.push(Marker::Point {
-                        at: centre + self.tools.displacement,
-                        color: REGION_COLOR,
-                        radius: GIZMO_GRAB_PX * 0.6,
-                    });
+                    REGION_COLOR
                 }
-                RegionOp::Resize | RegionOp::Rotate => {
-                    let pivot = self.tools.pivot_or_center().unwrap_or(centre);
-                    let reach = 0.5 * (hi - lo).max_element().max(0.2);
+                Gizmo::Resize { anchor, handle, .. } => {
+                    markers.push(Marker::Arrow {
+                        from: anchor,
+                        to: handle,
+                        color: PIVOT_COLOR,
+                    });
+                    markers.push(Marker::Point {
+                        at: anchor,
+                        color: PIVOT_COLOR,
+                        radius: 6.0,
+                    });
+                    PIVOT_COLOR
+                }
+                Gizmo::Rotate {
+                    pivot,
+                    axis,
+                    zero,
+                    radius,
+                    handle,
+                } => {
+                    markers.push(Marker::Circle {
+                        at: pivot,
+                        axis,
+                        radius,
+                        color: PIVOT_COLOR,
+                    });
                     markers.push(Marker::Arrow {
                         from: pivot,
-                        to: pivot + self.tools.axis.vector() * reach,
+                        to: pivot + axis * radius,
+                        color: PIVOT_COLOR,
+                    });
+                    // Angle 0, and the spoke to the handle at the angle.
+                    markers.push(Marker::Line {
+                        from: pivot,
+                        to: pivot + zero * radius,
+                        color: PIVOT_COLOR.gamma_multiply(0.5),
+                    });
+                    markers.push(Marker::Line {
+                        from: pivot,
+                        to: handle,
                         color: PIVOT_COLOR,
                     });
                     markers.push(Marker::Point {
@@ -1291,9 +1314,15 @@ impl EditorApp {
                         color: PIVOT_COLOR,
                         radius: 6.0,
                     });
+                    PIVOT_COLOR
                 }
-                RegionOp::Delete => {}
-            }
+            };
+            // The grab handle.
+            markers.push(Marker::Point {
+                at: gizmo.handle(),
+                color,
+                radius: GIZMO_GRAB_PX * 0.6,
+            });
         }
         self.viewport.markers = markers;
     }

@@ -12,7 +12,10 @@
 //!   entry; with the default settings the surface gets closer to the target.
 //! - (c) Save As GLB to a temp path (dialog bypassed) and the Khronos validator accepts it.
 //! - The copy arrow's tip drags the displacement (in the camera plane, with the Orbit tool
-//!   too, without moving the camera); a press away from it still orbits.
+//!   too, without moving the camera); a press away from it still orbits. Likewise the resize
+//!   handle drags the factor along the axis (clamped to the panel's range) and the rotate
+//!   ring's handle the angle (Shift: 5° steps); the panel's slider shows the new value, the
+//!   status bar explains the gizmo, and the history is untouched.
 //! - Closing the window with unsaved changes is cancelled and asks first ("Keep editing"
 //!   keeps the document, "Quit without saving" closes); a clean document closes at once.
 //! - Esc cancels a running edit and a failing edit (a copy out of the grid) shows an error
@@ -32,15 +35,16 @@ use std::time::{Duration, Instant};
 
 use cns_edit_app::editor::{EditorApp, EditorInit};
 use cns_edit_app::engine_link::{self, LoadedModel};
-use cns_edit_app::tools::Tool;
+use cns_edit_app::tools::{self, Gizmo, Tool};
 use cns_edit_app::viewport::adapter;
 use cns_edit_engine::cns::CnsConfig;
 use cns_edit_engine::edit::EditConfig;
 use cns_edit_engine::geometry::{Volume, bvh::MeshBvh};
 use cns_edit_engine::ops::Operation;
 use eframe::egui;
-use egui_kittest::{Harness, SnapshotOptions, kittest::Queryable};
-use glam::Vec3;
+use egui_kittest::kittest::{NodeT, Queryable};
+use egui_kittest::{Harness, SnapshotOptions};
+use glam::{Quat, Vec3};
 
 /// Longest an encode or edit may take here (2 CPU cores, debug build of the app).
 const JOB_TIMEOUT: Duration = Duration::from_secs(900);
@@ -667,15 +671,9 @@ fn the_copy_arrow_tip_drags_the_displacement() {
     }
     let mut harness = harness(None);
     paint_seat(&mut harness, 0.1);
-    harness.get_by_label("Copy").click();
-    harness.step();
-    // With the Orbit tool, so grabbing the tip must also keep the camera still.
-    harness.get_by_label("Orbit").click();
-    harness.step();
-    let (centre, tip) = harness
-        .state()
-        .displacement_gizmo()
-        .expect("the copy shows its arrow");
+    let Gizmo::Displacement { centre, tip } = choose_gizmo(&mut harness, "Copy") else {
+        panic!("the copy shows its arrow");
+    };
     let before = harness.state().tools().displacement;
     let centre_px = screen(&harness, centre);
     let from = screen(&harness, tip);
@@ -700,4 +698,154 @@ fn the_copy_arrow_tip_drags_the_displacement() {
         screen(&harness, centre).distance(centre_px) > 1.0,
         "orbit still works"
     );
+}
+
+/// Chooses the region operation `op` (by its button) and the Orbit tool, so that grabbing the
+/// gizmo must also keep the camera still; returns the gizmo shown.
+fn choose_gizmo(harness: &mut Harness<'static, EditorApp>, op: &str) -> Gizmo {
+    harness.get_by_label(op).click();
+    harness.step();
+    harness.get_by_label("Orbit").click();
+    harness.step();
+    harness
+        .state()
+        .tools()
+        .gizmo()
+        .expect("the operation shows its gizmo")
+}
+
+/// The value the panel's slider labelled `label` shows (a frame after a change: the panel is
+/// laid out before the viewport).
+fn slider_value(harness: &mut Harness<'static, EditorApp>, label: &str) -> f32 {
+    harness.step();
+    harness
+        .get_by_role_and_label(egui::accesskit::Role::Slider, label)
+        .accesskit_node()
+        .numeric_value()
+        .expect("the slider has a value") as f32
+}
+
+/// The gizmo edits the panel's values, not the history (as the copy arrow does).
+fn assert_history_untouched(harness: &Harness<'static, EditorApp>) {
+    assert_eq!(history_labels(harness), ["Default bench"]);
+    assert!(!harness.state().document().is_dirty());
+}
+
+#[test]
+fn the_resize_handle_drags_the_factor() {
+    let test = "the_resize_handle_drags_the_factor";
+    if !has_gpu(test) {
+        return;
+    }
+    let mut harness = harness(None);
+    paint_seat(&mut harness, 0.1);
+    let gizmo = choose_gizmo(&mut harness, "Resize");
+    let Gizmo::Resize {
+        anchor,
+        axis,
+        reach,
+        handle,
+    } = gizmo
+    else {
+        panic!("resize shows its handle: {gizmo:?}");
+    };
+    // The status bar explains the gizmo (it is laid out before the tools panel: a frame later).
+    harness.step();
+    harness.get_by_label(&gizmo.hint());
+    let before = harness.state().tools().factor;
+    let anchor_px = screen(&harness, anchor);
+    let from = screen(&harness, handle);
+    // Outward along the axis as drawn on screen, by 30 points.
+    let outward = (from - anchor_px).normalized();
+    let to = from + outward * 30.0;
+    drag(&mut harness, from, to, 6);
+    let after = harness.state().tools().factor;
+    assert!(
+        after > before + 0.1 && after < *tools::FACTOR_RANGE.end(),
+        "factor {before} -> {after}"
+    );
+    // The handle is where it was released (on the axis' image, so exactly under the pointer).
+    let handle_px = screen(&harness, anchor + axis * reach * after);
+    assert!(
+        handle_px.distance(to) < 2.0,
+        "handle at {handle_px:?}, released at {to:?}"
+    );
+    assert!(
+        screen(&harness, anchor).distance(anchor_px) < 0.01,
+        "the camera moved"
+    );
+    assert!((slider_value(&mut harness, "Factor") - after).abs() < 1e-3);
+    // Dragged past the panel's maximum, the factor stops there.
+    let far = screen(&harness, anchor + axis * reach * 3.5);
+    drag(&mut harness, handle_px, far, 6);
+    let clamped = harness.state().tools().factor;
+    assert_eq!(clamped, *tools::FACTOR_RANGE.end());
+    assert_history_untouched(&harness);
+    // A press away from the handle orbits as before.
+    let away = from + egui::vec2(150.0, 80.0);
+    drag(&mut harness, away, away + egui::vec2(40.0, 0.0), 4);
+    assert_eq!(harness.state().tools().factor, clamped);
+    assert!(
+        screen(&harness, anchor).distance(anchor_px) > 1.0,
+        "orbit still works"
+    );
+}
+
+#[test]
+fn the_rotate_ring_handle_drags_the_angle() {
+    let test = "the_rotate_ring_handle_drags_the_angle";
+    if !has_gpu(test) {
+        return;
+    }
+    let mut harness = harness(None);
+    paint_seat(&mut harness, 0.1);
+    let gizmo = choose_gizmo(&mut harness, "Rotate");
+    let Gizmo::Rotate {
+        pivot,
+        axis,
+        zero,
+        radius,
+        handle,
+    } = gizmo
+    else {
+        panic!("rotate shows its ring: {gizmo:?}");
+    };
+    harness.step();
+    harness.get_by_label(&gizmo.hint());
+    // The point of the ring at `degrees`, counter-clockwise about the axis from angle 0.
+    let on_ring =
+        |degrees: f32| pivot + Quat::from_axis_angle(axis, degrees.to_radians()) * zero * radius;
+    let before = harness.state().tools().angle_degrees;
+    assert!((on_ring(before) - handle).length() < 1e-5);
+    let pivot_px = screen(&harness, pivot);
+    // 45 degrees further round the ring. Tolerance 1 degree: the pointer is released on the
+    // ring's point itself, the slack is for rounding in the projection and the ray.
+    let turned = before + 45.0;
+    let (from, to) = (screen(&harness, handle), screen(&harness, on_ring(turned)));
+    drag(&mut harness, from, to, 8);
+    let after = harness.state().tools().angle_degrees;
+    assert!(
+        (after - turned).abs() < 1.0,
+        "angle {before} -> {after}, expected {turned}"
+    );
+    assert!(
+        screen(&harness, pivot).distance(pivot_px) < 0.01,
+        "the camera moved"
+    );
+    assert!((slider_value(&mut harness, "Angle °") - after).abs() < 1e-3);
+    // With Shift held the angle snaps to 5-degree steps: released at -47 degrees, it is -45.
+    harness.event(egui::Event::ModifiersChanged(egui::Modifiers::SHIFT));
+    let (from, to) = (
+        screen(&harness, on_ring(after)),
+        screen(&harness, on_ring(-47.0)),
+    );
+    drag(&mut harness, from, to, 8);
+    harness.event(egui::Event::ModifiersChanged(egui::Modifiers::NONE));
+    harness.step();
+    assert_eq!(harness.state().tools().angle_degrees, -45.0);
+    assert!(
+        screen(&harness, pivot).distance(pivot_px) < 0.01,
+        "the camera moved"
+    );
+    assert_history_untouched(&harness);
 }

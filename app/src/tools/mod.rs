@@ -4,12 +4,14 @@
 //! | module | job |
 //! | --- | --- |
 //! | [`mask`] | the painted voxel region (brush add/erase, box fill) |
-//! | this file | the tool and operation choices, their parameters, the drag plane |
+//! | this file | the tool and operation choices, their parameters, the drag plane, the viewport gizmos |
 
 pub mod mask;
 
+use std::ops::RangeInclusive;
+
 use cns_edit_engine::ops::{Operation, Region};
-use glam::Vec3;
+use glam::{Quat, Vec3};
 
 pub use mask::RegionMask;
 
@@ -59,7 +61,7 @@ impl Tool {
                 "Drag: press on a surface point and drag to its target (camera plane; Shift: along the main axis)."
             }
             Tool::Pivot => {
-                "Anchor / pivot: click on the surface to place the resize anchor and rotation pivot."
+                "Anchor / pivot: click on the surface to place the resize anchor and rotation pivot; drag the gizmo's handle to set the factor or angle."
             }
         }
     }
@@ -111,8 +113,12 @@ impl RegionOp {
             RegionOp::CutPaste => {
                 "Move the region by the displacement (copy, then delete the source; drag the arrow's tip)."
             }
-            RegionOp::Resize => "Scale the region about the anchor along the axis by the factor.",
-            RegionOp::Rotate => "Turn the region about the pivot and axis by the angle.",
+            RegionOp::Resize => {
+                "Scale the region about the anchor along the axis by the factor (drag the handle on the axis in the viewport)."
+            }
+            RegionOp::Rotate => {
+                "Turn the region about the pivot and axis by the angle (drag the handle around the ring in the viewport; Shift: 5° steps)."
+            }
         }
     }
 }
@@ -138,6 +144,16 @@ impl Axis {
         }
     }
 
+    /// The direction the rotate gizmo measures angles from, perpendicular to the axis: the
+    /// next axis (X -> Y -> Z -> X), so a positive angle turns it towards the one after.
+    pub fn zero_direction(self) -> Vec3 {
+        match self {
+            Axis::X => Vec3::Y,
+            Axis::Y => Vec3::Z,
+            Axis::Z => Vec3::X,
+        }
+    }
+
     /// Its name.
     pub fn label(self) -> &'static str {
         match self {
@@ -146,6 +162,85 @@ impl Axis {
             Axis::Z => "Z",
         }
     }
+}
+
+/// The resize factors the panel and the viewport handle allow (always > 0).
+pub const FACTOR_RANGE: RangeInclusive<f32> = 0.25..=3.0;
+
+/// The rotation angles (degrees) the panel and the viewport ring allow.
+pub const ANGLE_RANGE: RangeInclusive<f32> = -180.0..=180.0;
+
+/// The step (degrees) a Shift-drag of the rotate ring's handle snaps to.
+pub const ANGLE_SNAP_DEGREES: f32 = 5.0;
+
+/// The region operation's viewport gizmo ([`ToolState::gizmo`]): what is drawn, and the
+/// handle that a press grabs and a drag moves ([`ToolState::drag_gizmo`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Gizmo {
+    /// Copy / cut-paste: the arrow from the region's centre to its tip (the handle), `tip -
+    /// centre` being the displacement.
+    Displacement {
+        /// The region's centre.
+        centre: Vec3,
+        /// The arrow's tip.
+        tip: Vec3,
+    },
+    /// Resize: the handle on the axis through the anchor, `reach * factor` from it.
+    Resize {
+        /// The anchor in use (placed, or the region's centre).
+        anchor: Vec3,
+        /// Unit axis of the scaling.
+        axis: Vec3,
+        /// The handle's distance from the anchor at factor 1 (the region's half-extent).
+        reach: f32,
+        /// The handle.
+        handle: Vec3,
+    },
+    /// Rotate: a ring about the pivot in the plane perpendicular to the axis, the handle on it
+    /// at the angle from `zero`, counter-clockwise about the axis.
+    Rotate {
+        /// The pivot in use (placed, or the region's centre).
+        pivot: Vec3,
+        /// Unit rotation axis.
+        axis: Vec3,
+        /// Unit direction of angle 0 ([`Axis::zero_direction`]).
+        zero: Vec3,
+        /// The ring's radius.
+        radius: f32,
+        /// The handle.
+        handle: Vec3,
+    },
+}
+
+impl Gizmo {
+    /// The point a press grabs.
+    pub fn handle(self) -> Vec3 {
+        match self {
+            Gizmo::Displacement { tip, .. } => tip,
+            Gizmo::Resize { handle, .. } | Gizmo::Rotate { handle, .. } => handle,
+        }
+    }
+
+    /// How to use it, for the status bar.
+    pub fn hint(self) -> String {
+        match self {
+            Gizmo::Displacement { .. } => {
+                "Drag the arrow's tip to set the displacement (Shift: along an axis).".into()
+            }
+            Gizmo::Resize { .. } => {
+                "Drag the handle along the axis to set the resize factor.".into()
+            }
+            Gizmo::Rotate { .. } => format!(
+                "Drag the handle around the ring to set the angle (Shift: {ANGLE_SNAP_DEGREES}° steps)."
+            ),
+        }
+    }
+}
+
+/// How far the resize and rotate gizmos reach from the anchor for a region `extent` wide: half
+/// of it, at least 0.1 so that the handle stays clear of the anchor on a thin region.
+fn gizmo_reach(extent: f32) -> f32 {
+    0.5 * extent.max(0.2)
 }
 
 /// The drag tool's handle and target.
@@ -208,6 +303,90 @@ impl ToolState {
             .or_else(|| self.mask.bounds().map(|(lo, hi)| 0.5 * (lo + hi)))
     }
 
+    /// The operation's viewport gizmo, once there is a region (none for Delete, nor with the
+    /// drag tool, which shows its own handle).
+    pub fn gizmo(&self) -> Option<Gizmo> {
+        if self.tool == Tool::Drag {
+            return None;
+        }
+        let (lo, hi) = self.mask.bounds()?;
+        let centre = 0.5 * (lo + hi);
+        let pivot = self.pivot.unwrap_or(centre);
+        let axis = self.axis.vector();
+        match self.op {
+            RegionOp::Delete => None,
+            RegionOp::Copy | RegionOp::CutPaste => Some(Gizmo::Displacement {
+                centre,
+                tip: centre + self.displacement,
+            }),
+            RegionOp::Resize => {
+                let reach = gizmo_reach((hi - lo).dot(axis));
+                Some(Gizmo::Resize {
+                    anchor: pivot,
+                    axis,
+                    reach,
+                    handle: pivot + axis * (reach * self.factor),
+                })
+            }
+            RegionOp::Rotate => {
+                let zero = self.axis.zero_direction();
+                let radius = gizmo_reach((hi - lo).max_element());
+                let turn = Quat::from_axis_angle(axis, self.angle_degrees.to_radians());
+                Some(Gizmo::Rotate {
+                    pivot,
+                    axis,
+                    zero,
+                    radius,
+                    handle: pivot + turn * zero * radius,
+                })
+            }
+        }
+    }
+
+    /// Follows the pointer ray `(origin, dir)` dragging `gizmo`'s handle (the gizmo as it was
+    /// grabbed): the displacement's tip moves in the camera plane through where it was grabbed
+    /// (`view_dir` the camera's forward; `shift`: along an axis, as [`drag_target`]); the
+    /// factor is where the ray passes the axis ([`ray_line`]) over the reach; the angle is
+    /// where the ray meets the ring's plane ([`ray_angle`]; `shift`: in
+    /// [`ANGLE_SNAP_DEGREES`] steps). Factor and angle stay within [`FACTOR_RANGE`] and
+    /// [`ANGLE_RANGE`], as in the panel. A ray that gives no point leaves the value as it is.
+    pub fn drag_gizmo(
+        &mut self,
+        gizmo: Gizmo,
+        origin: Vec3,
+        dir: Vec3,
+        view_dir: Vec3,
+        shift: bool,
+    ) {
+        match gizmo {
+            Gizmo::Displacement { centre, tip } => {
+                if let Some(at) = drag_target(tip, origin, dir, view_dir, shift) {
+                    self.displacement = at - centre;
+                }
+            }
+            Gizmo::Resize {
+                anchor,
+                axis,
+                reach,
+                ..
+            } => {
+                if let Some(along) = ray_line(origin, dir, anchor, axis) {
+                    self.factor = (along / reach).clamp(*FACTOR_RANGE.start(), *FACTOR_RANGE.end());
+                }
+            }
+            Gizmo::Rotate {
+                pivot, axis, zero, ..
+            } => {
+                if let Some(mut angle) = ray_angle(origin, dir, pivot, axis, zero) {
+                    if shift {
+                        angle = (angle / ANGLE_SNAP_DEGREES).round() * ANGLE_SNAP_DEGREES;
+                    }
+                    self.angle_degrees = angle.clamp(*ANGLE_RANGE.start(), *ANGLE_RANGE.end());
+                }
+            }
+        }
+    }
+
     /// The edit Apply would send, with its history label; `Err` says what is missing.
     pub fn operation(&self) -> Result<(String, Operation), String> {
         if self.tool == Tool::Drag {
@@ -266,6 +445,32 @@ pub fn ray_plane(origin: Vec3, dir: Vec3, point: Vec3, normal: Vec3) -> Option<V
     }
     let t = (point - origin).dot(normal) / denom;
     (t > 0.0).then(|| origin + dir * t)
+}
+
+/// Where the ray `(origin, unit dir)` passes closest to the line through `point` along the unit
+/// `axis`, as the signed distance along the axis from `point`; `None` when the ray runs
+/// (nearly) along the line or passes it behind the origin.
+pub fn ray_line(origin: Vec3, dir: Vec3, point: Vec3, axis: Vec3) -> Option<f32> {
+    let cos = axis.dot(dir);
+    let denom = 1.0 - cos * cos;
+    if denom < 1e-6 {
+        return None;
+    }
+    let w = point - origin;
+    let along = (cos * dir.dot(w) - axis.dot(w)) / denom;
+    let t = dir.dot(w) + along * cos;
+    (t > 0.0).then_some(along)
+}
+
+/// The signed angle (degrees, counter-clockwise about the unit `axis`, in [-180, 180]) from
+/// the unit `zero` (perpendicular to the axis) to where the ray `(origin, dir)` meets the plane
+/// through `pivot` perpendicular to the axis; `None` when it misses the plane or hits the pivot.
+pub fn ray_angle(origin: Vec3, dir: Vec3, pivot: Vec3, axis: Vec3, zero: Vec3) -> Option<f32> {
+    let to = ray_plane(origin, dir, pivot, axis)? - pivot;
+    if to.length_squared() < 1e-12 {
+        return None;
+    }
+    Some(axis.dot(zero.cross(to)).atan2(zero.dot(to)).to_degrees())
 }
 
 /// The drag target for a pointer ray: on the camera-facing plane through the handle
@@ -345,6 +550,105 @@ mod tests {
             target: Vec3::new(0.0, 0.2, 0.0),
         });
         assert!(matches!(s.operation(), Ok((_, Operation::Drag { .. }))));
+    }
+
+    /// A region of radius 0.3 about `centre` with `op` chosen.
+    fn region_with(op: RegionOp, centre: Vec3) -> ToolState {
+        let mut s = ToolState::new(32);
+        s.mask.paint(centre, 0.3, false);
+        s.op = op;
+        s
+    }
+
+    #[test]
+    fn the_resize_handle_slides_on_the_axis_within_the_panel_range() {
+        let mut s = region_with(RegionOp::Resize, Vec3::new(0.1, 0.2, 0.0));
+        let Some(
+            gizmo @ Gizmo::Resize {
+                anchor,
+                axis,
+                reach,
+                handle,
+            },
+        ) = s.gizmo()
+        else {
+            panic!("resize shows its handle");
+        };
+        assert_eq!(axis, Vec3::Y);
+        assert!(
+            (reach - 0.3).abs() < 0.07,
+            "half the region's height: {reach}"
+        );
+        assert!((handle - (anchor + axis * reach * s.factor)).length() < 1e-6);
+        // A ray from the side through the axis at twice the reach, and one passing beside it.
+        let side = |y: f32, x: f32| (anchor + Vec3::new(x, y, 3.0), Vec3::NEG_Z);
+        for x in [0.0, 0.2] {
+            let (origin, dir) = side(2.0 * reach, x);
+            s.drag_gizmo(gizmo, origin, dir, Vec3::NEG_Z, false);
+            assert!((s.factor - 2.0).abs() < 1e-4, "{}", s.factor);
+        }
+        // Beyond either end of the range: clamped, never 0 or negative.
+        let (origin, dir) = side(10.0, 0.0);
+        s.drag_gizmo(gizmo, origin, dir, Vec3::NEG_Z, false);
+        assert_eq!(s.factor, *FACTOR_RANGE.end());
+        let (origin, dir) = side(-1.0, 0.0);
+        s.drag_gizmo(gizmo, origin, dir, Vec3::NEG_Z, false);
+        assert_eq!(s.factor, *FACTOR_RANGE.start());
+        // Looking down the axis gives no point: the factor stays.
+        s.drag_gizmo(gizmo, anchor + Vec3::Y, Vec3::NEG_Y, Vec3::NEG_Y, false);
+        assert_eq!(s.factor, *FACTOR_RANGE.start());
+        // The handle follows the factor (and a placed anchor).
+        s.factor = 1.0;
+        s.pivot = Some(Vec3::ZERO);
+        assert_eq!(s.gizmo().map(Gizmo::handle), Some(Vec3::Y * reach));
+    }
+
+    #[test]
+    fn the_rotate_handle_sets_the_signed_angle_and_snaps_with_shift() {
+        let mut s = region_with(RegionOp::Rotate, Vec3::ZERO);
+        let Some(
+            gizmo @ Gizmo::Rotate {
+                pivot,
+                axis,
+                zero,
+                radius,
+                handle,
+            },
+        ) = s.gizmo()
+        else {
+            panic!("rotate shows its ring");
+        };
+        assert_eq!((axis, zero), (Vec3::Y, Vec3::Z));
+        // 30 degrees counter-clockwise about +Y turns +Z towards +X.
+        let turned = pivot + radius * Vec3::new(0.5, 0.0, 0.75f32.sqrt());
+        assert!((handle - turned).length() < 1e-5, "{handle} {turned}");
+        // Rays from above onto the ring's plane.
+        let from_above = |d: Vec3| (pivot + d + Vec3::Y * 2.0, Vec3::NEG_Y);
+        for (towards, degrees) in [(Vec3::X, 90.0), (Vec3::NEG_X, -90.0), (Vec3::Z, 0.0)] {
+            let (origin, dir) = from_above(towards * 0.2);
+            s.drag_gizmo(gizmo, origin, dir, Vec3::NEG_Y, false);
+            assert!(
+                (s.angle_degrees - degrees).abs() < 1e-3,
+                "{}",
+                s.angle_degrees
+            );
+        }
+        let at_47 = Vec3::new(47f32.to_radians().sin(), 0.0, 47f32.to_radians().cos());
+        let (origin, dir) = from_above(at_47);
+        s.drag_gizmo(gizmo, origin, dir, Vec3::NEG_Y, false);
+        assert!((s.angle_degrees - 47.0).abs() < 1e-3, "{}", s.angle_degrees);
+        s.drag_gizmo(gizmo, origin, dir, Vec3::NEG_Y, true);
+        assert_eq!(s.angle_degrees, 45.0);
+        // The snap step is documented where the user reads about the gizmo.
+        let step = format!("{ANGLE_SNAP_DEGREES}°");
+        assert!(gizmo.hint().contains(&step), "{}", gizmo.hint());
+        assert!(RegionOp::Rotate.help().contains(&step));
+        // No gizmo with the drag tool, nor for Delete.
+        s.tool = Tool::Drag;
+        assert!(s.gizmo().is_none());
+        s.tool = Tool::Orbit;
+        s.op = RegionOp::Delete;
+        assert!(s.gizmo().is_none());
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! What the viewport overlays on the shape: the painted region as a voxel mask (uploaded as
 //! a 3D texture and tinted in the raymarch, `shaders/lib/overlay.wgsl`) and the tool markers
-//! (hover point, brush circle, handle, target, arrows, anchor) painted with egui over the
-//! image after projecting their world positions.
+//! (hover point, brush circle, handle, target, arrows, anchor, the rotate gizmo's ring) painted
+//! with egui over the image after projecting their world positions.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -53,6 +53,27 @@ pub enum Marker {
         /// Its colour.
         color: egui::Color32,
     },
+    /// A circle of world radius `radius` about `at` in the plane perpendicular to `axis` (the
+    /// rotate gizmo's ring), drawn as [`CIRCLE_SEGMENTS`] line segments.
+    Circle {
+        /// Centre.
+        at: Vec3,
+        /// Unit normal of the circle's plane.
+        axis: Vec3,
+        /// World radius.
+        radius: f32,
+        /// Its colour.
+        color: egui::Color32,
+    },
+    /// A line between two world points.
+    Line {
+        /// One end.
+        from: Vec3,
+        /// The other end.
+        to: Vec3,
+        /// Its colour.
+        color: egui::Color32,
+    },
     /// An arrow between two world points.
     Arrow {
         /// Tail.
@@ -72,6 +93,9 @@ pub enum Marker {
         color: egui::Color32,
     },
 }
+
+/// How many line segments draw a [`Marker::Circle`].
+pub const CIRCLE_SEGMENTS: usize = 64;
 
 /// Screen position (points) of world point `p` under `clip_from_world` in `rect`, or `None`
 /// behind the camera.
@@ -108,6 +132,29 @@ pub fn paint_markers(
             Marker::Ring { at, radius, color } => {
                 if let (Some(c), Some(edge)) = (proj(at), proj(at + right * radius)) {
                     painter.circle_stroke(c, c.distance(edge), egui::Stroke::new(1.5, color));
+                }
+            }
+            Marker::Circle {
+                at,
+                axis,
+                radius,
+                color,
+            } => {
+                let (u, v) = axis.any_orthonormal_pair();
+                let point = |i: usize| {
+                    let (s, c) =
+                        (i as f32 / CIRCLE_SEGMENTS as f32 * std::f32::consts::TAU).sin_cos();
+                    proj(at + (u * c + v * s) * radius)
+                };
+                for i in 0..CIRCLE_SEGMENTS {
+                    if let (Some(p), Some(q)) = (point(i), point(i + 1)) {
+                        painter.line_segment([p, q], egui::Stroke::new(2.0, color));
+                    }
+                }
+            }
+            Marker::Line { from, to, color } => {
+                if let (Some(a), Some(b)) = (proj(from), proj(to)) {
+                    painter.line_segment([a, b], egui::Stroke::new(1.5, color));
                 }
             }
             Marker::Arrow { from, to, color } => {
