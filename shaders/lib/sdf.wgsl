@@ -21,9 +21,13 @@ override MANUAL_TRILINEAR: bool = false;
 
 // Beyond the exit of a skipped empty brick, so the next sample lies in the next brick.
 const SKIP_EPSILON: f32 = 1e-4;
-// Bisection steps after a sign change (the bracket shrinks 2^5-fold), followed by the zero
+// Bisection steps after a sign change (the bracket shrinks 2^3-fold), followed by the zero
 // of the line through the bracket's ends.
-const REFINE_STEPS: u32 = 5u;
+const REFINE_STEPS: u32 = 3u;
+// Gradient samples at the hit: the corners (1,-1,-1), (-1,-1,1), (-1,1,-1), (1,1,1) of a
+// tetrahedron one voxel across per axis (the sum of d(p + e v) v is the gradient up to a
+// factor, as central differences, with 4 samples instead of 6).
+const NORMAL_SAMPLES: u32 = 4u;
 // Occlusion probes along the normal, AO_STEP apart (the last below the truncation).
 const AO_SAMPLES: u32 = 4u;
 const AO_STEP: f32 = 0.02;
@@ -75,6 +79,12 @@ fn brick_skip(p: vec3<f32>) -> f32 {
     return textureLoad(brick_tex, vec3<i32>(brick_of(p)).zyx, 0).x;
 }
 
+// Corner `k` (0..4) of the gradient tetrahedron (see NORMAL_SAMPLES).
+fn tetrahedron_corner(k: u32) -> vec3<f32> {
+    let plus = vec3<bool>(k == 0u || k == 3u, k >= 2u, k == 1u || k == 3u);
+    return select(vec3<f32>(-1.0), vec3<f32>(1.0), plus);
+}
+
 // Whether occlusion probes from `p` can see the surface: false when `p`'s brick is so far
 // from it that every probe (and the cells it interpolates) lies beyond the truncation.
 fn occlusion_possible(p: vec3<f32>) -> bool {
@@ -87,7 +97,7 @@ struct Trace {
     hit: bool,
     // Ray parameter of the hit.
     t: f32,
-    // Unit normal at the hit (central-difference gradient).
+    // Unit normal at the hit (tetrahedral differences of the field).
     normal: vec3<f32>,
     // Ambient occlusion at the hit or, without a hit, at the ground point (1 = open).
     ao: f32,
@@ -158,15 +168,13 @@ fn trace_ray(ray: Ray, ground_ao_t: f32) -> Trace {
         let refining = sampled == PHASE_REFINE;
         let normal_step = sampled == PHASE_NORMAL;
         let occluding = sampled == PHASE_OCCLUSION;
-        let axis_index = k / 2u;
-        let unit = vec3<f32>(vec3<u32>(0u, 1u, 2u) == vec3<u32>(axis_index));
-        let positive = k % 2u == 0u;
+        let corner = tetrahedron_corner(k);
         var base = select(ray.origin, p_hit, normal_step);
         base = select(base, ao_point, occluding);
-        var axis = select(ray.dir, unit, normal_step);
+        var axis = select(ray.dir, corner, normal_step);
         axis = select(axis, ao_normal, occluding);
         var s = select(t, 0.5 * (lo + hi), refining);
-        s = select(s, select(-eps, eps, positive), normal_step);
+        s = select(s, eps, normal_step);
         s = select(s, AO_STEP * f32(k + 1u), occluding);
         let d = sdf_sample(base + axis * s);
         let k_next = k + 1u;
@@ -197,9 +205,9 @@ fn trace_ray(ray: Ray, ground_ao_t: f32) -> Trace {
         out.t = select(out.t, t_hit, refined);
         p_hit = select(p_hit, ray.origin + ray.dir * t_hit, refined);
 
-        // Gradient by central differences, one voxel either side.
-        grad = select(grad, grad + unit * select(-d, d, positive), normal_step);
-        let gradient_done = normal_step && k_next == 6u;
+        // Gradient by tetrahedral differences.
+        grad = select(grad, grad + corner * d, normal_step);
+        let gradient_done = normal_step && k_next == NORMAL_SAMPLES;
         let len = length(grad);
         let normal = select(vec3<f32>(0.0, 1.0, 0.0), grad / max(len, 1e-30), len >= 1e-12);
         out.normal = select(out.normal, normal, gradient_done);

@@ -34,10 +34,16 @@ const GRID_FADE_END: f32 = 7.0;
 // How dark the ground gets under the shape (fully occluded: 1 - CONTACT_SHADOW).
 const CONTACT_SHADOW: f32 = 0.75;
 
+// The sRGB transfer function, with x^(1/2.4) fitted by square roots (three per channel
+// instead of a pow, which llvmpipe evaluates as log2 + exp2): within 0.41/255 of the exact
+// curve over [0, 1], less than half an 8-bit step.
 fn srgb_encode(c: vec3<f32>) -> vec3<f32> {
     let x = clamp(c, vec3<f32>(0.0), vec3<f32>(1.0));
     let lo = 12.92 * x;
-    let hi = 1.055 * pow(x, vec3<f32>(1.0 / 2.4)) - vec3<f32>(0.055);
+    let s1 = sqrt(x);
+    let s2 = sqrt(s1);
+    let s3 = sqrt(s2);
+    let hi = 0.585122381 * s1 + 0.783140355 * s2 - 0.368262736 * s3;
     return select(hi, lo, x <= vec3<f32>(0.0031308));
 }
 

@@ -13,8 +13,15 @@ use super::scene::SdfScene;
 use super::uniforms::ViewUniforms;
 
 const SKIP_EPSILON: f32 = 1e-4;
-const REFINE_STEPS: usize = 5;
+const REFINE_STEPS: usize = 3;
 const AO_SAMPLES: usize = 4;
+/// The gradient's sample directions (`tetrahedron_corner` in the shader).
+const TETRAHEDRON: [Vec3; 4] = [
+    Vec3::new(1.0, -1.0, -1.0),
+    Vec3::new(-1.0, -1.0, 1.0),
+    Vec3::new(-1.0, 1.0, -1.0),
+    Vec3::new(1.0, 1.0, 1.0),
+];
 const AO_STEP: f32 = 0.02;
 const AO_FALLOFF: f32 = 0.6;
 const AO_STRENGTH: f32 = 6.0;
@@ -108,14 +115,18 @@ pub fn unorm8(x: f32) -> u8 {
     (x.clamp(0.0, 1.0) * 255.0).round() as u8
 }
 
-/// sRGB transfer function of linear `c`, clamped to [0, 1].
+/// sRGB transfer function of linear `c`, clamped to [0, 1], as the shader computes it: the
+/// power 1/2.4 fitted by square roots, within 0.41/255 of the exact curve (see the test).
 pub fn srgb_encode(c: Vec3) -> Vec3 {
     let f = |x: f32| {
         let x = x.clamp(0.0, 1.0);
         if x <= 0.0031308 {
             12.92 * x
         } else {
-            1.055 * x.powf(1.0 / 2.4) - 0.055
+            let s1 = x.sqrt();
+            let s2 = s1.sqrt();
+            let s3 = s2.sqrt();
+            0.585122381 * s1 + 0.783140355 * s2 - 0.368262736 * s3
         }
     };
     Vec3::new(f(c.x), f(c.y), f(c.z))
@@ -289,13 +300,13 @@ impl Tracer<'_> {
         (t >= 0.0).then_some(t)
     }
 
+    /// The shader's tetrahedral gradient: the sum of `d(p + e v) v` over the corners `v` of
+    /// a tetrahedron, in the shader's order.
     fn normal(&self, p: Vec3) -> Vec3 {
         let e = self.u.volume[1];
-        let g = Vec3::new(
-            self.sdf(p + Vec3::new(e, 0.0, 0.0)) - self.sdf(p - Vec3::new(e, 0.0, 0.0)),
-            self.sdf(p + Vec3::new(0.0, e, 0.0)) - self.sdf(p - Vec3::new(0.0, e, 0.0)),
-            self.sdf(p + Vec3::new(0.0, 0.0, e)) - self.sdf(p - Vec3::new(0.0, 0.0, e)),
-        );
+        let g = TETRAHEDRON
+            .iter()
+            .fold(Vec3::ZERO, |g, &v| g + v * self.sdf(p + v * e));
         let len = g.length();
         if len >= 1e-12 { g / len } else { Vec3::Y }
     }
@@ -437,6 +448,23 @@ mod tests {
     use crate::viewport::camera::OrbitCamera;
     use crate::viewport::uniforms::ViewSettings;
     use std::sync::Arc;
+
+    #[test]
+    fn the_srgb_fit_stays_within_half_a_step_of_the_exact_curve() {
+        let exact = |x: f32| {
+            if x <= 0.0031308 {
+                12.92 * x
+            } else {
+                1.055 * x.powf(1.0 / 2.4) - 0.055
+            }
+        };
+        let worst = (0..=100_000)
+            .map(|i| i as f32 / 100_000.0)
+            .map(|x| (srgb_encode(Vec3::splat(x)).x - exact(x)).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst * 255.0 < 0.45, "worst error {} / 255", worst * 255.0);
+        assert_eq!(srgb_encode(Vec3::new(-1.0, 0.0, 2.0)), Vec3::new(0.0, 0.0, 1.0));
+    }
 
     #[test]
     fn sampling_matches_the_engine() {
