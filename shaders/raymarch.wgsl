@@ -1,8 +1,9 @@
 // The SDF viewport. Two draws with this module: the full-screen triangle (pipeline constant
-// TRACE = false) shades background and ground where the ray misses the clip box; then the
-// back faces of the clip box (TRACE = true) raymarch the TSDF where a ray can meet the shape
-// or its contact occlusion. Both compute the same function of the pixel: outside the box the
-// trace has nothing to find. Rust side: app/src/viewport/renderer.rs and uniforms.rs.
+// TRACE = false) shades background and ground everywhere; then the back faces of the clip
+// box (TRACE = true) raymarch the TSDF where a ray can meet the shape or its contact
+// occlusion. Both compute the same function of the pixel: outside the box the trace has
+// nothing to find. The mesh mode draws its meshes over the first pass alone, so that pass
+// must shade every pixel. Rust side: app/src/viewport/renderer.rs and uniforms.rs.
 
 #include "lib/shading.wgsl"
 #include "lib/fullscreen.wgsl"
@@ -12,10 +13,6 @@
 @group(0) @binding(2) var brick_tex: texture_3d<f32>;
 @group(0) @binding(3) var volume_sampler: sampler;
 @group(0) @binding(4) var mask_tex: texture_3d<f32>;
-
-// World units (a fraction of a pixel at working distances) by which the background pass's
-// test of the clip box is smaller than the box drawn by the trace pass.
-const BOX_MARGIN: f32 = 1e-3;
 
 @vertex
 fn vs_fullscreen(@builtin(vertex_index) index: u32) -> ScreenVertex {
@@ -29,17 +26,7 @@ fn vs_clip_box(@builtin(vertex_index) index: u32) -> ScreenVertex {
 
 @fragment
 fn fs_main(in: ScreenVertex) -> @location(0) vec4<f32> {
-    let ray = primary_ray(view.world_from_clip, fragment_ndc(in));
-    if !TRACE && view.flags.z == 1u {
-        // The clip box pass draws over every pixel whose ray meets the box: leave those (a
-        // box BOX_MARGIN smaller, so rasterisation and this test never disagree at its edge).
-        let m = vec3<f32>(BOX_MARGIN);
-        let span = ray_box(ray.origin, safe_inverse(ray.dir), view.clip_min.xyz + m, view.clip_max.xyz - m);
-        if span.y >= max(span.x, 0.0) {
-            return vec4<f32>(0.0);
-        }
-    }
-    let shaded = shade_ray(ray);
+    let shaded = shade_ray(primary_ray(view.world_from_clip, fragment_ndc(in)));
     let color = select(shaded.color, srgb_encode(shaded.color), view.flags.x == 1u);
     let alpha = select(1.0, 0.0, view.flags.w == 1u && !shaded.hit);
     return vec4<f32>(color, alpha);
