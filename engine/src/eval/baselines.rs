@@ -20,40 +20,12 @@ use glam::Vec3;
 use crate::geometry::Volume;
 use crate::geometry::primitives::cuboid_sdf;
 use crate::model::ShapeModel;
+use crate::ops::warp::{self, DRAG_FALLOFF, falloff, invert_warp};
 use crate::ops::{Operation, Region, unrotate};
 use crate::{Error, Result};
 
-/// Smallest falloff radius (world units) of a drag's warp; it grows to twice the drag's
-/// length so that the warp stays invertible.
-pub const DRAG_FALLOFF: f32 = 0.3;
-
 /// Width (world units) over which a resize's stretch fades out beside its region.
 pub const RESIZE_FALLOFF: f32 = 0.25;
-
-/// Fixed-point iterations of a backward warp.
-const WARP_ITERATIONS: usize = 12;
-
-/// The compact smooth falloff `(1 - t^2)^3` for `t = r / radius` below 1, else 0.
-fn falloff(r: f32, radius: f32) -> f32 {
-    let t = (r / radius).clamp(0.0, 1.0);
-    (1.0 - t * t).powi(3)
-}
-
-/// `f^-1(p)` for `f(q) = q + displacement(q)`, by fixed-point iteration.
-fn invert_warp(p: Vec3, displacement: impl Fn(Vec3) -> Vec3) -> Vec3 {
-    let mut q = p;
-    for _ in 0..WARP_ITERATIONS {
-        q = p - displacement(q);
-    }
-    q
-}
-
-/// The drag's displacement field: the handle's neighbourhood moves by `target - handle`.
-fn drag_displacement(handle: Vec3, target: Vec3) -> impl Fn(Vec3) -> Vec3 {
-    let d = target - handle;
-    let radius = DRAG_FALLOFF.max(2.0 * d.length());
-    move |q: Vec3| d * falloff(q.distance(handle), radius)
-}
 
 /// Axis-aligned bounds of a region (a mask's occupied cells).
 pub fn region_bounds(region: &Region) -> Option<(Vec3, Vec3)> {
@@ -184,7 +156,7 @@ pub fn warp_edit(tsdf: &Volume, ops: &[Operation], truncation: f32) -> Result<Vo
                 map_cells(&src, |p, _| src.sample(invert_warp(p, &disp)))
             }
             Operation::Drag { handle, target } => {
-                let disp = drag_displacement(*handle, *target);
+                let disp = warp::drag_displacement(*handle, *target, DRAG_FALLOFF);
                 map_cells(&src, |p, _| src.sample(invert_warp(p, &disp)))
             }
         };
@@ -316,7 +288,7 @@ pub fn wavelet_edit_coarse(
                 moved(&boxed, &back, true)
             }
             Operation::Drag { handle, target } => {
-                let disp = drag_displacement(*handle, *target);
+                let disp = warp::drag_displacement(*handle, *target, DRAG_FALLOFF);
                 src.remap(|p| Some(src.sample(&channels, invert_warp(p, &disp))))
             }
         };

@@ -80,6 +80,13 @@ impl DragState {
         })
     }
 
+    /// Moves the tracked point to the target and tracks from the first step on: for an x_t
+    /// that already carries the drag (see `EditTargets::start_drags_at_targets`).
+    pub fn start_at_target(&mut self) {
+        self.point = self.target;
+        self.started = true;
+    }
+
     /// The tracked point (F cells).
     pub fn point(&self) -> Vec3 {
         self.point
