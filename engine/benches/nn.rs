@@ -1,7 +1,8 @@
 //! `engine::nn` throughput against the machine's own matmul rate.
 //!
 //! `cargo bench -p cns-edit-engine --bench nn` (a plain `main`, `harness = false`; add
-//! `-- --rounds N` for more rounds). Target (issue: conv3d): the forward and the backward
+//! `-- --rounds N` for more rounds, `-- --filter TEXT` to run only the convolution rows whose
+//! label contains TEXT, e.g. `U-Net`, and skip the memory-bound layers). Target (issue: conv3d): the forward and the backward
 //! (input and weight gradients) of each U-Net convolution shape run at >= 0.6 of the f32
 //! 1024^3 matmul rate. Each row interleaves rounds of {matmul, forward, backward} and keeps the
 //! best time of each, so the other processes on the 2 shared cores skew the ratio less.
@@ -90,6 +91,11 @@ fn main() -> Result<()> {
         .and_then(|i| args.get(i + 1))
         .and_then(|v| v.parse().ok())
         .unwrap_or(7usize);
+    let filter = args
+        .iter()
+        .position(|a| a == "--filter")
+        .and_then(|i| args.get(i + 1))
+        .cloned();
     let dev = Device::Cpu;
     let n = 1024;
     let a = Tensor::randn(0f32, 1., (n, n), &dev)?;
@@ -107,7 +113,10 @@ fn main() -> Result<()> {
     );
     let start = Instant::now();
     let mut rows = Vec::new();
-    for c in CASES {
+    for c in CASES
+        .iter()
+        .filter(|c| filter.as_ref().is_none_or(|f| c.label.contains(f.as_str())))
+    {
         let x = Var::from_tensor(&Tensor::randn(
             0f32,
             1.,
@@ -175,6 +184,9 @@ fn main() -> Result<()> {
         best / 1e9,
         start.elapsed().as_secs_f64()
     );
+    if filter.is_some() {
+        return Ok(());
+    }
     memory_bound(rounds)
 }
 

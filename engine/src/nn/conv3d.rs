@@ -23,6 +23,12 @@
 //! Each thread that runs convolutions keeps a few scratch buffers (at most 2 x [`CHUNK_ELEMS`]
 //! elements each) so that repeated calls do not page-fault fresh column buffers.
 //!
+//! For f32 with at most `direct::MAX_CHANNELS` input and output channels on a CPU with
+//! AVX-512F, the `direct` module replaces all of this with an implicit-GEMM kernel that never
+//! builds a column matrix (the small-channel U-Net convolutions, where the im2col copies and
+//! transposes cost more than the multiply); f64 (the finite-difference tests) and larger
+//! convolutions take the im2col path.
+//!
 //! On devices other than the CPU, and for dtypes other than f32/f64, [`conv3d`] falls back to
 //! [`conv3d_composed`] (one candle `conv2d` per kernel depth, summed), which candle
 //! differentiates itself but which is several times slower.
@@ -34,6 +40,7 @@ use candle_nn::{Init, VarBuilder};
 use super::im2col::{ConvGeom, out_len};
 
 mod cpu;
+mod direct;
 
 /// Target number of elements of one chunk's column matrix (16 MiB of f32).
 ///
@@ -327,7 +334,10 @@ impl CustomOp2 for Conv3dOp {
         if !l2.is_contiguous() {
             bail!("conv3d: weight must be contiguous");
         }
-        let y = dispatch!(s1.dtype(), forward(s1, l1, s2, l2, &g, self.budget))?;
+        let y = match direct::forward(s1, l1, s2, l2, &g)? {
+            Some(y) => y,
+            None => dispatch!(s1.dtype(), forward(s1, l1, s2, l2, &g, self.budget))?,
+        };
         Ok((y, (g.b, g.o, g.od, g.oh, g.ow).into()))
     }
 
@@ -378,10 +388,13 @@ impl CustomOp2 for BackwardWeight {
         let g = &self.0.g;
         check_dims("input", l1.dims(), &[g.b, g.c, g.d, g.h, g.w])?;
         check_dims("output gradient", l2.dims(), &[g.b, g.o, g.od, g.oh, g.ow])?;
-        let dw = dispatch!(
-            s1.dtype(),
-            backward_weight(s1, l1, s2, l2, g, self.0.budget)
-        )?;
+        let dw = match direct::backward_weight(s1, l1, s2, l2, g)? {
+            Some(dw) => dw,
+            None => dispatch!(
+                s1.dtype(),
+                backward_weight(s1, l1, s2, l2, g, self.0.budget)
+            )?,
+        };
         Ok((dw, (g.o, g.c, g.kd, g.kh, g.kw).into()))
     }
 }
@@ -408,6 +421,9 @@ impl CustomOp2 for BackwardInput {
             bail!("conv3d backward: weight must be contiguous");
         }
         let budget = self.0.budget;
+        if let Some(dx) = direct::backward_input(s1, l1, s2, l2, g)? {
+            return Ok((dx, (g.b, g.c, g.d, g.h, g.w).into()));
+        }
         let dx = match cpu::flipped_geometry(g) {
             Some(gt) => dispatch!(
                 s1.dtype(),

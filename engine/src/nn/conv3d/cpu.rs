@@ -45,7 +45,7 @@ const POOL_SIZE: usize = 3;
 const POOL_MAX_ELEMS: usize = 2 * super::CHUNK_ELEMS;
 
 /// A scratch buffer of exactly `len` elements (contents unspecified) from the pool.
-fn take<T: Elem>(len: usize) -> Vec<T> {
+pub(crate) fn take<T: Elem>(len: usize) -> Vec<T> {
     let mut v = T::with_pool(|p| {
         // The smallest buffer that is large enough, else the largest one.
         let best = p
@@ -62,7 +62,7 @@ fn take<T: Elem>(len: usize) -> Vec<T> {
 }
 
 /// Returns a scratch buffer to the pool.
-fn give<T: Elem>(v: Vec<T>) {
+pub(crate) fn give<T: Elem>(v: Vec<T>) {
     if v.capacity() > POOL_MAX_ELEMS || v.capacity() == 0 {
         return;
     }

@@ -336,3 +336,113 @@ fn non_contiguous_input_is_accepted() {
         .unwrap();
     assert!(max_abs_diff(&got, &want) < 1e-12);
 }
+
+/// Shapes for the direct (AVX-512, f32) path: (batch, in, out, [d, h, w], k, stride, padding).
+/// Together they cover 1, 2 and 3 registers of output channels (and of input channels in the
+/// input gradient), 16-, 8- and 4-voxel tiles with and without a partial last tile, tiles of 1,
+/// 2 and 4 rows with and without leftover rows, channel counts that are not multiples of 8,
+/// 1x1x1 kernels, stride 2, padding 0, 1 and 2, and batches.
+const DIRECT_CASES: &[Case] = &[
+    (1, 16, 8, [4, 5, 4], 3, 1, 1),
+    (2, 16, 48, [3, 4, 4], 3, 1, 1),
+    (1, 16, 16, [16, 16, 16], 3, 1, 1),
+    (2, 8, 16, [6, 5, 16], 3, 1, 1),
+    (1, 48, 16, [4, 4, 8], 3, 1, 1),
+    (2, 32, 32, [4, 4, 4], 3, 1, 1),
+    (3, 20, 40, [3, 4, 9], 3, 1, 1),
+    (1, 13, 48, [5, 3, 7], 3, 1, 0),
+    (2, 5, 3, [4, 5, 6], 3, 1, 2),
+    (2, 16, 16, [8, 6, 16], 3, 2, 1),
+    (1, 24, 20, [5, 7, 9], 3, 2, 1),
+    (2, 40, 8, [6, 6, 6], 2, 2, 0),
+    (1, 48, 16, [4, 5, 16], 1, 1, 0),
+    (2, 7, 33, [3, 4, 5], 1, 1, 0),
+    (1, 16, 20, [9, 8, 9], 1, 1, 0),
+    (1, 16, 16, [6, 6, 6], 1, 2, 0),
+];
+
+/// Autograd gradients of `sum(conv3d(x, w) * r)` wrt `x` and `w`, as f64.
+fn autograd(x: &Tensor, w: &Tensor, r: &Tensor, cfg: Conv3dConfig) -> [Vec<f64>; 2] {
+    let x = Var::from_tensor(x).unwrap();
+    let w = Var::from_tensor(w).unwrap();
+    let y = conv3d(&x, &w, cfg).unwrap();
+    let g = (y * r).unwrap().sum_all().unwrap().backward().unwrap();
+    [&x, &w].map(|v| {
+        let t = g.get(v).unwrap().to_dtype(DType::F64).unwrap();
+        t.flatten_all().unwrap().to_vec1::<f64>().unwrap()
+    })
+}
+
+/// Largest `|a - b| / max(1, |b|)`.
+fn max_rel_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs() / y.abs().max(1.0))
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn direct_path_matches_naive_loop_and_f64_gradients() {
+    for (i, &(b, c, o, [d, h, wd], k, s, p)) in DIRECT_CASES.iter().enumerate() {
+        let cfg = cfg(s, p);
+        let x = tensor(&[b, c, d, h, wd], 50 + i as u64);
+        let w = tensor(&[o, c, k, k, k], 60 + i as u64);
+        let g = geometry(x.dims(), w.dims(), cfg).unwrap();
+        if !direct::runs(&g) {
+            assert!(
+                !std::arch::is_x86_feature_detected!("avx512f"),
+                "case {i}: the direct path should run with AVX-512"
+            );
+            eprintln!("case {i}: no AVX-512, the direct path is not tested");
+        }
+        let (x32, w32) = (
+            x.to_dtype(DType::F32).unwrap(),
+            w.to_dtype(DType::F32).unwrap(),
+        );
+        let got: Vec<f64> = crate::nn::testing::flat(
+            &conv3d(&x32, &w32, cfg)
+                .unwrap()
+                .to_dtype(DType::F64)
+                .unwrap(),
+        );
+        let want = naive(&x, &w, cfg);
+        let err = max_rel_diff(&got, &want);
+        assert!(err < 2e-4, "case {i}: forward off by {err}");
+        // The f64 gradients take the im2col path, checked against finite differences above.
+        let r = tensor(&[b, o, g.od, g.oh, g.ow], 70 + i as u64);
+        let want = autograd(&x, &w, &r, cfg);
+        let got = autograd(&x32, &w32, &r.to_dtype(DType::F32).unwrap(), cfg);
+        for (name, a, e) in [("x", &got[0], &want[0]), ("w", &got[1], &want[1])] {
+            let err = max_rel_diff(a, e);
+            assert!(err < 2e-4, "case {i}: d/d{name} off by {err}");
+        }
+    }
+}
+
+#[test]
+fn direct_path_layer_with_and_without_bias() {
+    let x = tensor(&[2, 8, 6, 6, 8], 80);
+    let w = tensor(&[16, 8, 3, 3, 3], 81);
+    let bias = tensor(&[16], 82);
+    let cfg = Conv3dConfig::same(3);
+    let g = geometry(x.dims(), w.dims(), cfg).unwrap();
+    assert!(direct::runs(&g) || !std::arch::is_x86_feature_detected!("avx512f"));
+    let want = naive(&x, &w, cfg);
+    let bias_v: Vec<f64> = bias.to_vec1().unwrap();
+    let f32 = |t: &Tensor| t.to_dtype(DType::F32).unwrap();
+    for with_bias in [false, true] {
+        let layer = Conv3d::from_tensors(f32(&w), with_bias.then(|| f32(&bias)), cfg);
+        let y = layer.forward(&f32(&x)).unwrap();
+        let got = crate::nn::testing::flat(&y.to_dtype(DType::F64).unwrap());
+        let vol = g.out_volume();
+        for (j, (a, e)) in got.iter().zip(&want).enumerate() {
+            let shift = if with_bias {
+                bias_v[(j / vol) % 16]
+            } else {
+                0.0
+            };
+            assert!((a - e - shift).abs() < 1e-4, "bias {with_bias}: {a} vs {e}");
+        }
+    }
+}

@@ -1,0 +1,421 @@
+//! The AVX-512 register-tiled inner loops of the direct convolution (f32), behind bounds-checked
+//! safe wrappers.
+//!
+//! Both kernels keep a tile of accumulators in the 32 zmm registers, with the output channels
+//! (or, for the weight gradient, the output-gradient channels) in the 16 lanes:
+//!
+//! - [`Forward`]: `R` rows of `V` output voxels along x times `NB` registers of 16 output
+//!   channels. For each tap and input channel it loads `NB` weight vectors and broadcasts the
+//!   input value of each of the `R V` voxels (one fused broadcast-load per FMA), like a gemm
+//!   microkernel whose left matrix is read straight from the padded channels-last input (voxel
+//!   stride `XS`, a compile-time constant so that every broadcast is one base register plus a
+//!   displacement);
+//! - [`Pointwise`]: 16 voxels in the lanes times 16 output channels, on channels-first data (a
+//!   1x1x1 convolution);
+//! - [`WeightGrad`]: `CB` consecutive input channels of one tap times `NB` registers of
+//!   output-gradient channels, accumulated over every output voxel.
+//!
+//! This is the only `unsafe` in the engine: `core::arch` intrinsics on raw pointers inside
+//! `#[target_feature(enable = "avx512f")]` functions. It is confined here because the safe
+//! alternatives do not reach gemm speed: the default x86-64 target has no FMA or AVX, so plain
+//! code autovectorises to 4-lane SSE2, and safe SIMD dispatch needs a crate the engine does not
+//! depend on. Safety rests on two checks in the safe wrappers: the CPU supports AVX-512F
+//! (checked once, in `new`), and every pointer offset a kernel reads or writes lies inside its
+//! slice (asserted per call from the same bounds the loops use).
+#![allow(unsafe_code)]
+
+#[cfg(target_arch = "x86_64")]
+use core::arch::x86_64::{
+    __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
+};
+
+/// Lanes of one zmm register of f32.
+pub(super) const LANES: usize = 16;
+
+/// Whether this CPU runs the kernels.
+pub(super) fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// `out[r V + v][j * 16 + l] = sum over taps t and channels ci < c of
+/// x[r * row_step + taps[t] + v * XS + ci] * w[(t * c + ci) * NB * 16 + j * 16 + l]` for
+/// `r < R`, `v < V`: `R` rows of `V` voxels.
+///
+/// # Safety
+/// AVX-512F is available; `x + (R - 1) * row_step + taps[t] + (V - 1) * XS + c` is in bounds
+/// for every tap, `w` holds `taps.len() * c * NB * 16` elements and `out` has room for
+/// `R * V * NB * 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn forward_tile<const XS: usize, const NB: usize, const V: usize, const R: usize>(
+    x: *const f32,
+    row_step: usize,
+    taps: &[usize],
+    c: usize,
+    w: *const f32,
+    out: *mut f32,
+) {
+    let mut acc = [[[_mm512_setzero_ps(); NB]; V]; R];
+    let mut wp = w;
+    for &t in taps {
+        // SAFETY: in bounds by the caller's contract.
+        let xt: [*const f32; R] = core::array::from_fn(|r| unsafe { x.add(r * row_step + t) });
+        for ci in 0..c {
+            let mut wv = [_mm512_setzero_ps(); NB];
+            for (j, r) in wv.iter_mut().enumerate() {
+                // SAFETY: row (t, ci) of the weights has NB * 16 elements.
+                *r = unsafe { _mm512_loadu_ps(wp.add(j * LANES)) };
+            }
+            for (acc_r, xr) in acc.iter_mut().zip(&xt) {
+                for (v, acc_v) in acc_r.iter_mut().enumerate() {
+                    // SAFETY: see the contract.
+                    let a = _mm512_set1_ps(unsafe { *xr.add(v * XS + ci) });
+                    for (s, wj) in acc_v.iter_mut().zip(&wv) {
+                        *s = _mm512_fmadd_ps(a, *wj, *s);
+                    }
+                }
+            }
+            // SAFETY: at most one past the end of the weights.
+            wp = unsafe { wp.add(NB * LANES) };
+        }
+    }
+    for (r, acc_r) in acc.iter().enumerate() {
+        // SAFETY: `out` has room for R * V * NB * 16 elements.
+        unsafe { store(acc_r, out.add(r * V * NB * LANES)) };
+    }
+}
+
+/// Writes a `[R][NB]` register tile to `out`, row-major.
+///
+/// # Safety
+/// AVX-512F is available and `out` has room for `R * NB * 16` elements.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn store<const NB: usize, const R: usize>(acc: &[[__m512; NB]; R], out: *mut f32) {
+    for (r, row) in acc.iter().enumerate() {
+        for (j, s) in row.iter().enumerate() {
+            // SAFETY: the contract gives `out` room for R * NB * 16 elements.
+            unsafe { _mm512_storeu_ps(out.add((r * NB + j) * LANES), *s) };
+        }
+    }
+}
+
+/// `out[r][j * 16 + l] = sum over rows i and voxels v < n of x[rows[i] + v * xs + r] *
+/// dy[(i * n + v) * NB * 16 + j * 16 + l]` for `r < CB`.
+///
+/// # Safety
+/// AVX-512F is available; `x + rows[i] + (n - 1) * xs + CB` is in bounds for every row, `dy`
+/// holds `rows.len() * n * NB * 16` elements and `out` has room for `CB * NB * 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn weight_tile<const NB: usize, const CB: usize>(
+    x: *const f32,
+    rows: &[usize],
+    n: usize,
+    xs: usize,
+    dy: *const f32,
+    out: *mut f32,
+) {
+    let mut acc = [[_mm512_setzero_ps(); NB]; CB];
+    let mut dp = dy;
+    for &row in rows {
+        // SAFETY: in bounds by the caller's contract.
+        let mut xp = unsafe { x.add(row) };
+        for _ in 0..n {
+            let mut g = [_mm512_setzero_ps(); NB];
+            for (j, r) in g.iter_mut().enumerate() {
+                // SAFETY: voxel (row, v) of dy has NB * 16 elements.
+                *r = unsafe { _mm512_loadu_ps(dp.add(j * LANES)) };
+            }
+            for (ci, acc_c) in acc.iter_mut().enumerate() {
+                // SAFETY: see the contract.
+                let a = _mm512_set1_ps(unsafe { *xp.add(ci) });
+                for (s, gj) in acc_c.iter_mut().zip(&g) {
+                    *s = _mm512_fmadd_ps(a, *gj, *s);
+                }
+            }
+            xp = xp.wrapping_add(xs);
+            // SAFETY: at most one past the end of dy.
+            dp = unsafe { dp.add(NB * LANES) };
+        }
+    }
+    // SAFETY: `out` has room for CB * NB * 16 elements.
+    unsafe { store(&acc, out) };
+}
+
+/// `out[o][l] = sum over kk < k of w[kk * w_stride + o] * a[kk * a_stride + l]` for
+/// `o < 16`, `l < 16`: 16 voxels (the lanes) of 16 output channels of a pointwise convolution on
+/// channels-first data.
+///
+/// # Safety
+/// AVX-512F is available; `a + (k - 1) * a_stride + 16` and `w + (k - 1) * w_stride + 16` are
+/// in bounds and `out` has room for 256 elements.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn pointwise_tile(
+    a: *const f32,
+    a_stride: usize,
+    k: usize,
+    w: *const f32,
+    w_stride: usize,
+    out: *mut f32,
+) {
+    let mut acc = [[_mm512_setzero_ps(); 1]; LANES];
+    for kk in 0..k {
+        // SAFETY: in bounds by the contract.
+        let av = unsafe { _mm512_loadu_ps(a.add(kk * a_stride)) };
+        let wk = unsafe { w.add(kk * w_stride) };
+        for (o, s) in acc.iter_mut().enumerate() {
+            // SAFETY: in bounds by the contract.
+            let wo = _mm512_set1_ps(unsafe { *wk.add(o) });
+            s[0] = _mm512_fmadd_ps(wo, av, s[0]);
+        }
+    }
+    // SAFETY: `out` has room for 16 * 16 elements.
+    unsafe { store(&acc, out) };
+}
+
+/// Runs [`pointwise_tile`] after checking AVX-512F (once, in [`pointwise`]) and the bounds.
+#[derive(Clone, Copy)]
+pub(super) struct Pointwise(());
+
+/// The pointwise kernel, or `None` if the CPU lacks AVX-512F.
+pub(super) fn pointwise() -> Option<Pointwise> {
+    (cfg!(target_arch = "x86_64") && available()).then_some(Pointwise(()))
+}
+
+impl Pointwise {
+    /// `out[o * 16 + l] = sum over kk < k of w[kk * w_stride + o] * a[kk * a_stride + l]`
+    /// (`o, l < 16`).
+    pub fn run(
+        &self,
+        (a, a_stride): (&[f32], usize),
+        k: usize,
+        (w, w_stride): (&[f32], usize),
+        out: &mut [f32],
+    ) {
+        assert!(k > 0);
+        assert!(
+            (k - 1) * a_stride + LANES <= a.len(),
+            "pointwise: input out of bounds"
+        );
+        assert!(
+            (k - 1) * w_stride + LANES <= w.len(),
+            "pointwise: weights out of bounds"
+        );
+        assert!(out.len() >= LANES * LANES);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `pointwise()` checked AVX-512F; the asserts are the kernel's bounds contract.
+        unsafe {
+            pointwise_tile(
+                a.as_ptr(),
+                a_stride,
+                k,
+                w.as_ptr(),
+                w_stride,
+                out.as_mut_ptr(),
+            )
+        }
+    }
+}
+
+/// The signature of the forward kernels.
+type ForwardFn = unsafe fn(*const f32, usize, &[usize], usize, *const f32, *mut f32);
+
+/// The signature of the weight-gradient kernels.
+type WeightFn = unsafe fn(*const f32, &[usize], usize, usize, *const f32, *mut f32);
+
+/// The forward kernel for voxel stride `xs`, `nb` registers of output channels and tiles of
+/// `r` rows of `v` voxels.
+#[derive(Clone, Copy)]
+pub(super) struct Forward {
+    f: ForwardFn,
+    xs: usize,
+    nb: usize,
+    v: usize,
+    r: usize,
+}
+
+/// Picks `forward_tile::<XS, NB, V, R>` for the runtime `xs`.
+macro_rules! forward_for_xs {
+    ($xs:expr, $nb:literal, $v:literal, $r:literal) => {
+        match $xs {
+            8 => Some(forward_tile::<8, $nb, $v, $r> as ForwardFn),
+            16 => Some(forward_tile::<16, $nb, $v, $r> as ForwardFn),
+            24 => Some(forward_tile::<24, $nb, $v, $r> as ForwardFn),
+            32 => Some(forward_tile::<32, $nb, $v, $r> as ForwardFn),
+            40 => Some(forward_tile::<40, $nb, $v, $r> as ForwardFn),
+            48 => Some(forward_tile::<48, $nb, $v, $r> as ForwardFn),
+            64 => Some(forward_tile::<64, $nb, $v, $r> as ForwardFn),
+            80 => Some(forward_tile::<80, $nb, $v, $r> as ForwardFn),
+            96 => Some(forward_tile::<96, $nb, $v, $r> as ForwardFn),
+            _ => None,
+        }
+    };
+}
+
+impl Forward {
+    /// `(nb, v, r)` tiles compiled: `nb` registers of output channels for `r` rows of `v`
+    /// voxels, about 16 to 24 accumulators. Each `(nb, v)` also has a one-row variant.
+    pub const TILES: [(usize, usize, usize); 7] = [
+        (1, 16, 1),
+        (1, 8, 2),
+        (1, 4, 4),
+        (2, 8, 1),
+        (2, 4, 2),
+        (3, 8, 1),
+        (3, 4, 2),
+    ];
+
+    /// The kernel, or `None` if the CPU lacks AVX-512F or the combination is not compiled
+    /// (voxel strides `xs`: `stride * channels` with the channels a multiple of 8 up to 48 and
+    /// the stride 1 or 2; `(nb, v, r)`: [`Self::TILES`] and `(nb, v, 1)`).
+    pub fn new(xs: usize, nb: usize, v: usize, r: usize) -> Option<Self> {
+        if !available() {
+            return None;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            let f = match (nb, v, r) {
+                (1, 16, 1) => forward_for_xs!(xs, 1, 16, 1),
+                (1, 8, 2) => forward_for_xs!(xs, 1, 8, 2),
+                (1, 8, 1) => forward_for_xs!(xs, 1, 8, 1),
+                (1, 4, 4) => forward_for_xs!(xs, 1, 4, 4),
+                (1, 4, 1) => forward_for_xs!(xs, 1, 4, 1),
+                (2, 8, 1) => forward_for_xs!(xs, 2, 8, 1),
+                (2, 4, 2) => forward_for_xs!(xs, 2, 4, 2),
+                (2, 4, 1) => forward_for_xs!(xs, 2, 4, 1),
+                (3, 8, 1) => forward_for_xs!(xs, 3, 8, 1),
+                (3, 4, 2) => forward_for_xs!(xs, 3, 4, 2),
+                (3, 4, 1) => forward_for_xs!(xs, 3, 4, 1),
+                _ => None,
+            }?;
+            Some(Self { f, xs, nb, v, r })
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (xs, nb, v, r);
+            None
+        }
+    }
+
+    /// Rows per tile.
+    pub fn rows(&self) -> usize {
+        self.r
+    }
+
+    /// Voxels per tile.
+    pub fn voxels(&self) -> usize {
+        self.v
+    }
+
+    /// Computes one tile (see `forward_tile`): rows `row_step` apart of voxels starting at
+    /// `x[base..]`, into `out[..r * v * nb * 16]`, with `c` channels per tap and the weights `w`
+    /// (`[taps][c][nb * 16]`).
+    pub fn run(
+        &self,
+        x: &[f32],
+        (base, row_step): (usize, usize),
+        taps: &[usize],
+        c: usize,
+        w: &[f32],
+        out: &mut [f32],
+    ) {
+        let reach = (self.r - 1) * row_step
+            + taps.iter().max().copied().unwrap_or(0)
+            + (self.v - 1) * self.xs
+            + c;
+        assert!(
+            base + reach <= x.len(),
+            "direct conv: input tile out of bounds"
+        );
+        assert!(w.len() >= taps.len() * c * self.nb * LANES);
+        assert!(out.len() >= self.r * self.v * self.nb * LANES);
+        // SAFETY: `new` checked AVX-512F; the asserts above are the kernel's bounds contract.
+        unsafe {
+            (self.f)(
+                x.as_ptr().add(base),
+                row_step,
+                taps,
+                c,
+                w.as_ptr(),
+                out.as_mut_ptr(),
+            )
+        }
+    }
+}
+
+/// The weight-gradient kernel for `nb` registers of output-gradient channels and `cb` input
+/// channels.
+#[derive(Clone, Copy)]
+pub(super) struct WeightGrad {
+    f: WeightFn,
+    nb: usize,
+    cb: usize,
+}
+
+impl WeightGrad {
+    /// The kernel, or `None` if the CPU lacks AVX-512F or `(nb, cb)` is not one of
+    /// `(1, 16)`, `(1, 8)`, `(2, 8)`, `(3, 8)`.
+    pub fn new(nb: usize, cb: usize) -> Option<Self> {
+        if !available() {
+            return None;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            let f: WeightFn = match (nb, cb) {
+                (1, 16) => weight_tile::<1, 16>,
+                (1, 8) => weight_tile::<1, 8>,
+                (2, 8) => weight_tile::<2, 8>,
+                (3, 8) => weight_tile::<3, 8>,
+                _ => return None,
+            };
+            Some(Self { f, nb, cb })
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (nb, cb);
+            None
+        }
+    }
+
+    /// Accumulates one block (see `weight_tile`): `cb` channels starting at `x[off..]` for the
+    /// rows of voxels starting at `off + rows[i]`, `n` voxels `xs` apart per row, against `dy`
+    /// (`[rows][n][nb * 16]`), into `out[..cb * nb * 16]`.
+    pub fn run(
+        &self,
+        x: &[f32],
+        off: usize,
+        rows: &[usize],
+        (n, xs): (usize, usize),
+        dy: &[f32],
+        out: &mut [f32],
+    ) {
+        assert!(n > 0);
+        let reach = rows.iter().max().copied().unwrap_or(0) + (n - 1) * xs + self.cb;
+        assert!(
+            off + reach <= x.len(),
+            "direct conv: input rows out of bounds"
+        );
+        assert!(dy.len() >= rows.len() * n * self.nb * LANES);
+        assert!(out.len() >= self.cb * self.nb * LANES);
+        // SAFETY: `new` checked AVX-512F; the asserts above are the kernel's bounds contract.
+        unsafe {
+            (self.f)(
+                x.as_ptr().add(off),
+                rows,
+                n,
+                xs,
+                dy.as_ptr(),
+                out.as_mut_ptr(),
+            )
+        }
+    }
+}
