@@ -191,23 +191,33 @@ fn resize_scales_the_region_along_the_axis() {
 }
 
 #[test]
-fn drag_brings_the_tracked_point_to_the_target() {
+fn drag_brings_the_surface_to_the_target() {
     let Some((engine, shape)) = shared("drag") else {
         return;
     };
-    // The backrest's top-right corner pulled up.
+    // The backrest's top-right corner pulled up into empty space.
     let handle = Vec3::new(0.8, 0.45, 0.28);
     let target = handle + Vec3::new(0.0, 0.25, 0.0);
-    let (_, outcome) = apply(engine, shape, Operation::Drag { handle, target });
+    let (edited, outcome) = apply(engine, shape, Operation::Drag { handle, target });
     let cell = engine.grid().feature_cell_size();
-    let d = outcome.drag_points[0].distance(target);
+    let (before, after) = (shape.volume.sample(target), edited.volume.sample(target));
+    let tracked = outcome.drag_points[0].distance(target);
     eprintln!(
-        "drag: tracked point {:?}, {d:.3} from the target (F cell {cell:.3})",
-        outcome.drag_points[0]
+        "drag: TSDF at the target {before:.3} -> {after:.3}; the handle's feature tracked \
+         {tracked:.3} from the target (F cell {cell:.3})"
     );
+    assert!(before > 0.09, "the target was empty space: {before:.3}");
     assert!(
-        d <= cell,
-        "tracked point {d:.3} from the target, more than one F cell"
+        after.abs() <= 0.5 * cell,
+        "the surface should pass within half an F cell of the target: TSDF {after:.3}"
+    );
+    // The other end of the backrest stays: the drag is local.
+    let far = Vec3::new(-0.6, 0.3, 0.28);
+    let (far_before, far_after) = (shape.volume.sample(far), edited.volume.sample(far));
+    eprintln!("drag: TSDF at the backrest's other end {far_before:.3} -> {far_after:.3}");
+    assert!(
+        far_before < 0.0 && far_after < 0.0,
+        "the other end of the backrest changed"
     );
 }
 

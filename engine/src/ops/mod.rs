@@ -402,7 +402,7 @@ pub fn target_pairs(
 }
 
 /// The smooth warp of a drag from `handle` to `target` (F cells) on the F grid, as
-/// (target cell, source point) pairs for the cells it moves: the handle's neighbourhood
+/// (target cell, source cell) pairs for the cells it moves: the handle's neighbourhood
 /// within [`warp::drag_radius`] (the smallest radius [`warp::DRAG_FALLOFF`] in world units)
 /// follows it.
 fn drag_warp_pairs(handle: Vec3, target: Vec3, grid: &EditGrid) -> Vec<(Vec3, Vec3)> {
@@ -419,8 +419,11 @@ fn drag_warp_pairs(handle: Vec3, target: Vec3, grid: &EditGrid) -> Vec<(Vec3, Ve
                 if !grid.contains_feature(p) || p.distance(handle) > reach {
                     continue;
                 }
-                let source = warp::invert_warp(p, &disp);
-                if source.distance(p) > 1e-3 {
+                // Whole cells: x_t holds wavelet coefficients, whose detail bands do not
+                // survive interpolation at fractional offsets (a stretched drag tore shapes
+                // apart), so each cell takes the values of the cell its warp comes from.
+                let source = warp::invert_warp(p, &disp).round();
+                if source != p {
                     out.push((p, source));
                 }
             }
