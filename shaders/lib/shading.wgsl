@@ -43,7 +43,7 @@ fn srgb_encode(c: vec3<f32>) -> vec3<f32> {
     let s1 = sqrt(x);
     let s2 = sqrt(s1);
     let s3 = sqrt(s2);
-    let hi = 0.585122381 * s1 + 0.783140355 * s2 - 0.368262736 * s3;
+    let hi = 0.5851224 * s1 + 0.7831404 * s2 - 0.3682627 * s3;
     return select(hi, lo, x <= vec3<f32>(0.0031308));
 }
 

@@ -126,7 +126,7 @@ pub fn srgb_encode(c: Vec3) -> Vec3 {
             let s1 = x.sqrt();
             let s2 = s1.sqrt();
             let s3 = s2.sqrt();
-            0.585122381 * s1 + 0.783140355 * s2 - 0.368262736 * s3
+            0.585_122_4 * s1 + 0.783_140_4 * s2 - 0.368_262_7 * s3
         }
     };
     Vec3::new(f(c.x), f(c.y), f(c.z))
@@ -463,7 +463,10 @@ mod tests {
             .map(|x| (srgb_encode(Vec3::splat(x)).x - exact(x)).abs())
             .fold(0.0f32, f32::max);
         assert!(worst * 255.0 < 0.45, "worst error {} / 255", worst * 255.0);
-        assert_eq!(srgb_encode(Vec3::new(-1.0, 0.0, 2.0)), Vec3::new(0.0, 0.0, 1.0));
+        assert_eq!(
+            srgb_encode(Vec3::new(-1.0, 0.0, 2.0)),
+            Vec3::new(0.0, 0.0, 1.0)
+        );
     }
 
     #[test]
