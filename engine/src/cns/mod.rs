@@ -8,8 +8,7 @@
 //! (a delete by z emptied the region and everything else with it), so the default moves x_t,
 //! only within reach of the edit ([`CnsSession::set_x_t_support`]), starting from the operator
 //! applied to x_t itself ([`CnsSession::set_x_t_start`]: the source pasted at a copy's target,
-//! empty space in a delete's region, a drag's neighbourhood warped to its target); F then
-//! pulls the start toward what the model expects.
+//! empty space in a delete's region); F then pulls the start toward what the model expects.
 //!
 //! Stopping: the paper's loss rule (below a third of the unedited shape's mismatch, i.e. of the
 //! first loss when the start is x_t itself), a plateau rule (the loss fell by under 5% over
@@ -219,7 +218,7 @@ impl<'m> CnsSession<'m> {
     /// within reach of a target point `p` of `moves` ((target, source) pairs in F cells) takes
     /// x_t's value at the matching point of the source, `source + (cell - p)` (the nearest
     /// target wins). So a copy starts with the source's x_t pasted at the target, a delete
-    /// with empty space in the region, a drag with x_t warped smoothly to its target.
+    /// with empty space in the region.
     pub fn set_x_t_start(&mut self, moves: &[(Vec3, Vec3)]) -> Result<()> {
         if moves.is_empty() {
             self.x_t_start = None;

@@ -381,8 +381,7 @@ impl EditEngine {
             session.set_x_t_support(&source.support(cns.x_t_radius))?;
         }
         if cns.x_t_start_from_operator && cns.variables != crate::cns::OptimizedVariables::Z {
-            session.set_x_t_start(&source.moves())?;
-            source.start_drags_at_targets();
+            session.set_x_t_start(source.moves())?;
         }
         let protect_targets = match protect {
             Some(region) => {

@@ -53,8 +53,6 @@ pub struct DragState {
     max: Vec3,
     /// Whether F_k of this step has been used for tracking yet (the first step has P_0 = A).
     started: bool,
-    /// Whether x_t's start already carried the handle to the target ([`Self::start_at_target`]).
-    carried: bool,
 }
 
 impl DragState {
@@ -79,19 +77,7 @@ impl DragState {
             tolerance,
             max: Vec3::new((nx - 1) as f32, (ny - 1) as f32, (nz - 1) as f32),
             started: false,
-            carried: false,
         })
-    }
-
-    /// For an x_t that already carries the drag (its warp, see
-    /// `EditTargets::start_drags_at_targets`): tracking starts at the target on the first
-    /// step and reports where the handle's feature is, with no motion supervision. Pulling
-    /// the patch on, measured, tore the warped shape open at the handle (the handle's feature
-    /// changes on the way, so tracking never settles within half a cell of the target).
-    pub fn start_at_target(&mut self) {
-        self.point = self.target;
-        self.started = true;
-        self.carried = true;
     }
 
     /// The tracked point (F cells).
@@ -99,10 +85,9 @@ impl DragState {
         self.point
     }
 
-    /// True once the tracked point is within the tolerance of the target, or at once for a
-    /// drag its x_t start carried ([`Self::start_at_target`]).
+    /// True once the tracked point is within the tolerance of the target.
     pub fn arrived(&self) -> bool {
-        self.carried || self.point.distance(self.target) <= self.tolerance
+        self.point.distance(self.target) <= self.tolerance
     }
 
     /// Point tracking on the current F (skipped on the first step, where P_0 = A).

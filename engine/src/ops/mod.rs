@@ -10,9 +10,7 @@
 //! - rotate (beyond the paper): Gamma = the region turned about a pivot and axis, V = F0 at
 //!   the matching unrotated point;
 //! - cut-paste: copy then delete, as one set of targets;
-//! - drag: motion supervision and point tracking on F at every step ([`drag`]); its x_t
-//!   start is a smooth warp that carries the handle's neighbourhood to the target
-//!   ([`warp`]), after which tracking starts at the target.
+//! - drag: motion supervision and point tracking on F at every step ([`drag`]).
 //!
 //! [`EditTargets`] joins the operations of one edit into the per-step targets the
 //! optimisation ([`crate::cns::CnsSession::optimize_with`]) asks for.
@@ -401,37 +399,6 @@ pub fn target_pairs(
     }
 }
 
-/// The smooth warp of a drag from `handle` to `target` (F cells) on the F grid, as
-/// (target cell, source cell) pairs for the cells it moves: the handle's neighbourhood
-/// within [`warp::drag_radius`] (the smallest radius [`warp::DRAG_FALLOFF`] in world units)
-/// follows it.
-fn drag_warp_pairs(handle: Vec3, target: Vec3, grid: &EditGrid) -> Vec<(Vec3, Vec3)> {
-    let min_radius = warp::DRAG_FALLOFF / grid.feature_cell_size();
-    let disp = warp::drag_displacement(handle, target, min_radius);
-    let reach = warp::drag_radius(handle, target, min_radius) + target.distance(handle);
-    let lo = (handle - Vec3::splat(reach)).floor();
-    let hi = (handle + Vec3::splat(reach)).ceil();
-    let mut out = Vec::new();
-    for i in lo.x as i32..=hi.x as i32 {
-        for j in lo.y as i32..=hi.y as i32 {
-            for k in lo.z as i32..=hi.z as i32 {
-                let p = Vec3::new(i as f32, j as f32, k as f32);
-                if !grid.contains_feature(p) || p.distance(handle) > reach {
-                    continue;
-                }
-                // Whole cells: x_t holds wavelet coefficients, whose detail bands do not
-                // survive interpolation at fractional offsets (a stretched drag tore shapes
-                // apart), so each cell takes the values of the cell its warp comes from.
-                let source = warp::invert_warp(p, &disp).round();
-                if source != p {
-                    out.push((p, source));
-                }
-            }
-        }
-    }
-    out
-}
-
 /// The per-step targets of one edit: the fixed targets of its copy/delete/resize/rotate/
 /// cut-paste operations joined into one set, plus each drag's motion supervision.
 ///
@@ -442,9 +409,6 @@ pub struct EditTargets {
     fixed: Option<FeatureTargets>,
     /// The fixed targets' (target point, source point) pairs (F cells).
     moves: Vec<(Vec3, Vec3)>,
-    /// The drags' smooth warps as (target point, source point) pairs (F cells): the x_t
-    /// start of a drag ([`warp::drag_displacement`] on the F grid).
-    warps: Vec<(Vec3, Vec3)>,
     drags: Vec<DragState>,
     first_fixed_loss: Option<f32>,
     stop_ratio: f32,
@@ -464,20 +428,14 @@ impl EditTargets {
     ) -> Result<Self> {
         let mut fixed: Vec<FeatureTargets> = Vec::new();
         let mut moves = Vec::new();
-        let mut warps = Vec::new();
         let mut drags = Vec::new();
         for op in ops {
             match op {
                 Operation::Drag { handle, target } => {
                     validate(op, grid)?;
-                    let (handle, target) = (
+                    drags.push(DragState::new(
                         grid.feature_from_world(*handle),
                         grid.feature_from_world(*target),
-                    );
-                    warps.extend(drag_warp_pairs(handle, target, grid));
-                    drags.push(DragState::new(
-                        handle,
-                        target,
                         session.f0(),
                         drag_tolerance,
                     )?);
@@ -509,7 +467,6 @@ impl EditTargets {
         Ok(Self {
             fixed,
             moves,
-            warps,
             drags,
             first_fixed_loss: None,
             stop_ratio: session.config().stop_ratio,
@@ -533,24 +490,13 @@ impl EditTargets {
         for d in &self.drags {
             out.extend(d.path().into_iter().map(|p| (p, drag::R2.max(radius))));
         }
-        out.extend(self.warps.iter().map(|&(p, _)| (p, radius)));
         out
     }
 
-    /// The (target point, source point) pairs (F cells) of the operator applied to x_t:
-    /// where each target's values come from. The fixed targets' pairs, then the drags'
-    /// warps.
-    pub fn moves(&self) -> Vec<(Vec3, Vec3)> {
-        self.moves.iter().chain(&self.warps).copied().collect()
-    }
-
-    /// For an x_t that starts from [`Self::moves`] (the drags already carried out by their
-    /// warps): each drag's tracking starts at its target, so the first step checks that the
-    /// handle's feature is there instead of supervising motion from the handle.
-    pub fn start_drags_at_targets(&mut self) {
-        for d in &mut self.drags {
-            d.start_at_target();
-        }
+    /// The (target point, source point) pairs of the fixed targets (F cells): where each
+    /// target's values come from.
+    pub fn moves(&self) -> &[(Vec3, Vec3)] {
+        &self.moves
     }
 
     /// The fixed targets, if the edit has any.

@@ -216,39 +216,3 @@ fn drag_tracks_the_moved_feature_and_never_overshoots() {
     let s = near.supervision(&f0).expect("targets");
     assert!(s.points.contains(&(handle + Vec3::new(0.7, 0.0, 0.0))));
 }
-
-#[test]
-fn a_drag_starts_from_its_warp_and_tracks_from_the_target() {
-    let (unet, schedule, x0, z0, tsdf, grid) = setup();
-    let session =
-        CnsSession::new(&unet, &schedule, &x0, &z0, CnsConfig::default()).expect("session");
-    let handle = Vec3::new(0.0, 0.45, 0.0);
-    let target = Vec3::new(0.0, 0.7, 0.0);
-    let ops = [Operation::Drag { handle, target }];
-    let mut targets = EditTargets::new(&ops, &session, &grid, &tsdf, 0.1, 0.5).expect("targets");
-    let (h, t) = (
-        grid.feature_from_world(handle),
-        grid.feature_from_world(target),
-    );
-    let moves = targets.moves();
-    assert!(!moves.is_empty(), "a drag has an x_t start");
-    // The handle's cell takes its values from near the handle minus the drag, cells far
-    // from the handle stay as they are (no pair), and no source lies beyond the handle's side.
-    let up = (t - h).normalize();
-    for &(p, source) in &moves {
-        assert!(grid.contains_feature(p));
-        assert!(
-            (p - source).dot(up) > 0.0,
-            "{p} takes {source}: not moved along the drag"
-        );
-        assert!(p.distance(h) <= 2.0 * (t - h).length() + 0.3 / grid.feature_cell_size() + 1.0);
-    }
-    // The x_t support covers every moved cell.
-    let support = targets.support(0.5);
-    for &(p, _) in &moves {
-        assert!(support.iter().any(|&(q, r)| q.distance(p) <= r + 1e-6));
-    }
-    assert_eq!(targets.drag_points(), vec![h]);
-    targets.start_drags_at_targets();
-    assert_eq!(targets.drag_points(), vec![t]);
-}

@@ -1,7 +1,10 @@
 //! Smooth space warps: the compact falloff, a drag's displacement field (the handle's
 //! neighbourhood moves by `target - handle`, fading out with distance) and its inverse by
-//! fixed-point iteration. The drag operator starts x_t from this warp of x_t
-//! ([`super::EditTargets`]), and the eval baselines warp the TSDF and x0 with it.
+//! fixed-point iteration. The eval baselines warp the TSDF and x0 with them.
+//!
+//! Tried as the drag operator's x_t start (as the other operators start from the operator
+//! applied to x_t) and not kept: x_t holds wavelet coefficients, so a fractional warp tore
+//! a stretched backrest apart, and a whole-cell warp dropped a raised patch of the thin seat.
 
 use glam::Vec3;
 
