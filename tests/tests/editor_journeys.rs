@@ -691,13 +691,7 @@ fn the_copy_arrow_tip_drags_the_displacement() {
         "the camera moved"
     );
     // A press away from the tip orbits as before.
-    let away = from + egui::vec2(150.0, 80.0);
-    drag(&mut harness, away, away + egui::vec2(40.0, 0.0), 4);
-    assert_eq!(harness.state().tools().displacement, after);
-    assert!(
-        screen(&harness, centre).distance(centre_px) > 1.0,
-        "orbit still works"
-    );
+    assert_a_press_away_orbits(&mut harness, from, centre, |app| app.tools().displacement);
 }
 
 /// Chooses the region operation `op` (by its button) and the Orbit tool, so that grabbing the
@@ -723,6 +717,24 @@ fn slider_value(harness: &mut Harness<'static, EditorApp>, label: &str) -> f32 {
         .accesskit_node()
         .numeric_value()
         .expect("the slider has a value") as f32
+}
+
+/// A press 150 x 80 points away from `from` (away from the gizmo) and a drag orbit the camera
+/// (the world point `watched` moves on screen) and leave the gizmo's `value` as it was.
+fn assert_a_press_away_orbits<T: PartialEq + std::fmt::Debug>(
+    harness: &mut Harness<'static, EditorApp>,
+    from: egui::Pos2,
+    watched: Vec3,
+    value: impl Fn(&EditorApp) -> T,
+) {
+    let (watched_px, before) = (screen(harness, watched), value(harness.state()));
+    let away = from + egui::vec2(150.0, 80.0);
+    drag(harness, away, away + egui::vec2(40.0, 0.0), 4);
+    assert_eq!(value(harness.state()), before);
+    assert!(
+        screen(harness, watched).distance(watched_px) > 1.0,
+        "orbit still works"
+    );
 }
 
 /// The gizmo edits the panel's values, not the history (as the copy arrow does).
@@ -782,13 +794,8 @@ fn the_resize_handle_drags_the_factor() {
     assert_eq!(clamped, *tools::FACTOR_RANGE.end());
     assert_history_untouched(&harness);
     // A press away from the handle orbits as before.
-    let away = from + egui::vec2(150.0, 80.0);
-    drag(&mut harness, away, away + egui::vec2(40.0, 0.0), 4);
     assert_eq!(harness.state().tools().factor, clamped);
-    assert!(
-        screen(&harness, anchor).distance(anchor_px) > 1.0,
-        "orbit still works"
-    );
+    assert_a_press_away_orbits(&mut harness, from, anchor, |app| app.tools().factor);
 }
 
 #[test]

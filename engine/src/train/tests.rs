@@ -71,6 +71,30 @@ fn params_of(t: &Trainer) -> Vec<Vec<f32>> {
         .collect()
 }
 
+/// Trains 60 steps, checking each step's stats with `check`, and asserts that the detail
+/// loss of the last 10 steps averages under half that of the first 10.
+fn assert_detail_loss_halves(t: &mut Trainer, data: &Toy, check: impl Fn(&StepStats)) {
+    let mut first = Vec::new();
+    let mut last = Vec::new();
+    for i in 0..60 {
+        let s = t.train_step(data).expect("step");
+        check(&s);
+        if i < 10 {
+            first.push(s.loss_detail);
+        }
+        if i >= 50 {
+            last.push(s.loss_detail);
+        }
+    }
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    assert!(
+        mean(&last) < 0.5 * mean(&first),
+        "{} -> {}",
+        mean(&first),
+        mean(&last)
+    );
+}
+
 #[test]
 fn resume_continues_exactly() {
     let data = Toy::new();
@@ -122,25 +146,9 @@ fn loss_falls_and_export_loads() {
     let data = Toy::new();
     let dev = Device::Cpu;
     let mut trainer = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
-    let mut first = Vec::new();
-    let mut last = Vec::new();
-    for i in 0..60 {
-        let s = trainer.train_step(&data).expect("step");
+    assert_detail_loss_halves(&mut trainer, &data, |s| {
         assert!(s.loss_eps.is_finite() && s.loss_detail.is_finite());
-        if i < 10 {
-            first.push(s.loss_detail);
-        }
-        if i >= 50 {
-            last.push(s.loss_detail);
-        }
-    }
-    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
-    assert!(
-        mean(&last) < 0.5 * mean(&first),
-        "{} -> {}",
-        mean(&first),
-        mean(&last)
-    );
+    });
     let dir = tempfile::tempdir().expect("tempdir");
     trainer
         .export(dir.path(), DType::F16, false)
@@ -242,25 +250,9 @@ fn detail_only_run_from_a_model_folder_trains_the_decoder_and_keeps_the_rest() {
         .expect("export");
     assert_eq!(folder_tensors(loaded_dir.path()), before);
 
-    let mut first = Vec::new();
-    let mut last = Vec::new();
-    for i in 0..60 {
-        let s = t.train_step(&data).expect("step");
+    assert_detail_loss_halves(&mut t, &data, |s| {
         assert_eq!(s.loss_eps, 0.0, "no diffusion loss in a detail-only step");
-        if i < 10 {
-            first.push(s.loss_detail);
-        }
-        if i >= 50 {
-            last.push(s.loss_detail);
-        }
-    }
-    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
-    assert!(
-        mean(&last) < 0.5 * mean(&first),
-        "{} -> {}",
-        mean(&first),
-        mean(&last)
-    );
+    });
     // The export has every tensor: the encoder and U-Net as loaded, the decoder changed.
     let out = tempfile::tempdir().expect("tempdir");
     t.export(out.path(), DType::F32, true).expect("export");
