@@ -6,6 +6,10 @@
 //! `cargo run -p cns-edit-engine --example detail_pack -- CACHE_DIR MODEL_DIR OUT.safetensors
 //! [--split train|validation] [--data DIR] [--max N]`
 //!
+//! `CACHE_DIR` is the cache root (`~/.cache/cns-edit`); the dataset is the model's category
+//! (`config.json`'s `category`: ShapeNet benches or ModelNet10 chairs), with the same split
+//! as `cns-edit train` uses for it.
+//!
 //! - `detail_input`: `[N, 1, 32, 32, 32]`, the coarse reconstruction one level up (scaled as
 //!   the decoder expects, see `data::representation::detail_input_scale`);
 //! - `detail_target`: `[N, 7, 32, 32, 32]`, that level's detail bands, normalised with the
@@ -19,7 +23,9 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use cns_edit_engine::candle_core::{DType, Device, Tensor};
-use cns_edit_engine::data::{BenchDataset, DatasetOptions};
+use cns_edit_engine::data::{
+    BenchDataset, CHAIR_VALIDATION_FRACTION, DEFAULT_VALIDATION_FRACTION, DatasetOptions,
+};
 use cns_edit_engine::model::weights::load_config;
 use cns_edit_engine::train::TrainingSet;
 use cns_edit_engine::train::bench_set::SplitTrainingSet;
@@ -42,17 +48,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let max_shapes = flag("--max").map(|v| v.parse::<usize>()).transpose()?;
     let config = load_config(&PathBuf::from(model_dir))?;
+    let chairs = config.category == "chair";
     let options = DatasetOptions {
         max_shapes,
+        validation_fraction: if chairs {
+            CHAIR_VALIDATION_FRACTION
+        } else {
+            DEFAULT_VALIDATION_FRACTION
+        },
         ..DatasetOptions::default()
     };
-    let dataset = BenchDataset::prepare_with(
-        &data.join("shapenet-bench"),
-        &PathBuf::from(cache),
-        &config.representation,
-        &options,
-        &|_, _| {},
-    )?;
+    let cache = PathBuf::from(cache);
+    let dataset = if chairs {
+        BenchDataset::prepare_chairs(
+            &data.join("modelnet10-chair").join("chair.npy.gz"),
+            &cache,
+            &config.representation,
+            &options,
+            &|_, _| {},
+        )?
+    } else {
+        BenchDataset::prepare_with(
+            &data.join("shapenet-bench"),
+            &cache,
+            &config.representation,
+            &options,
+            &|_, _| {},
+        )?
+    };
     if config.coarse_norm.as_ref() != Some(dataset.coarse_norm())
         || config.fine_norm != dataset.fine_norm()
     {

@@ -19,7 +19,7 @@ pub use representation::{
     ChannelStats, Normalization, SURFACE_TOLERANCE, ShapeLayout, ShapeTensors, decode, encode,
     mirror_x, occupancy_iou,
 };
-pub use split::{DEFAULT_VALIDATION_FRACTION, Split, is_validation};
+pub use split::{CHAIR_VALIDATION_FRACTION, DEFAULT_VALIDATION_FRACTION, Split, is_validation};
 
 /// `shared/data/<sub>` for tests, or `None` (after saying so) when it is absent; panics when
 /// absent and `CNS_REQUIRE_DATA` is set.

@@ -8,6 +8,11 @@
 /// Default fraction of the shapes held out for validation (about 137 of the 1713 benches).
 pub const DEFAULT_VALIDATION_FRACTION: f64 = 0.08;
 
+/// Fraction held out of the ModelNet10 chairs: 112 of the 889 non-empty chairs, so that the
+/// chair category also keeps at least 100 validation shapes (the bench fraction would hold
+/// out only 63).
+pub const CHAIR_VALIDATION_FRACTION: f64 = 0.14;
+
 /// Which part of a dataset a shape belongs to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -156,5 +161,21 @@ mod tests {
             .filter(|id| is_validation(id, DEFAULT_VALIDATION_FRACTION))
             .collect();
         assert!(half.iter().all(|id| val.contains(id)));
+    }
+
+    #[test]
+    fn chair_ids_keep_at_least_100_validation_shapes() {
+        // The chair dataset names its shapes by array index (chair 0 is empty and skipped).
+        let ids: Vec<String> = (1..890).map(|i| format!("chair_{i:04}")).collect();
+        let val = ids
+            .iter()
+            .filter(|id| is_validation(id, CHAIR_VALIDATION_FRACTION))
+            .count();
+        assert_eq!(val, 112);
+        let at_bench_fraction = ids
+            .iter()
+            .filter(|id| is_validation(id, DEFAULT_VALIDATION_FRACTION))
+            .count();
+        assert!(at_bench_fraction < 100, "{at_bench_fraction}");
     }
 }
