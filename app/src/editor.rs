@@ -82,8 +82,13 @@ pub fn run() -> Result<()> {
 
 /// The default shape: the procedural demo bench as an `n`^3 TSDF.
 pub fn default_shape_volume_at(n: usize) -> Result<Volume> {
+    default_shape_of("bench", n)
+}
+
+/// The procedural demo shape of a model category (`primitives::demo_shape`) as an `n`^3 TSDF.
+pub fn default_shape_of(category: &str, n: usize) -> Result<Volume> {
     Ok(tsdf::tsdf_from_mesh(
-        &primitives::demo_bench(),
+        &primitives::demo_shape(category),
         &TsdfParams::with_resolution(n),
     )?)
 }
@@ -95,8 +100,10 @@ pub fn default_shape_volume() -> Result<Volume> {
 
 /// What the editor starts with.
 pub struct EditorInit {
-    /// The shape shown first.
+    /// The shape shown first: the model category's demo shape.
     pub volume: Volume,
+    /// That category (`"bench"` without a model).
+    pub category: String,
     /// The trained model, or `None` (the editor is then a viewer; Apply explains why).
     pub model: Option<LoadedModel>,
     /// Why there is no model, for the notice.
@@ -109,6 +116,9 @@ impl EditorInit {
         let n = model
             .as_ref()
             .map_or(DEFAULT_RESOLUTION, LoadedModel::resolution);
+        let category = model
+            .as_ref()
+            .map_or_else(|| "bench".to_string(), |m| m.category().to_string());
         let model_missing = model.is_none().then(|| {
             format!(
                 "No trained model at {} (set {}): editing is unavailable.",
@@ -117,7 +127,8 @@ impl EditorInit {
             )
         });
         Ok(Self {
-            volume: default_shape_volume_at(n)?,
+            volume: default_shape_of(&category, n)?,
+            category,
             model,
             model_missing,
         })
@@ -216,12 +227,17 @@ impl EditorApp {
         let volume = Arc::new(init.volume);
         let state = DocState::from_volume(volume.clone());
         let mask_n = volume.n;
-        let doc = Document::new("Default bench", state, None, CanonicalFrame::IDENTITY);
+        let doc = Document::new(
+            format!("Default {}", init.category),
+            state,
+            None,
+            CanonicalFrame::IDENTITY,
+        );
         let ctx = cc.egui_ctx.clone();
         let default_latent = init
             .model
             .as_ref()
-            .map(|m| engine_link::default_latent_path(&m.dir));
+            .map(|m| engine_link::default_latent_path(&m.dir, m.category()));
         let mut engine_notice = init.model_missing;
         let engine = init.model.and_then(|model| {
             match EngineLink::start(model, move || ctx.request_repaint()) {

@@ -23,10 +23,13 @@ pub fn default_model_dir() -> PathBuf {
     std::env::var_os(MODEL_DIR_ENV).map_or_else(|| crate::assets::model_dir("bench"), PathBuf::from)
 }
 
-/// The shipped default latent of a model folder: the demo bench's code, decoded at startup
-/// instead of encoding the procedural bench (a decode is several times faster).
-pub fn default_latent_path(model_dir: &Path) -> PathBuf {
-    model_dir.join("latents").join("demo_bench.cnslatent")
+/// The shipped default latent of a model folder: the code of its category's demo shape
+/// (`latents/demo_bench.cnslatent`, `latents/demo_chair.cnslatent`), decoded at startup
+/// instead of encoding the procedural shape (a decode is several times faster).
+pub fn default_latent_path(model_dir: &Path, category: &str) -> PathBuf {
+    model_dir
+        .join("latents")
+        .join(format!("demo_{category}.cnslatent"))
 }
 
 /// A loaded model, ready to start a worker around (loading takes a moment: do it once).
@@ -56,6 +59,11 @@ impl LoadedModel {
     /// The TSDF resolution the model works at.
     pub fn resolution(&self) -> usize {
         self.engine.resolution()
+    }
+
+    /// The shape category the model was trained on (`"bench"`, `"chair"`).
+    pub fn category(&self) -> &str {
+        &self.engine.model().config.category
     }
 }
 

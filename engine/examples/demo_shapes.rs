@@ -1,6 +1,7 @@
 //! Writes the procedural demo shapes (no dataset involved) as OBJ files, the inputs of the
 //! shipped default latents: `cargo run -p cns-edit-engine --example demo_shapes -- OUT_DIR`,
-//! then `cns-edit encode OUT_DIR/NAME.obj --out assets/models/bench/latents/NAME.cnslatent`.
+//! then `cns-edit encode OUT_DIR/NAME.obj --out assets/models/bench/latents/NAME.cnslatent`
+//! (and `demo_chair.obj` with `--model assets/models/chair` into that model's `latents/`).
 
 use std::path::PathBuf;
 
@@ -33,6 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (name, mesh) in [
         ("demo_bench", primitives::demo_bench()),
         ("long_bench", long_bench),
+        ("demo_chair", primitives::demo_chair()),
     ] {
         let path = out.join(format!("{name}.obj"));
         export::save_mesh(&mesh, &path, true)?;

@@ -28,8 +28,9 @@ use crate::model::weights::RepresentationConfig;
 use crate::{Error, Result};
 
 /// Version of the cache file format (and of what goes into it: bump it when the TSDF or
-/// wavelet code changes its output, so old caches are rebuilt).
-pub const CACHE_FORMAT_VERSION: u32 = 1;
+/// wavelet code changes its output, so old caches are rebuilt). 2: solids touching the
+/// border of a voxel grid end at the grid's face (`tsdf_from_voxels`).
+pub const CACHE_FORMAT_VERSION: u32 = 2;
 
 /// The file's first bytes.
 pub const MAGIC: &[u8; 8] = b"CNSSHAPE";

@@ -105,8 +105,43 @@ pub fn demo_bench() -> TriMesh {
         (Vec3::new(-0.8, -0.45, 0.18), Vec3::new(-0.7, -0.05, 0.28)),
         (Vec3::new(0.7, -0.45, 0.18), Vec3::new(0.8, -0.05, 0.28)),
     ];
+    box_soup(&boxes)
+}
+
+/// A simple procedural chair (seat, backrest, four legs) as a soup of overlapping boxes, posed
+/// like the ModelNet10 chairs of the training data (see `data::npy`): y up with the legs at the
+/// bottom and the backrest at +z, the height spanning [-0.9, 0.9] as the canonical frame of an
+/// imported mesh fits it.
+pub fn demo_chair() -> TriMesh {
+    let boxes = [
+        // Seat.
+        (Vec3::new(-0.42, -0.12, -0.4), Vec3::new(0.42, 0.0, 0.4)),
+        // Backrest and its two posts.
+        (Vec3::new(-0.42, 0.3, 0.3), Vec3::new(0.42, 0.9, 0.4)),
+        (Vec3::new(-0.42, 0.0, 0.3), Vec3::new(-0.32, 0.3, 0.4)),
+        (Vec3::new(0.32, 0.0, 0.3), Vec3::new(0.42, 0.3, 0.4)),
+        // Legs.
+        (Vec3::new(-0.42, -0.9, -0.4), Vec3::new(-0.32, -0.12, -0.3)),
+        (Vec3::new(0.32, -0.9, -0.4), Vec3::new(0.42, -0.12, -0.3)),
+        (Vec3::new(-0.42, -0.9, 0.3), Vec3::new(-0.32, -0.12, 0.4)),
+        (Vec3::new(0.32, -0.9, 0.3), Vec3::new(0.42, -0.12, 0.4)),
+    ];
+    box_soup(&boxes)
+}
+
+/// The procedural demo shape of a model category (`"chair"`: [`demo_chair`]; anything else:
+/// [`demo_bench`]).
+pub fn demo_shape(category: &str) -> TriMesh {
+    match category {
+        "chair" => demo_chair(),
+        _ => demo_bench(),
+    }
+}
+
+/// Boxes `(min, max)` as one mesh of overlapping closed cuboids.
+fn box_soup(boxes: &[(Vec3, Vec3)]) -> TriMesh {
     let mut mesh = TriMesh::default();
-    for (lo, hi) in boxes {
+    for &(lo, hi) in boxes {
         let part = cuboid(lo, hi);
         let base = mesh.positions.len() as u32;
         mesh.positions.extend(part.positions);
@@ -158,5 +193,24 @@ mod tests {
                 .sum();
             assert!(vol > 0.0);
         }
+    }
+
+    #[test]
+    fn demo_chair_stands_on_its_legs_with_the_backrest_behind() {
+        let chair = demo_shape("chair");
+        let (lo, hi) = chair.positions.iter().fold(
+            (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)),
+            |(a, b), &p| (a.min(p), b.max(p)),
+        );
+        // The height spans the canonical frame's [-0.9, 0.9]; narrower than tall.
+        assert!(
+            (lo.y + 0.9).abs() < 1e-6 && (hi.y - 0.9).abs() < 1e-6,
+            "{lo} {hi}"
+        );
+        assert!(hi.x - lo.x < hi.y - lo.y);
+        // Everything above the seat is at the back (+z), as in the chair data.
+        let above: Vec<&Vec3> = chair.positions.iter().filter(|p| p.y > 0.05).collect();
+        assert!(!above.is_empty() && above.iter().all(|p| p.z >= 0.3));
+        assert_eq!(demo_shape("bench").positions, demo_bench().positions);
     }
 }

@@ -272,19 +272,35 @@ fn voxel_size(grid: &VoxelGrid) -> f32 {
 }
 
 /// Signed distance (world units) at every voxel centre of `grid`: positive outside, the
-/// surface half-way between an occupied and an empty voxel centre.
+/// surface half-way between an occupied and an empty voxel centre. Everything beyond the grid
+/// is empty: an occupied voxel on the border is half a voxel from the surface, however thick
+/// the solid behind it (the distances inside are taken on the grid with a ring of empty
+/// voxels around it).
 fn native_signed_distance(grid: &VoxelGrid) -> Vec<f32> {
     let to_inside = squared_distance_to(&grid.occupied, grid.dims, true);
-    let to_outside = squared_distance_to(&grid.occupied, grid.dims, false);
+    let [dx, dy, dz] = grid.dims;
+    let padded_dims = [dx + 2, dy + 2, dz + 2];
+    let mut padded = vec![false; padded_dims.iter().product()];
+    for x in 0..dx {
+        for y in 0..dy {
+            let src = &grid.occupied[(x * dy + y) * dz..][..dz];
+            let at = ((x + 1) * (dy + 2) + y + 1) * (dz + 2) + 1;
+            padded[at..at + dz].copy_from_slice(src);
+        }
+    }
+    let to_outside_padded = squared_distance_to(&padded, padded_dims, false);
+    let to_outside = |i: usize| {
+        let (x, y, z) = (i / (dy * dz), (i / dz) % dy, i % dz);
+        to_outside_padded[((x + 1) * (dy + 2) + y + 1) * (dz + 2) + z + 1]
+    };
     let voxel = voxel_size(grid);
     grid.occupied
         .par_iter()
-        .zip(to_inside.par_iter().zip(to_outside.par_iter()))
-        .map(|(&occ, (&din, &dout))| {
+        .zip(to_inside.par_iter())
+        .enumerate()
+        .map(|(i, (&occ, &din))| {
             if occ {
-                // An all-occupied grid has no outside voxel: treat the border as outside.
-                let d = if dout.is_finite() { dout.sqrt() } else { 1.0 };
-                -(d - 0.5) * voxel
+                -(to_outside(i).sqrt() - 0.5) * voxel
             } else {
                 (din.sqrt() - 0.5) * voxel
             }
@@ -421,5 +437,45 @@ mod tests {
         // Voxelised surfaces are only good to about one native voxel.
         let e = max_error_near_surface(&v, |p| primitives::sphere_sdf(p, Vec3::ZERO, r), 0.1);
         assert!(e <= 1.0 * h, "error {e} vs native voxel {h}");
+    }
+
+    /// A thick solid that fills the grid up to its border ends at the grid's face: the border
+    /// voxel is half a voxel inside, and a point beyond the face is outside by its distance to
+    /// it (before the fix the border voxel was as deep inside as the solid is thick, so the
+    /// surface was pushed out past the grid).
+    #[test]
+    fn a_solid_touching_the_grid_border_ends_at_the_grid_face() {
+        let dim = 16;
+        let (scale, translate) = (1.0, Vec3::splat(-0.5));
+        let h = scale / dim as f32;
+        let mut grid = VoxelGrid::new([dim; 3], translate, scale);
+        // The half x < 8 is solid: 8 voxels thick, touching the face x = -0.5.
+        for x in 0..8 {
+            for y in 0..dim {
+                for z in 0..dim {
+                    grid.occupied[(x * dim + y) * dim + z] = true;
+                }
+            }
+        }
+        let v = tsdf_from_voxels(
+            &grid,
+            &CanonicalFrame::IDENTITY,
+            &TsdfParams {
+                truncation: 0.2,
+                ..TsdfParams::with_resolution(32)
+            },
+        )
+        .expect("tsdf");
+        // Cells of the 32^3 grid over [-1, 1]^3 are 1/16 = one native voxel wide; cell i's
+        // centre is at -1 + (i + 0.5) / 16. Cell 8 is centred on the border voxel (x = -0.4688),
+        // cell 7 one voxel beyond it, and cell 15 on the solid's inner face.
+        let (j, k) = (16, 16);
+        let at = |i: usize| v.data[(i * 32 + j) * 32 + k];
+        assert!((at(8) + 0.5 * h).abs() < 1e-4, "border voxel: {}", at(8));
+        assert!((at(7) - 0.5 * h).abs() < 1e-4, "beyond the face: {}", at(7));
+        assert!((at(5) - 2.5 * h).abs() < 1e-4, "further out: {}", at(5));
+        // The other face of the slab, inside the grid, is unchanged: half a voxel each side.
+        assert!((at(15) + 0.5 * h).abs() < 1e-4, "{}", at(15));
+        assert!((at(16) - 0.5 * h).abs() < 1e-4, "{}", at(16));
     }
 }
