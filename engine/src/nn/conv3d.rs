@@ -24,10 +24,11 @@
 //! elements each) so that repeated calls do not page-fault fresh column buffers.
 //!
 //! For f32 with at most `direct::MAX_CHANNELS` input and output channels on a CPU with
-//! AVX-512F, the `direct` module replaces all of this with an implicit-GEMM kernel that never
-//! builds a column matrix (the small-channel U-Net convolutions, where the im2col copies and
-//! transposes cost more than the multiply); f64 (the finite-difference tests) and larger
-//! convolutions take the im2col path.
+//! AVX-512F or AVX2 + FMA, the `direct` module replaces all of this with an implicit-GEMM
+//! kernel that never builds a column matrix (the small-channel U-Net convolutions, where the
+//! im2col copies and transposes cost more than the multiply); f64 (the finite-difference tests)
+//! and larger convolutions take the im2col path. The environment variable `CNS_CONV_ISA`
+//! (`avx512`, `avx2` or `none`, read once) forces one instruction set or the im2col path.
 //!
 //! On devices other than the CPU, and for dtypes other than f32/f64, [`conv3d`] falls back to
 //! [`conv3d_composed`] (one candle `conv2d` per kernel depth, summed), which candle

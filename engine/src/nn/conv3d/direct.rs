@@ -9,11 +9,11 @@
 //!    every output voxel reads in bounds without a branch, at offset
 //!    `voxel base + ((kz hp + ky) wp + kx) cp`;
 //! 2. forward: for each output plane (parallel over `(b, z)`), tiles of `R` rows of `V` voxels
-//!    along x are computed by an AVX-512 register-tiled kernel (`avx512::Forward`; several
-//!    rows when the rows are short, so that a tile keeps 16 to 24 accumulators): the output
-//!    channels in the lanes, the weights packed `[tap][c][o padded to 16]`, the input values
-//!    broadcast straight from `xp` (the implicit left matrix of the gemm). The channels-last
-//!    result is transposed back to NCDHW;
+//!    along x are computed by a register-tiled kernel (`avx512::Forward`, or `avx2::Forward`
+//!    without AVX-512; several rows when the rows are short, so that a tile keeps 16 to 24
+//!    accumulators on AVX-512, 12 on AVX2): the output channels in the lanes, the weights
+//!    packed `[tap][c][o padded to 16]`, the input values broadcast straight from `xp` (the
+//!    implicit left matrix of the gemm). The channels-last result is transposed back to NCDHW;
 //! 3. input gradient: for stride 1 the same forward on `dY` with the flipped, channel-swapped
 //!    kernel and padding `k - 1 - p`; otherwise (stride 2) the input voxels split into
 //!    `stride^3` classes by index modulo the stride, each a stride-1 convolution of the padded
@@ -21,18 +21,21 @@
 //!    `input_grad_by_residue`);
 //! 4. weight gradient: `dW[tap][c][o] = sum over voxels v of xp[v + tap][c] dY[v][o]`, one
 //!    register block per (tap, 8 or 16 input channels) streaming every voxel
-//!    (`avx512::WeightGrad`), with `dY` channels-last; blocks (and, when there are few of them,
-//!    slices of the output rows, summed afterwards) run in parallel.
+//!    (`avx512::WeightGrad`, `avx2::WeightGrad`), with `dY` channels-last; blocks (and, when
+//!    there are few of them, slices of the output rows, summed afterwards) run in parallel.
 //!
 //! Pointwise convolutions (1x1x1, stride 1, no padding) skip the channels-last copies: the
 //! forward and the input gradient are one product on the NCDHW data with 16 voxels in the
 //! lanes (`pointwise`); their weight gradient takes step 4.
 //!
-//! Every function returns `None` where the path does not apply (no AVX-512F, too many
-//! channels, stride other than 1 or 2, a kernel tile that is not compiled) and the caller falls
-//! back to im2col + gemm. Scratch buffers come from the per-thread pool of the `cpu` module.
-//! Memory is not chunked like the im2col path's: the copies are about the size of the input
-//! and output (the padded input grows by `(1 + 2p / n)^3`).
+//! The instruction set is chosen once per pass (`kernels::selected`): AVX-512F where the CPU
+//! has it, else AVX2 + FMA; the environment variable `CNS_CONV_ISA` (`avx512`, `avx2` or
+//! `none`, read once) overrides it, e.g. to run the AVX2 kernels or the im2col path on an
+//! AVX-512 machine. Every function returns `None` where the path does not apply (neither set,
+//! too many channels, stride other than 1 or 2, a kernel tile that is not compiled) and the
+//! caller falls back to im2col + gemm. Scratch buffers come from the per-thread pool of the
+//! `cpu` module. Memory is not chunked like the im2col path's: the copies are about the size of
+//! the input and output (the padded input grows by `(1 + 2p / n)^3`).
 
 use candle_core::{CpuStorage, Layout, Result};
 use rayon::prelude::*;
@@ -40,31 +43,39 @@ use rayon::prelude::*;
 use super::super::im2col::{ConvGeom, transpose_into};
 use super::cpu::{contiguous, flipped_geometry, give, is_pointwise, take};
 
+mod avx2;
 mod avx512;
+mod kernels;
 
-use avx512::{Forward, LANES, WeightGrad};
+pub(crate) use kernels::Isa;
+#[cfg(test)]
+pub(crate) use kernels::with_isa;
+use kernels::{Forward, LANES, WeightGrad, record, selected};
 
 /// Most input and output channels of the direct path (3 registers of output channels).
 pub(crate) const MAX_CHANNELS: usize = 48;
 
-/// Whether the direct path handles convolutions of geometry `g` on this CPU.
+/// Whether the direct path handles convolutions of geometry `g` (given an instruction set).
 pub(crate) fn supports(g: &ConvGeom) -> bool {
     (1..=MAX_CHANNELS).contains(&g.c)
         && (1..=MAX_CHANNELS).contains(&g.o)
         && matches!(g.stride, 1 | 2)
         && g.ow > 0
-        && avx512::available()
 }
 
-/// Whether [`supports`] holds and every kernel the three passes of `g` need is compiled (for
-/// the tests: a case for which this holds exercises the direct path).
+/// Whether an instruction set is selected on this thread, [`supports`] holds and every kernel
+/// the three passes of `g` need is compiled (for the tests: a case for which this holds
+/// exercises the direct path).
 #[cfg(test)]
 pub(crate) fn runs(g: &ConvGeom) -> bool {
     let nb = registers(g.o);
+    let Some(isa) = selected() else {
+        return false;
+    };
     supports(g)
-        && forward_kernels(g).is_some()
-        && WeightGrad::new(nb, block_channels(nb, padded_channels(g.c))).is_some()
-        && flipped_geometry(g).is_none_or(|gt| supports(&gt) && forward_kernels(&gt).is_some())
+        && forward_kernels(isa, g).is_some()
+        && WeightGrad::new(isa, nb, block_channels(nb, padded_channels(g.c))).is_some()
+        && flipped_geometry(g).is_none_or(|gt| supports(&gt) && forward_kernels(isa, &gt).is_some())
 }
 
 /// The padded channel count (a multiple of 8) that is the voxel stride of [`Padded`].
@@ -204,10 +215,10 @@ fn pack_flipped(w: &[f32], g: &ConvGeom) -> Vec<f32> {
     out
 }
 
-/// The widest compiled tile of `nb` registers for rows of `len` voxels (at least 4 voxels; the
-/// excess of a row's last tile is computed and discarded): `(v, rows)`.
-fn tile_for(nb: usize, len: usize) -> Option<(usize, usize)> {
-    Forward::TILES
+/// The widest compiled tile of `isa` of `nb` registers for rows of `len` voxels (at least 4
+/// voxels; the excess of a row's last tile is computed and discarded): `(v, rows)`.
+fn tile_for(isa: Isa, nb: usize, len: usize) -> Option<(usize, usize)> {
+    Forward::tiles(isa)
         .iter()
         .filter(|&&(n, v, _)| n == nb && v <= len.max(4))
         .max_by_key(|&&(_, v, _)| v)
@@ -215,19 +226,22 @@ fn tile_for(nb: usize, len: usize) -> Option<(usize, usize)> {
 }
 
 /// The forward kernels for `g`: tiles of several rows, and of one row for the rest.
-fn forward_kernels(g: &ConvGeom) -> Option<(Forward, Forward)> {
+fn forward_kernels(isa: Isa, g: &ConvGeom) -> Option<(Forward, Forward)> {
     let nb = registers(g.o);
     let xs = g.stride * padded_channels(g.c);
-    let (v, r) = tile_for(nb, g.ow)?;
-    Some((Forward::new(xs, nb, v, r)?, Forward::new(xs, nb, v, 1)?))
+    let (v, r) = tile_for(isa, nb, g.ow)?;
+    Some((
+        Forward::new(isa, xs, nb, v, r)?,
+        Forward::new(isa, xs, nb, v, 1)?,
+    ))
 }
 
 /// `y = conv(x, w)` (NCDHW in and out) with the packed weights `wpk` of [`pack_forward`].
-fn conv(x: &[f32], wpk: &[f32], g: &ConvGeom) -> Option<Vec<f32>> {
+fn conv(isa: Isa, x: &[f32], wpk: &[f32], g: &ConvGeom) -> Option<Vec<f32>> {
     if !supports(g) {
         return None;
     }
-    let (multi, single) = forward_kernels(g)?;
+    let (multi, single) = forward_kernels(isa, g)?;
     let xp = Padded::new(x, g);
     let taps = xp.taps(g);
     let (o, ow, v) = (g.o, g.ow, multi.voxels());
@@ -289,12 +303,13 @@ const POINTWISE_CHUNK: usize = 512;
 /// lanes) by 16 of the `n` outputs; tasks are runs of [`POINTWISE_CHUNK`] voxels, each given
 /// its pieces of the `n` output rows.
 fn pointwise(
+    isa: Isa,
     a: &[f32],
     (b, k, vol): (usize, usize, usize),
     wpk: &[f32],
     n: usize,
 ) -> Option<Vec<f32>> {
-    let kernel = avx512::pointwise()?;
+    let kernel = kernels::pointwise(isa)?;
     let np = registers(n) * LANES;
     let mut out = vec![0.0; b * n * vol];
     let per_batch = vol.div_ceil(POINTWISE_CHUNK);
@@ -345,16 +360,23 @@ pub(crate) fn forward(
     wl: &Layout,
     g: &ConvGeom,
 ) -> Result<Option<CpuStorage>> {
+    let Some(isa) = selected() else {
+        return Ok(None);
+    };
     if !matches!(x, CpuStorage::F32(_)) || !supports(g) {
         return Ok(None);
     }
     let x = contiguous::<f32>(x, xl, "input")?;
     let w = contiguous::<f32>(w, wl, "weight")?;
-    if is_pointwise(g) {
-        let y = pointwise(x, (g.b, g.c, g.in_volume()), &pack_forward(w, g), g.o);
-        return Ok(y.map(CpuStorage::F32));
-    }
-    Ok(conv(x, &pack_forward(w, g), g).map(CpuStorage::F32))
+    let y = if is_pointwise(g) {
+        pointwise(isa, x, (g.b, g.c, g.in_volume()), &pack_forward(w, g), g.o)
+    } else {
+        conv(isa, x, &pack_forward(w, g), g)
+    };
+    Ok(y.map(|y| {
+        record(isa);
+        CpuStorage::F32(y)
+    }))
 }
 
 /// Input gradient on f32 storages for stride 1 (the flipped-kernel forward), `None` where the
@@ -366,19 +388,29 @@ pub(crate) fn backward_input(
     wl: &Layout,
     g: &ConvGeom,
 ) -> Result<Option<CpuStorage>> {
+    let Some(isa) = selected() else {
+        return Ok(None);
+    };
     if !matches!(dy, CpuStorage::F32(_)) || !supports(g) {
         return Ok(None);
     }
     let dy = contiguous::<f32>(dy, dyl, "output gradient")?;
     let w = contiguous::<f32>(w, wl, "weight")?;
     let dx = match flipped_geometry(g) {
-        Some(_) if is_pointwise(g) => {
-            pointwise(dy, (g.b, g.o, g.out_volume()), &pack_flipped(w, g), g.c)
-        }
-        Some(gt) => conv(dy, &pack_flipped(w, g), &gt),
-        None => input_grad_by_residue(dy, w, g),
+        Some(_) if is_pointwise(g) => pointwise(
+            isa,
+            dy,
+            (g.b, g.o, g.out_volume()),
+            &pack_flipped(w, g),
+            g.c,
+        ),
+        Some(gt) => conv(isa, dy, &pack_flipped(w, g), &gt),
+        None => input_grad_by_residue(isa, dy, w, g),
     };
-    Ok(dx.map(CpuStorage::F32))
+    Ok(dx.map(|dx| {
+        record(isa);
+        CpuStorage::F32(dx)
+    }))
 }
 
 /// Along one axis (kernel `k`, stride `s`, padding `p`), for each residue `r < s` of the input
@@ -401,7 +433,7 @@ fn residue_taps(k: usize, s: usize, p: usize) -> Vec<Vec<(usize, isize)>> {
 /// convolution of the (asymmetrically) padded, channels-last `dY` with a sub-kernel of those
 /// taps (unflipped, channels swapped). Input planes `(b, z)` run in parallel, each computing
 /// its `stride^2` classes in tiles of rows.
-fn input_grad_by_residue(dy: &[f32], w: &[f32], g: &ConvGeom) -> Option<Vec<f32>> {
+fn input_grad_by_residue(isa: Isa, dy: &[f32], w: &[f32], g: &ConvGeom) -> Option<Vec<f32>> {
     let s = g.stride;
     let axes = [(g.d, g.od, g.kd), (g.h, g.oh, g.kh), (g.w, g.ow, g.kw)];
     let taps: Vec<Vec<Vec<(usize, isize)>>> = axes
@@ -462,11 +494,14 @@ fn input_grad_by_residue(dy: &[f32], w: &[f32], g: &ConvGeom) -> Option<Vec<f32>
                     classes.push(None);
                     continue;
                 }
-                let (v, r) = tile_for(nb, len)?;
+                let (v, r) = tile_for(isa, nb, len)?;
                 classes.push(Some(Class {
                     taps: offs,
                     w: wpk,
-                    kernels: (Forward::new(cp, nb, v, r)?, Forward::new(cp, nb, v, 1)?),
+                    kernels: (
+                        Forward::new(isa, cp, nb, v, r)?,
+                        Forward::new(isa, cp, nb, v, 1)?,
+                    ),
                     len,
                 }));
             }
@@ -548,21 +583,27 @@ pub(crate) fn backward_weight(
     dyl: &Layout,
     g: &ConvGeom,
 ) -> Result<Option<CpuStorage>> {
+    let Some(isa) = selected() else {
+        return Ok(None);
+    };
     if !matches!(x, CpuStorage::F32(_)) || !supports(g) {
         return Ok(None);
     }
     let x = contiguous::<f32>(x, xl, "input")?;
     let dy = contiguous::<f32>(dy, dyl, "output gradient")?;
-    Ok(weight_grad(x, dy, g).map(CpuStorage::F32))
+    Ok(weight_grad(isa, x, dy, g).map(|dw| {
+        record(isa);
+        CpuStorage::F32(dw)
+    }))
 }
 
 /// `dW [o, c, kvol]` from the NCDHW input `x` and output gradient `dy`.
-fn weight_grad(x: &[f32], dy: &[f32], g: &ConvGeom) -> Option<Vec<f32>> {
+fn weight_grad(isa: Isa, x: &[f32], dy: &[f32], g: &ConvGeom) -> Option<Vec<f32>> {
     let nb = registers(g.o);
     let op = nb * LANES;
     let cp = padded_channels(g.c);
     let cb = block_channels(nb, cp);
-    let kernel = WeightGrad::new(nb, cb)?;
+    let kernel = WeightGrad::new(isa, nb, cb)?;
     let xp = Padded::new(x, g);
     let taps = xp.taps(g);
     let kvol = taps.len();

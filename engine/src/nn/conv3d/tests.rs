@@ -337,11 +337,12 @@ fn non_contiguous_input_is_accepted() {
     assert!(max_abs_diff(&got, &want) < 1e-12);
 }
 
-/// Shapes for the direct (AVX-512, f32) path: (batch, in, out, [d, h, w], k, stride, padding).
-/// Together they cover 1, 2 and 3 registers of output channels (and of input channels in the
-/// input gradient), 16-, 8- and 4-voxel tiles with and without a partial last tile, tiles of 1,
-/// 2 and 4 rows with and without leftover rows, channel counts that are not multiples of 8,
-/// 1x1x1 kernels, stride 2, padding 0, 1 and 2, and batches.
+/// Shapes for the direct (f32) path, run with each instruction set: (batch, in, out,
+/// [d, h, w], k, stride, padding). Together they cover 1, 2 and 3 registers of output channels
+/// (and of input channels in the input gradient), 16-, 8- and 4-voxel tiles (AVX-512) and
+/// 3-voxel tiles (AVX2) with and without a partial last tile, tiles of 1, 2 and 4 rows with and
+/// without leftover rows, channel counts that are not multiples of 8, 1x1x1 kernels, stride 2,
+/// padding 0, 1 and 2, and batches.
 const DIRECT_CASES: &[Case] = &[
     (1, 16, 8, [4, 5, 4], 3, 1, 1),
     (2, 16, 48, [3, 4, 4], 3, 1, 1),
@@ -382,52 +383,91 @@ fn max_rel_diff(a: &[f64], b: &[f64]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The instruction sets of the direct path, each forced in turn by the direct-path tests.
+const ISAS: [direct::Isa; 2] = [direct::Isa::Avx512, direct::Isa::Avx2];
+
+/// Runs `f` with the direct path forced to `isa` on this thread and checks that it ran exactly
+/// `passes` direct passes (forward, input or weight gradient), all with `isa`, when the CPU
+/// has it (none otherwise).
+fn with_isa(isa: direct::Isa, passes: usize, label: &str, f: impl FnOnce()) {
+    let ((), ran) = direct::with_isa(Some(isa), f);
+    let mut want = [0; 2];
+    if isa.available() {
+        want[isa as usize] = passes;
+    } else {
+        eprintln!("{label}: the CPU lacks {isa:?}, its direct path is not tested");
+    }
+    assert_eq!(
+        ran, want,
+        "{label}: direct passes run with [AVX-512, AVX2] when forcing {isa:?}"
+    );
+}
+
 #[test]
 fn direct_path_matches_naive_loop_and_f64_gradients() {
-    for (i, &(b, c, o, [d, h, wd], k, s, p)) in DIRECT_CASES.iter().enumerate() {
-        let cfg = cfg(s, p);
-        let x = tensor(&[b, c, d, h, wd], 50 + i as u64);
-        let w = tensor(&[o, c, k, k, k], 60 + i as u64);
-        let g = geometry(x.dims(), w.dims(), cfg).unwrap();
-        if !direct::runs(&g) {
-            assert!(
-                !std::arch::is_x86_feature_detected!("avx512f"),
-                "case {i}: the direct path should run with AVX-512"
-            );
-            eprintln!("case {i}: no AVX-512, the direct path is not tested");
+    for isa in ISAS {
+        for (i, &case) in DIRECT_CASES.iter().enumerate() {
+            // One forward, then the forward and both gradients of the f32 autograd (the f64
+            // ones take the im2col path).
+            let label = format!("case {i}, {isa:?}");
+            with_isa(isa, 4, &label, || check_direct_case(i, case, isa));
         }
-        let (x32, w32) = (
-            x.to_dtype(DType::F32).unwrap(),
-            w.to_dtype(DType::F32).unwrap(),
+    }
+}
+
+/// The direct path (with `isa` selected) against the naive loop and the f64 gradients.
+fn check_direct_case(i: usize, (b, c, o, [d, h, wd], k, s, p): Case, isa: direct::Isa) {
+    let cfg = cfg(s, p);
+    let x = tensor(&[b, c, d, h, wd], 50 + i as u64);
+    let w = tensor(&[o, c, k, k, k], 60 + i as u64);
+    let g = geometry(x.dims(), w.dims(), cfg).unwrap();
+    if !direct::runs(&g) {
+        assert!(
+            !isa.available(),
+            "case {i}: the direct path should run with {isa:?}"
         );
-        let got: Vec<f64> = crate::nn::testing::flat(
-            &conv3d(&x32, &w32, cfg)
-                .unwrap()
-                .to_dtype(DType::F64)
-                .unwrap(),
-        );
-        let want = naive(&x, &w, cfg);
-        let err = max_rel_diff(&got, &want);
-        assert!(err < 2e-4, "case {i}: forward off by {err}");
-        // The f64 gradients take the im2col path, checked against finite differences above.
-        let r = tensor(&[b, o, g.od, g.oh, g.ow], 70 + i as u64);
-        let want = autograd(&x, &w, &r, cfg);
-        let got = autograd(&x32, &w32, &r.to_dtype(DType::F32).unwrap(), cfg);
-        for (name, a, e) in [("x", &got[0], &want[0]), ("w", &got[1], &want[1])] {
-            let err = max_rel_diff(a, e);
-            assert!(err < 2e-4, "case {i}: d/d{name} off by {err}");
-        }
+    }
+    let (x32, w32) = (
+        x.to_dtype(DType::F32).unwrap(),
+        w.to_dtype(DType::F32).unwrap(),
+    );
+    let got: Vec<f64> = crate::nn::testing::flat(
+        &conv3d(&x32, &w32, cfg)
+            .unwrap()
+            .to_dtype(DType::F64)
+            .unwrap(),
+    );
+    let want = naive(&x, &w, cfg);
+    let err = max_rel_diff(&got, &want);
+    assert!(err < 2e-4, "case {i}, {isa:?}: forward off by {err}");
+    // The f64 gradients take the im2col path, checked against finite differences above.
+    let r = tensor(&[b, o, g.od, g.oh, g.ow], 70 + i as u64);
+    let want = autograd(&x, &w, &r, cfg);
+    let got = autograd(&x32, &w32, &r.to_dtype(DType::F32).unwrap(), cfg);
+    for (name, a, e) in [("x", &got[0], &want[0]), ("w", &got[1], &want[1])] {
+        let err = max_rel_diff(a, e);
+        assert!(err < 2e-4, "case {i}, {isa:?}: d/d{name} off by {err}");
     }
 }
 
 #[test]
 fn direct_path_layer_with_and_without_bias() {
+    for isa in ISAS {
+        // Two forward passes: without and with the bias.
+        with_isa(isa, 2, &format!("{isa:?}"), || {
+            layer_with_and_without_bias(isa)
+        });
+    }
+}
+
+/// A [`Conv3d`] layer on the direct path (with `isa` selected) against the naive loop.
+fn layer_with_and_without_bias(isa: direct::Isa) {
     let x = tensor(&[2, 8, 6, 6, 8], 80);
     let w = tensor(&[16, 8, 3, 3, 3], 81);
     let bias = tensor(&[16], 82);
     let cfg = Conv3dConfig::same(3);
     let g = geometry(x.dims(), w.dims(), cfg).unwrap();
-    assert!(direct::runs(&g) || !std::arch::is_x86_feature_detected!("avx512f"));
+    assert!(direct::runs(&g) || !isa.available());
     let want = naive(&x, &w, cfg);
     let bias_v: Vec<f64> = bias.to_vec1().unwrap();
     let f32 = |t: &Tensor| t.to_dtype(DType::F32).unwrap();
@@ -442,7 +482,10 @@ fn direct_path_layer_with_and_without_bias() {
             } else {
                 0.0
             };
-            assert!((a - e - shift).abs() < 1e-4, "bias {with_bias}: {a} vs {e}");
+            assert!(
+                (a - e - shift).abs() < 1e-4,
+                "{isa:?}, bias {with_bias}: {a} vs {e}"
+            );
         }
     }
 }

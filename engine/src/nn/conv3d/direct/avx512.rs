@@ -15,7 +15,8 @@
 //! - [`WeightGrad`]: `CB` consecutive input channels of one tap times `NB` registers of
 //!   output-gradient channels, accumulated over every output voxel.
 //!
-//! This is the only `unsafe` in the engine: `core::arch` intrinsics on raw pointers inside
+//! This file and its AVX2 counterpart `avx2.rs` (the same kernels for CPUs without AVX-512)
+//! are the only `unsafe` in the engine: `core::arch` intrinsics on raw pointers inside
 //! `#[target_feature(enable = "avx512f")]` functions. It is confined here because the safe
 //! alternatives do not reach gemm speed: the default x86-64 target has no FMA or AVX, so plain
 //! code autovectorises to 4-lane SSE2, and safe SIMD dispatch needs a crate the engine does not
@@ -29,8 +30,8 @@ use core::arch::x86_64::{
     __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
 };
 
-/// Lanes of one zmm register of f32.
-pub(super) const LANES: usize = 16;
+// Lanes of one zmm register of f32: one block of the packed layouts.
+use super::LANES;
 
 /// Whether this CPU runs the kernels.
 pub(super) fn available() -> bool {

@@ -1,0 +1,490 @@
+//! The AVX2 + FMA register-tiled inner loops of the direct convolution (f32), behind
+//! bounds-checked safe wrappers: the same three kernels, data layouts and contracts as
+//! `avx512.rs`, for the x86-64 CPUs without AVX-512 (most laptops).
+//!
+//! The layouts keep 16-lane blocks of output channels (`LANES`); here each block is two ymm
+//! registers of 8 lanes. With 16 ymm registers a tile holds at most 12 accumulators (6 blocks),
+//! plus the two weight (or output-gradient) vectors and one broadcast, like the 6x16 gemm
+//! microkernel of AVX2 BLAS libraries:
+//!
+//! - [`Forward`]: `R` rows of `V` output voxels along x (`R V <= 6`) times one block of 16
+//!   output channels at a time: for `NB` blocks the tile is computed in `NB` passes over the
+//!   taps and channels (the input values re-read from cache, the accumulators never spilled).
+//!   The voxel stride `XS` is a compile-time constant, as in `avx512.rs`;
+//! - [`Pointwise`]: 16 voxels (two ymm) times 6, 6 and 4 output channels in three passes, on
+//!   channels-first data (a 1x1x1 convolution);
+//! - [`WeightGrad`]: `CB` consecutive input channels of one tap times `NB` blocks of
+//!   output-gradient channels, accumulated over every output voxel, in passes of one block by 4
+//!   or 6 channels (8 or 12 accumulators), each streaming the block's voxels.
+//!
+//! Like `avx512.rs`, this file is `unsafe`: `core::arch` intrinsics on raw pointers inside
+//! `#[target_feature(enable = "avx2,fma")]` functions (the two files are the only `unsafe` in
+//! the engine). Safety rests on the same two checks in the safe wrappers: the CPU supports AVX2
+//! and FMA (`is_x86_feature_detected!`, checked once, in `new`), and every pointer offset a
+//! kernel reads or writes lies inside its slice (asserted per call from the same bounds the
+//! loops use).
+#![allow(unsafe_code)]
+
+#[cfg(target_arch = "x86_64")]
+use core::arch::x86_64::{
+    _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_setzero_ps, _mm256_storeu_ps,
+};
+
+use super::LANES;
+
+/// Lanes of one ymm register of f32 (half a 16-lane block).
+#[cfg(target_arch = "x86_64")]
+const HALF: usize = 8;
+
+/// Whether this CPU runs the kernels (AVX2 and FMA).
+pub(super) fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// `out[(r V + v) NB 16 + j 16 + l] = sum over taps t and channels ci < c of
+/// x[r * row_step + taps[t] + v * XS + ci] * w[(t * c + ci) * NB * 16 + j * 16 + l]` for
+/// `r < R`, `v < V`, `j < NB`, `l < 16`: `R` rows of `V` voxels, one 16-channel block `j` per
+/// pass.
+///
+/// # Safety
+/// AVX2 and FMA are available; `x + (R - 1) * row_step + taps[t] + (V - 1) * XS + c` is in
+/// bounds for every tap, `w` holds `taps.len() * c * NB * 16` elements and `out` has room for
+/// `R * V * NB * 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn forward_tile<const XS: usize, const NB: usize, const V: usize, const R: usize>(
+    x: *const f32,
+    row_step: usize,
+    taps: &[usize],
+    c: usize,
+    w: *const f32,
+    out: *mut f32,
+) {
+    for j in 0..NB {
+        let mut acc = [[[_mm256_setzero_ps(); 2]; V]; R];
+        // Block j of weight row (t, ci) is at (t c + ci) NB 16 + j 16; stepping past the last
+        // row leaves the slice, so the pointer only wraps (it is not read there).
+        let mut wp = w.wrapping_add(j * LANES);
+        for &t in taps {
+            // SAFETY: in bounds by the caller's contract.
+            let xt: [*const f32; R] = core::array::from_fn(|r| unsafe { x.add(r * row_step + t) });
+            for ci in 0..c {
+                // SAFETY: weight row (t, ci) has NB * 16 elements, block j among them.
+                let (w0, w1) = unsafe { (_mm256_loadu_ps(wp), _mm256_loadu_ps(wp.add(HALF))) };
+                for (acc_r, xr) in acc.iter_mut().zip(&xt) {
+                    for (v, acc_v) in acc_r.iter_mut().enumerate() {
+                        // SAFETY: see the contract.
+                        let a = _mm256_broadcast_ss(unsafe { &*xr.add(v * XS + ci) });
+                        acc_v[0] = _mm256_fmadd_ps(a, w0, acc_v[0]);
+                        acc_v[1] = _mm256_fmadd_ps(a, w1, acc_v[1]);
+                    }
+                }
+                wp = wp.wrapping_add(NB * LANES);
+            }
+        }
+        for (r, acc_r) in acc.iter().enumerate() {
+            for (v, s) in acc_r.iter().enumerate() {
+                // SAFETY: `out` has room for R * V * NB * 16 elements.
+                unsafe {
+                    let o = out.add(((r * V + v) * NB + j) * LANES);
+                    _mm256_storeu_ps(o, s[0]);
+                    _mm256_storeu_ps(o.add(HALF), s[1]);
+                }
+            }
+        }
+    }
+}
+
+/// `out[ci * NB * 16 + l] = sum over rows i and voxels v < n of x[rows[i] + v * xs + ci] *
+/// dy[(i * n + v) * NB * 16 + l]` for `ci < CS`, `l < 16`: one pass of [`weight_tile`] (`x`,
+/// `dy` and `out` already offset to its channels and block).
+///
+/// # Safety
+/// AVX2 and FMA are available; `x + rows[i] + (n - 1) * xs + CS` is in bounds for every row,
+/// `dy + (rows.len() * n - 1) * NB * 16 + 16` is in bounds and `out + (CS - 1) * NB * 16 + 16`
+/// has room.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn weight_pass<const NB: usize, const CS: usize>(
+    x: *const f32,
+    rows: &[usize],
+    n: usize,
+    xs: usize,
+    dy: *const f32,
+    out: *mut f32,
+) {
+    let mut acc = [[_mm256_setzero_ps(); 2]; CS];
+    let mut dp = dy;
+    for &row in rows {
+        let mut xp = x.wrapping_add(row);
+        for _ in 0..n {
+            // SAFETY: voxel (row, v) of dy has this block's 16 elements.
+            let (g0, g1) = unsafe { (_mm256_loadu_ps(dp), _mm256_loadu_ps(dp.add(HALF))) };
+            for (ci, s) in acc.iter_mut().enumerate() {
+                // SAFETY: see the contract.
+                let a = _mm256_broadcast_ss(unsafe { &*xp.add(ci) });
+                s[0] = _mm256_fmadd_ps(a, g0, s[0]);
+                s[1] = _mm256_fmadd_ps(a, g1, s[1]);
+            }
+            xp = xp.wrapping_add(xs);
+            dp = dp.wrapping_add(NB * LANES);
+        }
+    }
+    for (ci, s) in acc.iter().enumerate() {
+        // SAFETY: by the contract on `out`.
+        unsafe {
+            let o = out.add(ci * NB * LANES);
+            _mm256_storeu_ps(o, s[0]);
+            _mm256_storeu_ps(o.add(HALF), s[1]);
+        }
+    }
+}
+
+/// `out[r][j * 16 + l] = sum over rows i and voxels v < n of x[rows[i] + v * xs + r] *
+/// dy[(i * n + v) * NB * 16 + j * 16 + l]` for `r < CB`, in passes of one block `j` by 6 or 4
+/// channels.
+///
+/// # Safety
+/// AVX2 and FMA are available; `x + rows[i] + (n - 1) * xs + CB` is in bounds for every row,
+/// `dy` holds `rows.len() * n * NB * 16` elements and `out` has room for `CB * NB * 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn weight_tile<const NB: usize, const CB: usize>(
+    x: *const f32,
+    rows: &[usize],
+    n: usize,
+    xs: usize,
+    dy: *const f32,
+    out: *mut f32,
+) {
+    for j in 0..NB {
+        // SAFETY (all passes): channels c0 .. c0 + CS < CB of block j, inside the contract.
+        unsafe {
+            let (dy, out) = (dy.add(j * LANES), out.add(j * LANES));
+            if CB == 16 {
+                for c0 in [0, 6] {
+                    weight_pass::<NB, 6>(x.add(c0), rows, n, xs, dy, out.add(c0 * NB * LANES));
+                }
+                weight_pass::<NB, 4>(x.add(12), rows, n, xs, dy, out.add(12 * NB * LANES));
+            } else {
+                for c0 in (0..CB).step_by(4) {
+                    weight_pass::<NB, 4>(x.add(c0), rows, n, xs, dy, out.add(c0 * NB * LANES));
+                }
+            }
+        }
+    }
+}
+
+/// `out[(o0 + o) * 16 + l] = sum over kk < k of w[kk * w_stride + o0 + o] * a[kk * a_stride + l]`
+/// for `o < O`, `l < 16`, with `w` and `out` already offset by `o0`: one pass of
+/// [`pointwise_tile`].
+///
+/// # Safety
+/// AVX2 and FMA are available; `a + (k - 1) * a_stride + 16` and `w + (k - 1) * w_stride + O`
+/// are in bounds and `out` has room for `O * 16` elements.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pointwise_pass<const O: usize>(
+    a: *const f32,
+    a_stride: usize,
+    k: usize,
+    w: *const f32,
+    w_stride: usize,
+    out: *mut f32,
+) {
+    let mut acc = [[_mm256_setzero_ps(); 2]; O];
+    for kk in 0..k {
+        // SAFETY: in bounds by the contract.
+        let (a0, a1, wk) = unsafe {
+            let ak = a.add(kk * a_stride);
+            (
+                _mm256_loadu_ps(ak),
+                _mm256_loadu_ps(ak.add(HALF)),
+                w.add(kk * w_stride),
+            )
+        };
+        for (o, s) in acc.iter_mut().enumerate() {
+            // SAFETY: in bounds by the contract.
+            let wo = _mm256_broadcast_ss(unsafe { &*wk.add(o) });
+            s[0] = _mm256_fmadd_ps(wo, a0, s[0]);
+            s[1] = _mm256_fmadd_ps(wo, a1, s[1]);
+        }
+    }
+    for (o, s) in acc.iter().enumerate() {
+        // SAFETY: `out` has room for O * 16 elements.
+        unsafe {
+            _mm256_storeu_ps(out.add(o * LANES), s[0]);
+            _mm256_storeu_ps(out.add(o * LANES + HALF), s[1]);
+        }
+    }
+}
+
+/// `out[o][l] = sum over kk < k of w[kk * w_stride + o] * a[kk * a_stride + l]` for
+/// `o < 16`, `l < 16`: 16 voxels (the lanes of two ymm) of 16 output channels of a pointwise
+/// convolution on channels-first data, in passes of 6, 6 and 4 outputs.
+///
+/// # Safety
+/// AVX2 and FMA are available; `a + (k - 1) * a_stride + 16` and `w + (k - 1) * w_stride + 16`
+/// are in bounds and `out` has room for 256 elements.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pointwise_tile(
+    a: *const f32,
+    a_stride: usize,
+    k: usize,
+    w: *const f32,
+    w_stride: usize,
+    out: *mut f32,
+) {
+    // SAFETY: outputs 0..6, 6..12 and 12..16, inside the contract.
+    unsafe {
+        pointwise_pass::<6>(a, a_stride, k, w, w_stride, out);
+        pointwise_pass::<6>(a, a_stride, k, w.add(6), w_stride, out.add(6 * LANES));
+        pointwise_pass::<4>(a, a_stride, k, w.add(12), w_stride, out.add(12 * LANES));
+    }
+}
+
+/// Runs [`pointwise_tile`] after checking AVX2 and FMA (once, in [`pointwise`]) and the bounds.
+#[derive(Clone, Copy)]
+pub(super) struct Pointwise(());
+
+/// The pointwise kernel, or `None` if the CPU lacks AVX2 or FMA.
+pub(super) fn pointwise() -> Option<Pointwise> {
+    (cfg!(target_arch = "x86_64") && available()).then_some(Pointwise(()))
+}
+
+impl Pointwise {
+    /// `out[o * 16 + l] = sum over kk < k of w[kk * w_stride + o] * a[kk * a_stride + l]`
+    /// (`o, l < 16`).
+    pub fn run(
+        &self,
+        (a, a_stride): (&[f32], usize),
+        k: usize,
+        (w, w_stride): (&[f32], usize),
+        out: &mut [f32],
+    ) {
+        assert!(k > 0);
+        assert!(
+            (k - 1) * a_stride + LANES <= a.len(),
+            "pointwise: input out of bounds"
+        );
+        assert!(
+            (k - 1) * w_stride + LANES <= w.len(),
+            "pointwise: weights out of bounds"
+        );
+        assert!(out.len() >= LANES * LANES);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `pointwise()` checked AVX2 and FMA; the asserts are the kernel's bounds
+        // contract.
+        unsafe {
+            pointwise_tile(
+                a.as_ptr(),
+                a_stride,
+                k,
+                w.as_ptr(),
+                w_stride,
+                out.as_mut_ptr(),
+            )
+        }
+    }
+}
+
+/// The signature of the forward kernels.
+type ForwardFn = unsafe fn(*const f32, usize, &[usize], usize, *const f32, *mut f32);
+
+/// The signature of the weight-gradient kernels.
+type WeightFn = unsafe fn(*const f32, &[usize], usize, usize, *const f32, *mut f32);
+
+/// The forward kernel for voxel stride `xs`, `nb` blocks of 16 output channels and tiles of
+/// `r` rows of `v` voxels.
+#[derive(Clone, Copy)]
+pub(super) struct Forward {
+    f: ForwardFn,
+    xs: usize,
+    nb: usize,
+    v: usize,
+    r: usize,
+}
+
+/// Picks `forward_tile::<XS, NB, V, R>` for the runtime `xs`.
+#[cfg(target_arch = "x86_64")]
+macro_rules! forward_for_xs {
+    ($xs:expr, $nb:expr, $v:literal, $r:literal) => {
+        match $nb {
+            1 => forward_for_xs!(@xs $xs, 1, $v, $r),
+            2 => forward_for_xs!(@xs $xs, 2, $v, $r),
+            3 => forward_for_xs!(@xs $xs, 3, $v, $r),
+            _ => None,
+        }
+    };
+    (@xs $xs:expr, $nb:literal, $v:literal, $r:literal) => {
+        match $xs {
+            8 => Some(forward_tile::<8, $nb, $v, $r> as ForwardFn),
+            16 => Some(forward_tile::<16, $nb, $v, $r> as ForwardFn),
+            24 => Some(forward_tile::<24, $nb, $v, $r> as ForwardFn),
+            32 => Some(forward_tile::<32, $nb, $v, $r> as ForwardFn),
+            40 => Some(forward_tile::<40, $nb, $v, $r> as ForwardFn),
+            48 => Some(forward_tile::<48, $nb, $v, $r> as ForwardFn),
+            64 => Some(forward_tile::<64, $nb, $v, $r> as ForwardFn),
+            80 => Some(forward_tile::<80, $nb, $v, $r> as ForwardFn),
+            96 => Some(forward_tile::<96, $nb, $v, $r> as ForwardFn),
+            _ => None,
+        }
+    };
+}
+
+impl Forward {
+    /// `(nb, v, r)` tiles compiled: `nb` blocks of 16 output channels (one at a time) for `r`
+    /// rows of `v` voxels, 12 accumulators. Each `(nb, v)` also has a one-row variant.
+    ///
+    /// Of the tiles tried on the U-Net shapes of the `nn` bench (rows of 16, 8 and 4 voxels):
+    /// one row of 6 voxels (with this tile for rows of 4), one row of 4, 3 rows of 2 and this
+    /// one, 3 voxels by 2 rows had the highest total forward and backward rate, the fastest on
+    /// most shapes and about 10% behind the best on a few.
+    pub const TILES: [(usize, usize, usize); 3] = [(1, 3, 2), (2, 3, 2), (3, 3, 2)];
+
+    /// The kernel, or `None` if the CPU lacks AVX2 or FMA or the combination is not compiled
+    /// (voxel strides `xs`: `stride * channels` with the channels a multiple of 8 up to 48 and
+    /// the stride 1 or 2; `nb` 1 to 3; `(v, r)`: those of [`Self::TILES`] and `(v, 1)`).
+    pub fn new(xs: usize, nb: usize, v: usize, r: usize) -> Option<Self> {
+        if !available() {
+            return None;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            let f = match (v, r) {
+                (3, 2) => forward_for_xs!(xs, nb, 3, 2),
+                (3, 1) => forward_for_xs!(xs, nb, 3, 1),
+                _ => None,
+            }?;
+            Some(Self { f, xs, nb, v, r })
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (xs, nb, v, r);
+            None
+        }
+    }
+
+    /// Rows per tile.
+    pub fn rows(&self) -> usize {
+        self.r
+    }
+
+    /// Voxels per tile.
+    pub fn voxels(&self) -> usize {
+        self.v
+    }
+
+    /// Computes one tile (see `forward_tile`): rows `row_step` apart of voxels starting at
+    /// `x[base..]`, into `out[..r * v * nb * 16]`, with `c` channels per tap and the weights `w`
+    /// (`[taps][c][nb * 16]`).
+    pub fn run(
+        &self,
+        x: &[f32],
+        (base, row_step): (usize, usize),
+        taps: &[usize],
+        c: usize,
+        w: &[f32],
+        out: &mut [f32],
+    ) {
+        let reach = (self.r - 1) * row_step
+            + taps.iter().max().copied().unwrap_or(0)
+            + (self.v - 1) * self.xs
+            + c;
+        assert!(
+            base + reach <= x.len(),
+            "direct conv: input tile out of bounds"
+        );
+        assert!(w.len() >= taps.len() * c * self.nb * LANES);
+        assert!(out.len() >= self.r * self.v * self.nb * LANES);
+        // SAFETY: `new` checked AVX2 and FMA; the asserts above are the kernel's bounds
+        // contract.
+        unsafe {
+            (self.f)(
+                x.as_ptr().add(base),
+                row_step,
+                taps,
+                c,
+                w.as_ptr(),
+                out.as_mut_ptr(),
+            )
+        }
+    }
+}
+
+/// The weight-gradient kernel for `nb` blocks of output-gradient channels and `cb` input
+/// channels.
+#[derive(Clone, Copy)]
+pub(super) struct WeightGrad {
+    f: WeightFn,
+    nb: usize,
+    cb: usize,
+}
+
+impl WeightGrad {
+    /// The kernel, or `None` if the CPU lacks AVX2 or FMA or `(nb, cb)` is not one of
+    /// `(1, 16)`, `(1, 8)`, `(2, 8)`, `(3, 8)`.
+    pub fn new(nb: usize, cb: usize) -> Option<Self> {
+        if !available() {
+            return None;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            let f: WeightFn = match (nb, cb) {
+                (1, 16) => weight_tile::<1, 16>,
+                (1, 8) => weight_tile::<1, 8>,
+                (2, 8) => weight_tile::<2, 8>,
+                (3, 8) => weight_tile::<3, 8>,
+                _ => return None,
+            };
+            Some(Self { f, nb, cb })
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (nb, cb);
+            None
+        }
+    }
+
+    /// Accumulates one block (see `weight_tile`): `cb` channels starting at `x[off..]` for the
+    /// rows of voxels starting at `off + rows[i]`, `n` voxels `xs` apart per row, against `dy`
+    /// (`[rows][n][nb * 16]`), into `out[..cb * nb * 16]`.
+    pub fn run(
+        &self,
+        x: &[f32],
+        off: usize,
+        rows: &[usize],
+        (n, xs): (usize, usize),
+        dy: &[f32],
+        out: &mut [f32],
+    ) {
+        assert!(n > 0);
+        let reach = rows.iter().max().copied().unwrap_or(0) + (n - 1) * xs + self.cb;
+        assert!(
+            off + reach <= x.len(),
+            "direct conv: input rows out of bounds"
+        );
+        assert!(dy.len() >= rows.len() * n * self.nb * LANES);
+        assert!(out.len() >= self.cb * self.nb * LANES);
+        // SAFETY: `new` checked AVX2 and FMA; the asserts above are the kernel's bounds
+        // contract.
+        unsafe {
+            (self.f)(
+                x.as_ptr().add(off),
+                rows,
+                n,
+                xs,
+                dy.as_ptr(),
+                out.as_mut_ptr(),
+            )
+        }
+    }
+}

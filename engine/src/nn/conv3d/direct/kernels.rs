@@ -1,0 +1,226 @@
+//! The instruction set of the direct path and its kernels: AVX-512 (`avx512.rs`) where the CPU
+//! has AVX-512F, else AVX2 + FMA (`avx2.rs`), else none (the im2col fallback).
+//!
+//! [`selected`] picks the set once per convolution pass and [`Forward`], [`WeightGrad`] and
+//! [`pointwise`] build the kernels of that set (each checking the CPU feature itself), with the
+//! same API for both, so the drivers in `direct.rs` are written once.
+//!
+//! The environment variable `CNS_CONV_ISA`, read once per process, overrides the choice (for
+//! benchmarks, and to compare the paths on one machine): `avx512` (the default where
+//! available), `avx2` (the AVX2 kernels even on an AVX-512 CPU), `none` (always the im2col
+//! path). A set the CPU lacks means the im2col path. Tests select a set per thread with
+//! `with_isa` instead, so that parallel tests do not affect each other.
+
+use std::sync::OnceLock;
+
+use super::{avx2, avx512};
+
+/// Output channels per block of the packed layouts: one zmm register, two ymm.
+pub(super) const LANES: usize = 16;
+
+/// A SIMD instruction set with direct-path kernels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Isa {
+    /// AVX-512F: 16-lane zmm registers, 32 of them.
+    Avx512,
+    /// AVX2 + FMA: 8-lane ymm registers, 16 of them.
+    Avx2,
+}
+
+impl Isa {
+    /// Whether this CPU runs the set's kernels.
+    pub(crate) fn available(self) -> bool {
+        match self {
+            Isa::Avx512 => avx512::available(),
+            Isa::Avx2 => avx2::available(),
+        }
+    }
+}
+
+/// The set chosen for this process: the best available one, unless `CNS_CONV_ISA` says
+/// otherwise (read once).
+fn process_isa() -> Option<Isa> {
+    static ISA: OnceLock<Option<Isa>> = OnceLock::new();
+    *ISA.get_or_init(|| {
+        let best = [Isa::Avx512, Isa::Avx2].into_iter().find(|i| i.available());
+        match std::env::var("CNS_CONV_ISA").as_deref() {
+            Err(_) | Ok("") | Ok("avx512") => best,
+            Ok("avx2") => Some(Isa::Avx2).filter(|i| i.available()),
+            Ok("none") => None,
+            Ok(other) => {
+                eprintln!("CNS_CONV_ISA={other:?} is not avx512, avx2 or none: ignored");
+                best
+            }
+        }
+    })
+}
+
+#[cfg(test)]
+thread_local! {
+    /// The set forced on this thread by `with_isa`, if any.
+    static FORCED: std::cell::Cell<Option<Option<Isa>>> = const { std::cell::Cell::new(None) };
+    /// Direct passes run on this thread since `with_isa` began: `[AVX-512, AVX2]`.
+    static PASSES: std::cell::Cell<[usize; 2]> = const { std::cell::Cell::new([0; 2]) };
+}
+
+/// The set the direct path uses for a convolution pass started on this thread (`None`: the
+/// im2col path).
+pub(super) fn selected() -> Option<Isa> {
+    #[cfg(test)]
+    if let Some(forced) = FORCED.with(|f| f.get()) {
+        return forced.filter(|i| i.available());
+    }
+    process_isa()
+}
+
+/// Counts a direct pass run with `isa` (for the tests).
+pub(super) fn record(isa: Isa) {
+    #[cfg(test)]
+    PASSES.with(|p| {
+        let mut n = p.get();
+        n[isa as usize] += 1;
+        p.set(n);
+    });
+    #[cfg(not(test))]
+    let _ = isa;
+}
+
+/// Runs `f` with the direct path using `isa` on this thread (`None`: the im2col path; a set
+/// the CPU lacks also means im2col) and returns its result with the number of direct passes
+/// (forward, input gradient, weight gradient) it ran with `[AVX-512, AVX2]`. Convolutions
+/// choose their set on the thread that calls them, so `f` sees only its own choice.
+#[cfg(test)]
+pub(crate) fn with_isa<R>(isa: Option<Isa>, f: impl FnOnce() -> R) -> (R, [usize; 2]) {
+    let saved = (
+        FORCED.with(|c| c.replace(Some(isa))),
+        PASSES.with(|p| p.take()),
+    );
+    let out = f();
+    let passes = PASSES.with(|p| p.replace(saved.1));
+    FORCED.with(|c| c.set(saved.0));
+    (out, passes)
+}
+
+/// The forward kernel of one set (see `avx512::Forward` and `avx2::Forward`).
+#[derive(Clone, Copy)]
+pub(super) enum Forward {
+    Avx512(avx512::Forward),
+    Avx2(avx2::Forward),
+}
+
+impl Forward {
+    /// `(nb, v, r)` tiles compiled for `isa`: `nb` 16-channel blocks for `r` rows of `v`
+    /// voxels. Each `(nb, v)` also has a one-row variant.
+    pub fn tiles(isa: Isa) -> &'static [(usize, usize, usize)] {
+        match isa {
+            Isa::Avx512 => &avx512::Forward::TILES,
+            Isa::Avx2 => &avx2::Forward::TILES,
+        }
+    }
+
+    /// The kernel of `isa` for voxel stride `xs`, `nb` blocks of output channels and tiles of
+    /// `r` rows of `v` voxels, or `None` if the CPU lacks the set or the combination is not
+    /// compiled.
+    pub fn new(isa: Isa, xs: usize, nb: usize, v: usize, r: usize) -> Option<Self> {
+        match isa {
+            Isa::Avx512 => avx512::Forward::new(xs, nb, v, r).map(Self::Avx512),
+            Isa::Avx2 => avx2::Forward::new(xs, nb, v, r).map(Self::Avx2),
+        }
+    }
+
+    /// Rows per tile.
+    pub fn rows(&self) -> usize {
+        match self {
+            Self::Avx512(k) => k.rows(),
+            Self::Avx2(k) => k.rows(),
+        }
+    }
+
+    /// Voxels per tile.
+    pub fn voxels(&self) -> usize {
+        match self {
+            Self::Avx512(k) => k.voxels(),
+            Self::Avx2(k) => k.voxels(),
+        }
+    }
+
+    /// Computes one tile: rows `row_step` apart of voxels starting at `x[base..]`, into
+    /// `out[..r * v * nb * 16]`, with `c` channels per tap and the weights `w`
+    /// (`[taps][c][nb * 16]`).
+    pub fn run(
+        &self,
+        x: &[f32],
+        at: (usize, usize),
+        taps: &[usize],
+        c: usize,
+        w: &[f32],
+        out: &mut [f32],
+    ) {
+        match self {
+            Self::Avx512(k) => k.run(x, at, taps, c, w, out),
+            Self::Avx2(k) => k.run(x, at, taps, c, w, out),
+        }
+    }
+}
+
+/// The weight-gradient kernel of one set (see `avx512::WeightGrad` and `avx2::WeightGrad`).
+#[derive(Clone, Copy)]
+pub(super) enum WeightGrad {
+    Avx512(avx512::WeightGrad),
+    Avx2(avx2::WeightGrad),
+}
+
+impl WeightGrad {
+    /// The kernel of `isa` for `nb` blocks of output-gradient channels and `cb` input channels,
+    /// or `None` if the CPU lacks the set or `(nb, cb)` is not compiled.
+    pub fn new(isa: Isa, nb: usize, cb: usize) -> Option<Self> {
+        match isa {
+            Isa::Avx512 => avx512::WeightGrad::new(nb, cb).map(Self::Avx512),
+            Isa::Avx2 => avx2::WeightGrad::new(nb, cb).map(Self::Avx2),
+        }
+    }
+
+    /// Accumulates one block: `cb` channels starting at `x[off..]` for the rows of voxels
+    /// starting at `off + rows[i]`, `n` voxels `xs` apart per row, against `dy`
+    /// (`[rows][n][nb * 16]`), into `out[..cb * nb * 16]`.
+    pub fn run(
+        &self,
+        x: &[f32],
+        off: usize,
+        rows: &[usize],
+        n_xs: (usize, usize),
+        dy: &[f32],
+        out: &mut [f32],
+    ) {
+        match self {
+            Self::Avx512(k) => k.run(x, off, rows, n_xs, dy, out),
+            Self::Avx2(k) => k.run(x, off, rows, n_xs, dy, out),
+        }
+    }
+}
+
+/// The pointwise kernel of one set (see `avx512::Pointwise` and `avx2::Pointwise`).
+#[derive(Clone, Copy)]
+pub(super) enum Pointwise {
+    Avx512(avx512::Pointwise),
+    Avx2(avx2::Pointwise),
+}
+
+/// The pointwise kernel of `isa`, or `None` if the CPU lacks the set.
+pub(super) fn pointwise(isa: Isa) -> Option<Pointwise> {
+    match isa {
+        Isa::Avx512 => avx512::pointwise().map(Pointwise::Avx512),
+        Isa::Avx2 => avx2::pointwise().map(Pointwise::Avx2),
+    }
+}
+
+impl Pointwise {
+    /// `out[o * 16 + l] = sum over kk < k of w[kk * w_stride + o] * a[kk * a_stride + l]`
+    /// (`o, l < 16`).
+    pub fn run(&self, a: (&[f32], usize), k: usize, w: (&[f32], usize), out: &mut [f32]) {
+        match self {
+            Self::Avx512(p) => p.run(a, k, w, out),
+            Self::Avx2(p) => p.run(a, k, w, out),
+        }
+    }
+}
