@@ -227,12 +227,8 @@ impl EditorApp {
         let volume = Arc::new(init.volume);
         let state = DocState::from_volume(volume.clone());
         let mask_n = volume.n;
-        let doc = Document::new(
-            format!("Default {}", init.category),
-            state,
-            None,
-            CanonicalFrame::IDENTITY,
-        );
+        let default_label = format!("Default {}", init.category);
+        let doc = Document::new(default_label.clone(), state, None, CanonicalFrame::IDENTITY);
         let ctx = cc.egui_ctx.clone();
         let default_latent = init
             .model
@@ -279,14 +275,14 @@ impl EditorApp {
         let prepared = prepare_scene(first.volume.clone(), &first.mesh);
         app.frame_on_show = true;
         app.install_scene(first.id, prepared);
-        app.load_default_shape(default_latent.as_deref());
+        app.load_default_shape(&default_label, default_latent.as_deref());
         app
     }
 
-    /// Puts the default bench into the latent space: decodes the model's shipped default
-    /// latent when it has one, else encodes the procedural bench on screen.
-    fn load_default_shape(&mut self, latent_path: Option<&std::path::Path>) {
-        const LABEL: &str = "Default bench";
+    /// Puts the default shape (the model category's demo shape) into the latent space, as
+    /// history entry `label`: decodes the model's shipped default latent when it has one, else
+    /// encodes the procedural shape on screen.
+    fn load_default_shape(&mut self, label: &str, latent_path: Option<&std::path::Path>) {
         let latent = latent_path
             .filter(|p| p.is_file())
             .and_then(|p| match ShapeLatent::load(p) {
@@ -297,7 +293,7 @@ impl EditorApp {
                 }
             });
         if let (Some(latent), Some(engine)) = (latent, &mut self.engine) {
-            match engine.decode_as(LABEL.to_owned(), latent) {
+            match engine.decode_as(label.to_owned(), latent) {
                 Ok(_) => {
                     self.encoding_for = Some(self.doc.current().id);
                     return;
@@ -305,7 +301,7 @@ impl EditorApp {
                 Err(e) => tracing::warn!("decoding the default latent did not start: {e:#}"),
             }
         }
-        self.encode_current(LABEL);
+        self.encode_current(label);
     }
 
     /// The document.

@@ -856,3 +856,35 @@ fn the_rotate_ring_handle_drags_the_angle() {
     );
     assert_history_untouched(&harness);
 }
+
+/// With the shipped chair model (`CNS_EDIT_MODEL=assets/models/chair`), the editor opens on its
+/// own demo chair, decoded from the model's default latent, and names it so in the history.
+#[test]
+fn the_chair_model_opens_on_its_demo_chair() {
+    let test = "the_chair_model_opens_on_its_demo_chair";
+    let dir = cns_edit_app::assets::model_dir("chair");
+    assert!(
+        dir.join("config.json").is_file(),
+        "the shipped chair model is missing from {}",
+        dir.display()
+    );
+    if !has_gpu(test) {
+        return;
+    }
+    let model = LoadedModel::load_with(&dir, fast_config()).expect("the chair model loads");
+    assert_eq!(model.category(), "chair");
+    let mut harness = harness(Some(model));
+    wait_idle(&mut harness);
+    assert_eq!(history_labels(&harness), ["Default chair"]);
+    let current = harness.state().document().current();
+    assert!(current.shape.is_some(), "the chair is in the latent space");
+    // The decoded shape is the demo chair's: solid at the seat and the backrest (+z), empty in
+    // front of the backrest above the seat and under the seat between the legs.
+    let v = &current.volume;
+    for p in [Vec3::new(0.0, -0.06, 0.0), Vec3::new(0.0, 0.6, 0.35)] {
+        assert!(v.sample(p) < 0.0, "{p} should be inside: {}", v.sample(p));
+    }
+    for p in [Vec3::new(0.0, 0.6, -0.2), Vec3::new(0.0, -0.5, 0.0)] {
+        assert!(v.sample(p) > 0.0, "{p} should be outside: {}", v.sample(p));
+    }
+}

@@ -48,7 +48,7 @@ fn process_isa() -> Option<Isa> {
             Ok("avx2") => Some(Isa::Avx2).filter(|i| i.available()),
             Ok("none") => None,
             Ok(other) => {
-                eprintln!("CNS_CONV_ISA={other:?} is not avx512, avx2 or none: ignored");
+                tracing::warn!("CNS_CONV_ISA={other:?} is not avx512, avx2 or none: ignored");
                 best
             }
         }
