@@ -4,7 +4,7 @@
 Reads a split file of the engine's dataset cache (``engine/src/data/cache.rs``):
 
     bytes 0..8    magic ``CNSSHAPE``
-    bytes 8..12   format version, u32 little-endian (1)
+    bytes 8..12   format version, u32 little-endian (2, ``CACHE_FORMAT_VERSION`` of engine/src/data/cache.rs)
     bytes 12..20  header length H, u64 little-endian
     bytes 20..20+H  JSON header (``CacheHeader``), space padded
     then          records * record_len f32 little-endian
@@ -54,6 +54,10 @@ MAGIC = b"CNSSHAPE"
 PREAMBLE = 20
 
 
+# engine/src/data/cache.rs CACHE_FORMAT_VERSION (2: voxel solids end at the grid's face).
+CACHE_FORMAT_VERSION = 2
+
+
 def read_header(path):
     """Returns (header dict, data offset in bytes) of a cache split file, checking it."""
     with open(path, "rb") as f:
@@ -61,8 +65,9 @@ def read_header(path):
         if len(pre) < PREAMBLE or pre[:8] != MAGIC:
             raise ValueError(f"{path}: not a cns-edit shape cache file")
         (version,) = struct.unpack("<I", pre[8:12])
-        if version != 1:
-            raise ValueError(f"{path}: cache format version {version}, expected 1")
+        if version != CACHE_FORMAT_VERSION:
+            raise ValueError(
+                f"{path}: cache format version {version}, expected {CACHE_FORMAT_VERSION}")
         (hlen,) = struct.unpack("<Q", pre[12:20])
         header = json.loads(f.read(hlen).decode("utf-8"))
     offset = PREAMBLE + hlen
