@@ -119,3 +119,91 @@ fn eval_recon_scores_the_shipped_model() {
         iou("coarse")
     );
 }
+
+/// The shipped chair model: its default latent decodes to the demo chair it was encoded from,
+/// and `eval-recon` on validation chairs it never trained on reconstructs them.
+#[test]
+fn the_shipped_chair_model_reconstructs_chairs() {
+    let model_dir = repo_root().join("assets/models/chair");
+    assert!(
+        model_dir.join("config.json").is_file(),
+        "the shipped chair model is missing from {}",
+        model_dir.display()
+    );
+    let tmp = tempfile::tempdir().expect("tempdir");
+    // The demo chair's latent, decoded by the CLI, against the demo chair's own TSDF.
+    let mesh = tmp.path().join("chair.obj");
+    cns_edit_app::cli::run_args([
+        "cns-edit",
+        "decode",
+        &model_dir
+            .join("latents/demo_chair.cnslatent")
+            .display()
+            .to_string(),
+        "--model",
+        &model_dir.display().to_string(),
+        "--out",
+        &mesh.display().to_string(),
+    ])
+    .expect("decode the demo chair");
+    let params = cns_edit_engine::geometry::tsdf::TsdfParams::with_resolution(64);
+    let truth = cns_edit_engine::geometry::tsdf::tsdf_from_mesh(&primitives::demo_chair(), &params)
+        .expect("demo chair TSDF");
+    let loaded = cns_edit_engine::geometry::import::load_mesh(&mesh).expect("decoded mesh");
+    let decoded =
+        cns_edit_engine::geometry::tsdf::tsdf_from_mesh(&loaded, &params).expect("decoded TSDF");
+    let iou = occupancy_iou(&truth.data, &decoded.data);
+    assert!(iou > 0.6, "demo chair round trip IoU {iou}");
+    let Some(data) = shared_data("the_shipped_chair_model_reconstructs_chairs") else {
+        return;
+    };
+    let json = tmp.path().join("recon.json");
+    cns_edit_app::cli::run_args([
+        "cns-edit",
+        "eval-recon",
+        "--model",
+        &model_dir.display().to_string(),
+        "--data",
+        &data.display().to_string(),
+        "--cache",
+        &tmp.path().join("cache").display().to_string(),
+        "--max-shapes",
+        "40",
+        "--limit",
+        "2",
+        "--steps",
+        "4",
+        "--chamfer-samples",
+        "500",
+        "--json",
+        &json.display().to_string(),
+    ])
+    .expect("eval-recon on chairs");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("report")).expect("JSON");
+    assert_eq!(report["shapes"], 2);
+    let iou = |mode: &str| {
+        report["summary"]
+            .as_array()
+            .expect("summary")
+            .iter()
+            .find(|s| s["mode"] == mode)
+            .and_then(|s| s["iou"].as_f64())
+            .expect("mode in summary")
+    };
+    // Chairs are 32^3 occupancy: the coarse volume keeps nearly all of a chair, and the edit
+    // engine's decode (inversion to t = 200 and back) keeps most of it.
+    assert!(iou("coarse") > 0.85, "coarse {}", iou("coarse"));
+    assert!(iou("invert") > 0.75, "invert {}", iou("invert"));
+}
+
+/// Occupancy IoU of two TSDFs on the same grid (inside: negative).
+fn occupancy_iou(a: &[f32], b: &[f32]) -> f64 {
+    let (mut both, mut either) = (0usize, 0usize);
+    for (x, y) in a.iter().zip(b) {
+        let (p, q) = (*x < 0.0, *y < 0.0);
+        both += usize::from(p && q);
+        either += usize::from(p || q);
+    }
+    both as f64 / either.max(1) as f64
+}
