@@ -3,11 +3,15 @@
 
 Usage: scripts/plot_losses.py OUT.png LOG.csv[=LABEL] [LOG.csv[=LABEL] ...]
 
+The title names the category: set PLOT_TITLE to change it (default "bench model training on
+CPU").
+
 Several logs are drawn one after the other on the same step axis (a run continued by
 another trainer). Rows repeated by a resumed run keep their last value; detail losses of 0
 (a phase that did not train the detail decoder) are left out. Needs matplotlib.
 """
 import csv
+import os
 import sys
 
 import matplotlib
@@ -60,7 +64,7 @@ def main():
     ax.set_xlabel("step (batch 8)")
     ax.set_ylabel("loss (normalised units)")
     ax.set_ylim(0, 1.2)
-    ax.set_title("bench model training on CPU")
+    ax.set_title(os.environ.get("PLOT_TITLE", "bench model training on CPU"))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
