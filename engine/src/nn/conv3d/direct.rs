@@ -9,11 +9,12 @@
 //!    every output voxel reads in bounds without a branch, at offset
 //!    `voxel base + ((kz hp + ky) wp + kx) cp`;
 //! 2. forward: for each output plane (parallel over `(b, z)`), tiles of `R` rows of `V` voxels
-//!    along x are computed by a register-tiled kernel (`avx512::Forward`, or `avx2::Forward`
-//!    without AVX-512; several rows when the rows are short, so that a tile keeps 16 to 24
-//!    accumulators on AVX-512, 12 on AVX2): the output channels in the lanes, the weights
-//!    packed `[tap][c][o padded to 16]`, the input values broadcast straight from `xp` (the
-//!    implicit left matrix of the gemm). The channels-last result is transposed back to NCDHW;
+//!    along x are computed by a register-tiled kernel (`kernels::Forward`: `forward_tile` of
+//!    `avx512.rs`, or of `avx2.rs` without AVX-512; several rows when the rows are short, so
+//!    that a tile keeps 16 to 24 accumulators on AVX-512, 12 on AVX2): the output channels in
+//!    the lanes, the weights packed `[tap][c][o padded to 16]`, the input values broadcast
+//!    straight from `xp` (the implicit left matrix of the gemm). The channels-last result is
+//!    transposed back to NCDHW;
 //! 3. input gradient: for stride 1 the same forward on `dY` with the flipped, channel-swapped
 //!    kernel and padding `k - 1 - p`; otherwise (stride 2) the input voxels split into
 //!    `stride^3` classes by index modulo the stride, each a stride-1 convolution of the padded
@@ -21,8 +22,9 @@
 //!    `input_grad_by_residue`);
 //! 4. weight gradient: `dW[tap][c][o] = sum over voxels v of xp[v + tap][c] dY[v][o]`, one
 //!    register block per (tap, 8 or 16 input channels) streaming every voxel
-//!    (`avx512::WeightGrad`, `avx2::WeightGrad`), with `dY` channels-last; blocks (and, when
-//!    there are few of them, slices of the output rows, summed afterwards) run in parallel.
+//!    (`kernels::WeightGrad`: `weight_tile` of either set), with `dY` channels-last; blocks
+//!    (and, when there are few of them, slices of the output rows, summed afterwards) run in
+//!    parallel.
 //!
 //! Pointwise convolutions (1x1x1, stride 1, no padding) skip the channels-last copies: the
 //! forward and the input gradient are one product on the NCDHW data with 16 voxels in the

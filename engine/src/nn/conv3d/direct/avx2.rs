@@ -1,27 +1,28 @@
-//! The AVX2 + FMA register-tiled inner loops of the direct convolution (f32), behind
-//! bounds-checked safe wrappers: the same three kernels, data layouts and contracts as
-//! `avx512.rs`, for the x86-64 CPUs without AVX-512 (most laptops).
+//! The AVX2 + FMA register-tiled inner loops of the direct convolution (f32), called through
+//! the bounds-checked safe wrappers of `kernels.rs`: the same three kernels, data layouts and
+//! contracts as `avx512.rs`, for the x86-64 CPUs without AVX-512 (most laptops).
 //!
 //! The layouts keep 16-lane blocks of output channels (`LANES`); here each block is two ymm
 //! registers of 8 lanes. With 16 ymm registers a tile holds at most 12 accumulators (6 blocks),
 //! plus the two weight (or output-gradient) vectors and one broadcast, like the 6x16 gemm
 //! microkernel of AVX2 BLAS libraries:
 //!
-//! - [`Forward`]: `R` rows of `V` output voxels along x (`R V <= 6`) times one block of 16
+//! - [`forward_tile`]: `R` rows of `V` output voxels along x (`R V <= 6`) times one block of 16
 //!   output channels at a time: for `NB` blocks the tile is computed in `NB` passes over the
 //!   taps and channels (the input values re-read from cache, the accumulators never spilled).
 //!   The voxel stride `XS` is a compile-time constant, as in `avx512.rs`;
-//! - [`Pointwise`]: 16 voxels (two ymm) times 6, 6 and 4 output channels in three passes, on
+//! - [`pointwise_tile`]: 16 voxels (two ymm) times 6, 6 and 4 output channels in three passes, on
 //!   channels-first data (a 1x1x1 convolution);
-//! - [`WeightGrad`]: `CB` consecutive input channels of one tap times `NB` blocks of
+//! - [`weight_tile`]: `CB` consecutive input channels of one tap times `NB` blocks of
 //!   output-gradient channels, accumulated over every output voxel, in passes of one block by 4
 //!   or 6 channels (8 or 12 accumulators), each streaming the block's voxels.
 //!
 //! Like `avx512.rs`, this file is `unsafe`: `core::arch` intrinsics on raw pointers inside
-//! `#[target_feature(enable = "avx2,fma")]` functions (the two files are the only `unsafe` in
-//! the engine). Safety rests on the same two checks in the safe wrappers: the CPU supports AVX2
-//! and FMA (`is_x86_feature_detected!`, checked once, in `new`), and every pointer offset a
-//! kernel reads or writes lies inside its slice (asserted per call from the same bounds the
+//! `#[target_feature(enable = "avx2,fma")]` functions (with `kernels.rs`, the only `unsafe`
+//! in the engine). Safety rests on the same two checks: the CPU supports AVX2 and FMA
+//! (`is_x86_feature_detected!`, checked by `forward_kernel`, `weight_kernel` and
+//! `pointwise_kernel` before they hand out a kernel), and every pointer offset a kernel reads
+//! or writes lies inside its slice (asserted per call from the same bounds the
 //! loops use).
 #![allow(unsafe_code)]
 
@@ -31,6 +32,7 @@ use core::arch::x86_64::{
 };
 
 use super::LANES;
+use super::kernels::{ForwardFn, PointwiseFn, WeightFn};
 
 /// Lanes of one ymm register of f32 (half a 16-lane block).
 #[cfg(target_arch = "x86_64")]
@@ -251,66 +253,19 @@ unsafe fn pointwise_tile(
     }
 }
 
-/// Runs [`pointwise_tile`] after checking AVX2 and FMA (once, in [`pointwise`]) and the bounds.
-#[derive(Clone, Copy)]
-pub(super) struct Pointwise(());
-
-/// The pointwise kernel, or `None` if the CPU lacks AVX2 or FMA.
-pub(super) fn pointwise() -> Option<Pointwise> {
-    (cfg!(target_arch = "x86_64") && available()).then_some(Pointwise(()))
-}
-
-impl Pointwise {
-    /// `out[o * 16 + l] = sum over kk < k of w[kk * w_stride + o] * a[kk * a_stride + l]`
-    /// (`o, l < 16`).
-    pub fn run(
-        &self,
-        (a, a_stride): (&[f32], usize),
-        k: usize,
-        (w, w_stride): (&[f32], usize),
-        out: &mut [f32],
-    ) {
-        assert!(k > 0);
-        assert!(
-            (k - 1) * a_stride + LANES <= a.len(),
-            "pointwise: input out of bounds"
-        );
-        assert!(
-            (k - 1) * w_stride + LANES <= w.len(),
-            "pointwise: weights out of bounds"
-        );
-        assert!(out.len() >= LANES * LANES);
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `pointwise()` checked AVX2 and FMA; the asserts are the kernel's bounds
-        // contract.
-        unsafe {
-            pointwise_tile(
-                a.as_ptr(),
-                a_stride,
-                k,
-                w.as_ptr(),
-                w_stride,
-                out.as_mut_ptr(),
-            )
-        }
+/// The pointwise kernel ([`pointwise_tile`]), or `None` if the CPU lacks AVX2 or FMA.
+pub(super) fn pointwise_kernel() -> Option<PointwiseFn> {
+    if !available() {
+        return None;
     }
-}
-
-/// The signature of the forward kernels.
-type ForwardFn = unsafe fn(*const f32, usize, &[usize], usize, *const f32, *mut f32);
-
-/// The signature of the weight-gradient kernels.
-type WeightFn = unsafe fn(*const f32, &[usize], usize, usize, *const f32, *mut f32);
-
-/// The forward kernel for voxel stride `xs`, `nb` blocks of 16 output channels and tiles of
-/// `r` rows of `v` voxels.
-#[derive(Clone, Copy)]
-pub(super) struct Forward {
-    f: ForwardFn,
-    xs: usize,
-    nb: usize,
-    v: usize,
-    r: usize,
+    #[cfg(target_arch = "x86_64")]
+    {
+        Some(pointwise_tile as PointwiseFn)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        None
+    }
 }
 
 /// Picks `forward_tile::<XS, NB, V, R>` for the runtime `xs`.
@@ -340,151 +295,57 @@ macro_rules! forward_for_xs {
     };
 }
 
-impl Forward {
-    /// `(nb, v, r)` tiles compiled: `nb` blocks of 16 output channels (one at a time) for `r`
-    /// rows of `v` voxels, 12 accumulators. Each `(nb, v)` also has a one-row variant.
-    ///
-    /// Of the tiles tried on the U-Net shapes of the `nn` bench (rows of 16, 8 and 4 voxels):
-    /// one row of 6 voxels (with this tile for rows of 4), one row of 4, 3 rows of 2 and this
-    /// one, 3 voxels by 2 rows had the highest total forward and backward rate, the fastest on
-    /// most shapes and about 10% behind the best on a few.
-    pub const TILES: [(usize, usize, usize); 3] = [(1, 3, 2), (2, 3, 2), (3, 3, 2)];
+/// `(nb, v, r)` tiles compiled: `nb` blocks of 16 output channels (one at a time) for `r`
+/// rows of `v` voxels, 12 accumulators. Each `(nb, v)` also has a one-row variant.
+///
+/// Of the tiles tried on the U-Net shapes of the `nn` bench (rows of 16, 8 and 4 voxels):
+/// one row of 6 voxels (with this tile for rows of 4), one row of 4, 3 rows of 2 and this
+/// one, 3 voxels by 2 rows had the highest total forward and backward rate, the fastest on
+/// most shapes and about 10% behind the best on a few.
+pub(super) const FORWARD_TILES: [(usize, usize, usize); 3] = [(1, 3, 2), (2, 3, 2), (3, 3, 2)];
 
-    /// The kernel, or `None` if the CPU lacks AVX2 or FMA or the combination is not compiled
-    /// (voxel strides `xs`: `stride * channels` with the channels a multiple of 8 up to 48 and
-    /// the stride 1 or 2; `nb` 1 to 3; `(v, r)`: those of [`Self::TILES`] and `(v, 1)`).
-    pub fn new(xs: usize, nb: usize, v: usize, r: usize) -> Option<Self> {
-        if !available() {
-            return None;
-        }
-        #[cfg(target_arch = "x86_64")]
-        {
-            let f = match (v, r) {
-                (3, 2) => forward_for_xs!(xs, nb, 3, 2),
-                (3, 1) => forward_for_xs!(xs, nb, 3, 1),
-                _ => None,
-            }?;
-            Some(Self { f, xs, nb, v, r })
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            let _ = (xs, nb, v, r);
-            None
+/// The forward kernel ([`forward_tile`]), or `None` if the CPU lacks AVX2 or FMA or the
+/// combination is not compiled (voxel strides `xs` as in `avx512.rs`; `nb` 1 to 3; `(v, r)`:
+/// those of [`FORWARD_TILES`] and `(v, 1)`).
+pub(super) fn forward_kernel(xs: usize, nb: usize, v: usize, r: usize) -> Option<ForwardFn> {
+    if !available() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        match (v, r) {
+            (3, 2) => forward_for_xs!(xs, nb, 3, 2),
+            (3, 1) => forward_for_xs!(xs, nb, 3, 1),
+            _ => None,
         }
     }
-
-    /// Rows per tile.
-    pub fn rows(&self) -> usize {
-        self.r
-    }
-
-    /// Voxels per tile.
-    pub fn voxels(&self) -> usize {
-        self.v
-    }
-
-    /// Computes one tile (see `forward_tile`): rows `row_step` apart of voxels starting at
-    /// `x[base..]`, into `out[..r * v * nb * 16]`, with `c` channels per tap and the weights `w`
-    /// (`[taps][c][nb * 16]`).
-    pub fn run(
-        &self,
-        x: &[f32],
-        (base, row_step): (usize, usize),
-        taps: &[usize],
-        c: usize,
-        w: &[f32],
-        out: &mut [f32],
-    ) {
-        let reach = (self.r - 1) * row_step
-            + taps.iter().max().copied().unwrap_or(0)
-            + (self.v - 1) * self.xs
-            + c;
-        assert!(
-            base + reach <= x.len(),
-            "direct conv: input tile out of bounds"
-        );
-        assert!(w.len() >= taps.len() * c * self.nb * LANES);
-        assert!(out.len() >= self.r * self.v * self.nb * LANES);
-        // SAFETY: `new` checked AVX2 and FMA; the asserts above are the kernel's bounds
-        // contract.
-        unsafe {
-            (self.f)(
-                x.as_ptr().add(base),
-                row_step,
-                taps,
-                c,
-                w.as_ptr(),
-                out.as_mut_ptr(),
-            )
-        }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (xs, nb, v, r);
+        None
     }
 }
 
-/// The weight-gradient kernel for `nb` blocks of output-gradient channels and `cb` input
-/// channels.
-#[derive(Clone, Copy)]
-pub(super) struct WeightGrad {
-    f: WeightFn,
-    nb: usize,
-    cb: usize,
-}
-
-impl WeightGrad {
-    /// The kernel, or `None` if the CPU lacks AVX2 or FMA or `(nb, cb)` is not one of
-    /// `(1, 16)`, `(1, 8)`, `(2, 8)`, `(3, 8)`.
-    pub fn new(nb: usize, cb: usize) -> Option<Self> {
-        if !available() {
-            return None;
-        }
-        #[cfg(target_arch = "x86_64")]
-        {
-            let f: WeightFn = match (nb, cb) {
-                (1, 16) => weight_tile::<1, 16>,
-                (1, 8) => weight_tile::<1, 8>,
-                (2, 8) => weight_tile::<2, 8>,
-                (3, 8) => weight_tile::<3, 8>,
-                _ => return None,
-            };
-            Some(Self { f, nb, cb })
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            let _ = (nb, cb);
-            None
+/// The weight-gradient kernel ([`weight_tile`]) for `nb` blocks of output-gradient channels
+/// and `cb` input channels, or `None` if the CPU lacks AVX2 or FMA or `(nb, cb)` is not one of
+/// `(1, 16)`, `(1, 8)`, `(2, 8)`, `(3, 8)`.
+pub(super) fn weight_kernel(nb: usize, cb: usize) -> Option<WeightFn> {
+    if !available() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        match (nb, cb) {
+            (1, 16) => Some(weight_tile::<1, 16> as WeightFn),
+            (1, 8) => Some(weight_tile::<1, 8> as WeightFn),
+            (2, 8) => Some(weight_tile::<2, 8> as WeightFn),
+            (3, 8) => Some(weight_tile::<3, 8> as WeightFn),
+            _ => None,
         }
     }
-
-    /// Accumulates one block (see `weight_tile`): `cb` channels starting at `x[off..]` for the
-    /// rows of voxels starting at `off + rows[i]`, `n` voxels `xs` apart per row, against `dy`
-    /// (`[rows][n][nb * 16]`), into `out[..cb * nb * 16]`.
-    pub fn run(
-        &self,
-        x: &[f32],
-        off: usize,
-        rows: &[usize],
-        (n, xs): (usize, usize),
-        dy: &[f32],
-        out: &mut [f32],
-    ) {
-        assert!(n > 0);
-        let reach = rows.iter().max().copied().unwrap_or(0) + (n - 1) * xs + self.cb;
-        assert!(
-            off + reach <= x.len(),
-            "direct conv: input rows out of bounds"
-        );
-        assert!(dy.len() >= rows.len() * n * self.nb * LANES);
-        assert!(out.len() >= self.cb * self.nb * LANES);
-        // SAFETY: `new` checked AVX2 and FMA; the asserts above are the kernel's bounds
-        // contract.
-        unsafe {
-            (self.f)(
-                x.as_ptr().add(off),
-                rows,
-                n,
-                xs,
-                dy.as_ptr(),
-                out.as_mut_ptr(),
-            )
-        }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (nb, cb);
+        None
     }
 }

@@ -1,28 +1,29 @@
-//! The AVX-512 register-tiled inner loops of the direct convolution (f32), behind bounds-checked
-//! safe wrappers.
+//! The AVX-512 register-tiled inner loops of the direct convolution (f32); the bounds-checked
+//! safe wrappers that call them are in `kernels.rs`.
 //!
-//! Both kernels keep a tile of accumulators in the 32 zmm registers, with the output channels
+//! The kernels keep a tile of accumulators in the 32 zmm registers, with the output channels
 //! (or, for the weight gradient, the output-gradient channels) in the 16 lanes:
 //!
-//! - [`Forward`]: `R` rows of `V` output voxels along x times `NB` registers of 16 output
+//! - [`forward_tile`]: `R` rows of `V` output voxels along x times `NB` registers of 16 output
 //!   channels. For each tap and input channel it loads `NB` weight vectors and broadcasts the
 //!   input value of each of the `R V` voxels (one fused broadcast-load per FMA), like a gemm
 //!   microkernel whose left matrix is read straight from the padded channels-last input (voxel
 //!   stride `XS`, a compile-time constant so that every broadcast is one base register plus a
 //!   displacement);
-//! - [`Pointwise`]: 16 voxels in the lanes times 16 output channels, on channels-first data (a
+//! - [`pointwise_tile`]: 16 voxels in the lanes times 16 output channels, on channels-first data (a
 //!   1x1x1 convolution);
-//! - [`WeightGrad`]: `CB` consecutive input channels of one tap times `NB` registers of
+//! - [`weight_tile`]: `CB` consecutive input channels of one tap times `NB` registers of
 //!   output-gradient channels, accumulated over every output voxel.
 //!
-//! This file and its AVX2 counterpart `avx2.rs` (the same kernels for CPUs without AVX-512)
-//! are the only `unsafe` in the engine: `core::arch` intrinsics on raw pointers inside
-//! `#[target_feature(enable = "avx512f")]` functions. It is confined here because the safe
-//! alternatives do not reach gemm speed: the default x86-64 target has no FMA or AVX, so plain
-//! code autovectorises to 4-lane SSE2, and safe SIMD dispatch needs a crate the engine does not
-//! depend on. Safety rests on two checks in the safe wrappers: the CPU supports AVX-512F
-//! (checked once, in `new`), and every pointer offset a kernel reads or writes lies inside its
-//! slice (asserted per call from the same bounds the loops use).
+//! This file, its AVX2 counterpart `avx2.rs` (the same kernels for CPUs without AVX-512) and
+//! the wrappers of `kernels.rs` are the only `unsafe` in the engine: `core::arch` intrinsics
+//! on raw pointers inside `#[target_feature(enable = "avx512f")]` functions. It is confined
+//! here because the safe alternatives do not reach gemm speed: the default x86-64 target has no
+//! FMA or AVX, so plain code autovectorises to 4-lane SSE2, and safe SIMD dispatch needs a
+//! crate the engine does not depend on. Safety rests on two checks: the CPU supports AVX-512F
+//! (checked by `forward_kernel`, `weight_kernel` and `pointwise_kernel` before they hand out a
+//! kernel), and every pointer offset a kernel reads or writes lies inside its slice (asserted
+//! per call by the wrappers, from the same bounds the loops use).
 #![allow(unsafe_code)]
 
 #[cfg(target_arch = "x86_64")]
@@ -32,6 +33,7 @@ use core::arch::x86_64::{
 
 // Lanes of one zmm register of f32: one block of the packed layouts.
 use super::LANES;
+use super::kernels::{ForwardFn, PointwiseFn, WeightFn};
 
 /// Whether this CPU runs the kernels.
 pub(super) fn available() -> bool {
@@ -183,68 +185,23 @@ unsafe fn pointwise_tile(
     unsafe { store(&acc, out) };
 }
 
-/// Runs [`pointwise_tile`] after checking AVX-512F (once, in [`pointwise`]) and the bounds.
-#[derive(Clone, Copy)]
-pub(super) struct Pointwise(());
-
-/// The pointwise kernel, or `None` if the CPU lacks AVX-512F.
-pub(super) fn pointwise() -> Option<Pointwise> {
-    (cfg!(target_arch = "x86_64") && available()).then_some(Pointwise(()))
-}
-
-impl Pointwise {
-    /// `out[o * 16 + l] = sum over kk < k of w[kk * w_stride + o] * a[kk * a_stride + l]`
-    /// (`o, l < 16`).
-    pub fn run(
-        &self,
-        (a, a_stride): (&[f32], usize),
-        k: usize,
-        (w, w_stride): (&[f32], usize),
-        out: &mut [f32],
-    ) {
-        assert!(k > 0);
-        assert!(
-            (k - 1) * a_stride + LANES <= a.len(),
-            "pointwise: input out of bounds"
-        );
-        assert!(
-            (k - 1) * w_stride + LANES <= w.len(),
-            "pointwise: weights out of bounds"
-        );
-        assert!(out.len() >= LANES * LANES);
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `pointwise()` checked AVX-512F; the asserts are the kernel's bounds contract.
-        unsafe {
-            pointwise_tile(
-                a.as_ptr(),
-                a_stride,
-                k,
-                w.as_ptr(),
-                w_stride,
-                out.as_mut_ptr(),
-            )
-        }
+/// The pointwise kernel ([`pointwise_tile`]), or `None` if the CPU lacks AVX-512F.
+pub(super) fn pointwise_kernel() -> Option<PointwiseFn> {
+    if !available() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        Some(pointwise_tile as PointwiseFn)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        None
     }
 }
 
-/// The signature of the forward kernels.
-type ForwardFn = unsafe fn(*const f32, usize, &[usize], usize, *const f32, *mut f32);
-
-/// The signature of the weight-gradient kernels.
-type WeightFn = unsafe fn(*const f32, &[usize], usize, usize, *const f32, *mut f32);
-
-/// The forward kernel for voxel stride `xs`, `nb` registers of output channels and tiles of
-/// `r` rows of `v` voxels.
-#[derive(Clone, Copy)]
-pub(super) struct Forward {
-    f: ForwardFn,
-    xs: usize,
-    nb: usize,
-    v: usize,
-    r: usize,
-}
-
 /// Picks `forward_tile::<XS, NB, V, R>` for the runtime `xs`.
+#[cfg(target_arch = "x86_64")]
 macro_rules! forward_for_xs {
     ($xs:expr, $nb:literal, $v:literal, $r:literal) => {
         match $xs {
@@ -262,161 +219,70 @@ macro_rules! forward_for_xs {
     };
 }
 
-impl Forward {
-    /// `(nb, v, r)` tiles compiled: `nb` registers of output channels for `r` rows of `v`
-    /// voxels, about 16 to 24 accumulators. Each `(nb, v)` also has a one-row variant.
-    pub const TILES: [(usize, usize, usize); 7] = [
-        (1, 16, 1),
-        (1, 8, 2),
-        (1, 4, 4),
-        (2, 8, 1),
-        (2, 4, 2),
-        (3, 8, 1),
-        (3, 4, 2),
-    ];
+/// `(nb, v, r)` forward tiles compiled: `nb` registers of output channels for `r` rows of `v`
+/// voxels, about 16 to 24 accumulators. Each `(nb, v)` also has a one-row variant.
+pub(super) const FORWARD_TILES: [(usize, usize, usize); 7] = [
+    (1, 16, 1),
+    (1, 8, 2),
+    (1, 4, 4),
+    (2, 8, 1),
+    (2, 4, 2),
+    (3, 8, 1),
+    (3, 4, 2),
+];
 
-    /// The kernel, or `None` if the CPU lacks AVX-512F or the combination is not compiled
-    /// (voxel strides `xs`: `stride * channels` with the channels a multiple of 8 up to 48 and
-    /// the stride 1 or 2; `(nb, v, r)`: [`Self::TILES`] and `(nb, v, 1)`).
-    pub fn new(xs: usize, nb: usize, v: usize, r: usize) -> Option<Self> {
-        if !available() {
-            return None;
-        }
-        #[cfg(target_arch = "x86_64")]
-        {
-            let f = match (nb, v, r) {
-                (1, 16, 1) => forward_for_xs!(xs, 1, 16, 1),
-                (1, 8, 2) => forward_for_xs!(xs, 1, 8, 2),
-                (1, 8, 1) => forward_for_xs!(xs, 1, 8, 1),
-                (1, 4, 4) => forward_for_xs!(xs, 1, 4, 4),
-                (1, 4, 1) => forward_for_xs!(xs, 1, 4, 1),
-                (2, 8, 1) => forward_for_xs!(xs, 2, 8, 1),
-                (2, 4, 2) => forward_for_xs!(xs, 2, 4, 2),
-                (2, 4, 1) => forward_for_xs!(xs, 2, 4, 1),
-                (3, 8, 1) => forward_for_xs!(xs, 3, 8, 1),
-                (3, 4, 2) => forward_for_xs!(xs, 3, 4, 2),
-                (3, 4, 1) => forward_for_xs!(xs, 3, 4, 1),
-                _ => None,
-            }?;
-            Some(Self { f, xs, nb, v, r })
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            let _ = (xs, nb, v, r);
-            None
+/// The forward kernel ([`forward_tile`]), or `None` if the CPU lacks AVX-512F or the
+/// combination is not compiled (voxel strides `xs`: `stride * channels` with the channels a
+/// multiple of 8 up to 48 and the stride 1 or 2; `(nb, v, r)`: [`FORWARD_TILES`] and
+/// `(nb, v, 1)`).
+pub(super) fn forward_kernel(xs: usize, nb: usize, v: usize, r: usize) -> Option<ForwardFn> {
+    if !available() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        match (nb, v, r) {
+            (1, 16, 1) => forward_for_xs!(xs, 1, 16, 1),
+            (1, 8, 2) => forward_for_xs!(xs, 1, 8, 2),
+            (1, 8, 1) => forward_for_xs!(xs, 1, 8, 1),
+            (1, 4, 4) => forward_for_xs!(xs, 1, 4, 4),
+            (1, 4, 1) => forward_for_xs!(xs, 1, 4, 1),
+            (2, 8, 1) => forward_for_xs!(xs, 2, 8, 1),
+            (2, 4, 2) => forward_for_xs!(xs, 2, 4, 2),
+            (2, 4, 1) => forward_for_xs!(xs, 2, 4, 1),
+            (3, 8, 1) => forward_for_xs!(xs, 3, 8, 1),
+            (3, 4, 2) => forward_for_xs!(xs, 3, 4, 2),
+            (3, 4, 1) => forward_for_xs!(xs, 3, 4, 1),
+            _ => None,
         }
     }
-
-    /// Rows per tile.
-    pub fn rows(&self) -> usize {
-        self.r
-    }
-
-    /// Voxels per tile.
-    pub fn voxels(&self) -> usize {
-        self.v
-    }
-
-    /// Computes one tile (see `forward_tile`): rows `row_step` apart of voxels starting at
-    /// `x[base..]`, into `out[..r * v * nb * 16]`, with `c` channels per tap and the weights `w`
-    /// (`[taps][c][nb * 16]`).
-    pub fn run(
-        &self,
-        x: &[f32],
-        (base, row_step): (usize, usize),
-        taps: &[usize],
-        c: usize,
-        w: &[f32],
-        out: &mut [f32],
-    ) {
-        let reach = (self.r - 1) * row_step
-            + taps.iter().max().copied().unwrap_or(0)
-            + (self.v - 1) * self.xs
-            + c;
-        assert!(
-            base + reach <= x.len(),
-            "direct conv: input tile out of bounds"
-        );
-        assert!(w.len() >= taps.len() * c * self.nb * LANES);
-        assert!(out.len() >= self.r * self.v * self.nb * LANES);
-        // SAFETY: `new` checked AVX-512F; the asserts above are the kernel's bounds contract.
-        unsafe {
-            (self.f)(
-                x.as_ptr().add(base),
-                row_step,
-                taps,
-                c,
-                w.as_ptr(),
-                out.as_mut_ptr(),
-            )
-        }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (xs, nb, v, r);
+        None
     }
 }
 
-/// The weight-gradient kernel for `nb` registers of output-gradient channels and `cb` input
-/// channels.
-#[derive(Clone, Copy)]
-pub(super) struct WeightGrad {
-    f: WeightFn,
-    nb: usize,
-    cb: usize,
-}
-
-impl WeightGrad {
-    /// The kernel, or `None` if the CPU lacks AVX-512F or `(nb, cb)` is not one of
-    /// `(1, 16)`, `(1, 8)`, `(2, 8)`, `(3, 8)`.
-    pub fn new(nb: usize, cb: usize) -> Option<Self> {
-        if !available() {
-            return None;
-        }
-        #[cfg(target_arch = "x86_64")]
-        {
-            let f: WeightFn = match (nb, cb) {
-                (1, 16) => weight_tile::<1, 16>,
-                (1, 8) => weight_tile::<1, 8>,
-                (2, 8) => weight_tile::<2, 8>,
-                (3, 8) => weight_tile::<3, 8>,
-                _ => return None,
-            };
-            Some(Self { f, nb, cb })
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            let _ = (nb, cb);
-            None
+/// The weight-gradient kernel ([`weight_tile`]) for `nb` registers of output-gradient
+/// channels and `cb` input channels, or `None` if the CPU lacks AVX-512F or `(nb, cb)` is not
+/// one of `(1, 16)`, `(1, 8)`, `(2, 8)`, `(3, 8)`.
+pub(super) fn weight_kernel(nb: usize, cb: usize) -> Option<WeightFn> {
+    if !available() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        match (nb, cb) {
+            (1, 16) => Some(weight_tile::<1, 16> as WeightFn),
+            (1, 8) => Some(weight_tile::<1, 8> as WeightFn),
+            (2, 8) => Some(weight_tile::<2, 8> as WeightFn),
+            (3, 8) => Some(weight_tile::<3, 8> as WeightFn),
+            _ => None,
         }
     }
-
-    /// Accumulates one block (see `weight_tile`): `cb` channels starting at `x[off..]` for the
-    /// rows of voxels starting at `off + rows[i]`, `n` voxels `xs` apart per row, against `dy`
-    /// (`[rows][n][nb * 16]`), into `out[..cb * nb * 16]`.
-    pub fn run(
-        &self,
-        x: &[f32],
-        off: usize,
-        rows: &[usize],
-        (n, xs): (usize, usize),
-        dy: &[f32],
-        out: &mut [f32],
-    ) {
-        assert!(n > 0);
-        let reach = rows.iter().max().copied().unwrap_or(0) + (n - 1) * xs + self.cb;
-        assert!(
-            off + reach <= x.len(),
-            "direct conv: input rows out of bounds"
-        );
-        assert!(dy.len() >= rows.len() * n * self.nb * LANES);
-        assert!(out.len() >= self.cb * self.nb * LANES);
-        // SAFETY: `new` checked AVX-512F; the asserts above are the kernel's bounds contract.
-        unsafe {
-            (self.f)(
-                x.as_ptr().add(off),
-                rows,
-                n,
-                xs,
-                dy.as_ptr(),
-                out.as_mut_ptr(),
-            )
-        }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (nb, cb);
+        None
     }
 }

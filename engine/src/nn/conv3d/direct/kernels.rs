@@ -10,6 +10,13 @@
 //! available), `avx2` (the AVX2 kernels even on an AVX-512 CPU), `none` (always the im2col
 //! path). A set the CPU lacks means the im2col path. Tests select a set per thread with
 //! `with_isa` instead, so that parallel tests do not affect each other.
+//!
+//! The safe wrappers live here, once for both sets: [`Forward`], [`WeightGrad`] and
+//! [`Pointwise`] hold a kernel function pointer that only the set's own constructor
+//! (`forward_kernel`, `weight_kernel`, `pointwise_kernel`, each checking the CPU feature) hands
+//! out, and assert every kernel's bounds contract before calling it. That call is this file's
+//! `unsafe`; the kernels themselves are in `avx512.rs` and `avx2.rs`.
+#![allow(unsafe_code)]
 
 use std::sync::OnceLock;
 
@@ -101,11 +108,25 @@ pub(crate) fn with_isa<R>(isa: Option<Isa>, f: impl FnOnce() -> R) -> (R, [usize
     (out, passes)
 }
 
-/// The forward kernel of one set (see `avx512::Forward` and `avx2::Forward`).
+/// The signature of the forward kernels (`forward_tile` of `avx512.rs` and `avx2.rs`).
+pub(super) type ForwardFn = unsafe fn(*const f32, usize, &[usize], usize, *const f32, *mut f32);
+
+/// The signature of the weight-gradient kernels (`weight_tile`).
+pub(super) type WeightFn = unsafe fn(*const f32, &[usize], usize, usize, *const f32, *mut f32);
+
+/// The signature of the pointwise kernels (`pointwise_tile`).
+pub(super) type PointwiseFn = unsafe fn(*const f32, usize, usize, *const f32, usize, *mut f32);
+
+/// A forward kernel of one set for voxel stride `xs`, `nb` blocks of 16 output channels and
+/// tiles of `r` rows of `v` voxels.
 #[derive(Clone, Copy)]
-pub(super) enum Forward {
-    Avx512(avx512::Forward),
-    Avx2(avx2::Forward),
+pub(super) struct Forward {
+    /// From `forward_kernel` of the set, which returns it only when the CPU has the set.
+    f: ForwardFn,
+    xs: usize,
+    nb: usize,
+    v: usize,
+    r: usize,
 }
 
 impl Forward {
@@ -113,8 +134,8 @@ impl Forward {
     /// voxels. Each `(nb, v)` also has a one-row variant.
     pub fn tiles(isa: Isa) -> &'static [(usize, usize, usize)] {
         match isa {
-            Isa::Avx512 => &avx512::Forward::TILES,
-            Isa::Avx2 => &avx2::Forward::TILES,
+            Isa::Avx512 => &avx512::FORWARD_TILES,
+            Isa::Avx2 => &avx2::FORWARD_TILES,
         }
     }
 
@@ -122,105 +143,163 @@ impl Forward {
     /// `r` rows of `v` voxels, or `None` if the CPU lacks the set or the combination is not
     /// compiled.
     pub fn new(isa: Isa, xs: usize, nb: usize, v: usize, r: usize) -> Option<Self> {
-        match isa {
-            Isa::Avx512 => avx512::Forward::new(xs, nb, v, r).map(Self::Avx512),
-            Isa::Avx2 => avx2::Forward::new(xs, nb, v, r).map(Self::Avx2),
-        }
+        let f = match isa {
+            Isa::Avx512 => avx512::forward_kernel(xs, nb, v, r),
+            Isa::Avx2 => avx2::forward_kernel(xs, nb, v, r),
+        }?;
+        Some(Self { f, xs, nb, v, r })
     }
 
     /// Rows per tile.
     pub fn rows(&self) -> usize {
-        match self {
-            Self::Avx512(k) => k.rows(),
-            Self::Avx2(k) => k.rows(),
-        }
+        self.r
     }
 
     /// Voxels per tile.
     pub fn voxels(&self) -> usize {
-        match self {
-            Self::Avx512(k) => k.voxels(),
-            Self::Avx2(k) => k.voxels(),
-        }
+        self.v
     }
 
-    /// Computes one tile: rows `row_step` apart of voxels starting at `x[base..]`, into
-    /// `out[..r * v * nb * 16]`, with `c` channels per tap and the weights `w`
+    /// Computes one tile (see `forward_tile`): rows `row_step` apart of voxels starting at
+    /// `x[base..]`, into `out[..r * v * nb * 16]`, with `c` channels per tap and the weights `w`
     /// (`[taps][c][nb * 16]`).
     pub fn run(
         &self,
         x: &[f32],
-        at: (usize, usize),
+        (base, row_step): (usize, usize),
         taps: &[usize],
         c: usize,
         w: &[f32],
         out: &mut [f32],
     ) {
-        match self {
-            Self::Avx512(k) => k.run(x, at, taps, c, w, out),
-            Self::Avx2(k) => k.run(x, at, taps, c, w, out),
+        let reach = (self.r - 1) * row_step
+            + taps.iter().max().copied().unwrap_or(0)
+            + (self.v - 1) * self.xs
+            + c;
+        assert!(
+            base + reach <= x.len(),
+            "direct conv: input tile out of bounds"
+        );
+        assert!(w.len() >= taps.len() * c * self.nb * LANES);
+        assert!(out.len() >= self.r * self.v * self.nb * LANES);
+        // SAFETY: `new` took `f` from its set's `forward_kernel`, which checked the CPU
+        // feature; the asserts above are the kernel's bounds contract.
+        unsafe {
+            (self.f)(
+                x.as_ptr().add(base),
+                row_step,
+                taps,
+                c,
+                w.as_ptr(),
+                out.as_mut_ptr(),
+            )
         }
     }
 }
 
-/// The weight-gradient kernel of one set (see `avx512::WeightGrad` and `avx2::WeightGrad`).
+/// A weight-gradient kernel of one set for `nb` blocks of output-gradient channels and `cb`
+/// input channels.
 #[derive(Clone, Copy)]
-pub(super) enum WeightGrad {
-    Avx512(avx512::WeightGrad),
-    Avx2(avx2::WeightGrad),
+pub(super) struct WeightGrad {
+    /// From `weight_kernel` of the set, which returns it only when the CPU has the set.
+    f: WeightFn,
+    nb: usize,
+    cb: usize,
 }
 
 impl WeightGrad {
     /// The kernel of `isa` for `nb` blocks of output-gradient channels and `cb` input channels,
     /// or `None` if the CPU lacks the set or `(nb, cb)` is not compiled.
     pub fn new(isa: Isa, nb: usize, cb: usize) -> Option<Self> {
-        match isa {
-            Isa::Avx512 => avx512::WeightGrad::new(nb, cb).map(Self::Avx512),
-            Isa::Avx2 => avx2::WeightGrad::new(nb, cb).map(Self::Avx2),
-        }
+        let f = match isa {
+            Isa::Avx512 => avx512::weight_kernel(nb, cb),
+            Isa::Avx2 => avx2::weight_kernel(nb, cb),
+        }?;
+        Some(Self { f, nb, cb })
     }
 
-    /// Accumulates one block: `cb` channels starting at `x[off..]` for the rows of voxels
-    /// starting at `off + rows[i]`, `n` voxels `xs` apart per row, against `dy`
+    /// Accumulates one block (see `weight_tile`): `cb` channels starting at `x[off..]` for the
+    /// rows of voxels starting at `off + rows[i]`, `n` voxels `xs` apart per row, against `dy`
     /// (`[rows][n][nb * 16]`), into `out[..cb * nb * 16]`.
     pub fn run(
         &self,
         x: &[f32],
         off: usize,
         rows: &[usize],
-        n_xs: (usize, usize),
+        (n, xs): (usize, usize),
         dy: &[f32],
         out: &mut [f32],
     ) {
-        match self {
-            Self::Avx512(k) => k.run(x, off, rows, n_xs, dy, out),
-            Self::Avx2(k) => k.run(x, off, rows, n_xs, dy, out),
+        assert!(n > 0);
+        let reach = rows.iter().max().copied().unwrap_or(0) + (n - 1) * xs + self.cb;
+        assert!(
+            off + reach <= x.len(),
+            "direct conv: input rows out of bounds"
+        );
+        assert!(dy.len() >= rows.len() * n * self.nb * LANES);
+        assert!(out.len() >= self.cb * self.nb * LANES);
+        // SAFETY: `new` took `f` from its set's `weight_kernel`, which checked the CPU feature;
+        // the asserts above are the kernel's bounds contract.
+        unsafe {
+            (self.f)(
+                x.as_ptr().add(off),
+                rows,
+                n,
+                xs,
+                dy.as_ptr(),
+                out.as_mut_ptr(),
+            )
         }
     }
 }
 
-/// The pointwise kernel of one set (see `avx512::Pointwise` and `avx2::Pointwise`).
+/// The pointwise kernel of one set: 16 voxels by 16 output channels on channels-first data.
 #[derive(Clone, Copy)]
-pub(super) enum Pointwise {
-    Avx512(avx512::Pointwise),
-    Avx2(avx2::Pointwise),
+pub(super) struct Pointwise {
+    /// From `pointwise_kernel` of the set, which returns it only when the CPU has the set.
+    f: PointwiseFn,
 }
 
 /// The pointwise kernel of `isa`, or `None` if the CPU lacks the set.
 pub(super) fn pointwise(isa: Isa) -> Option<Pointwise> {
-    match isa {
-        Isa::Avx512 => avx512::pointwise().map(Pointwise::Avx512),
-        Isa::Avx2 => avx2::pointwise().map(Pointwise::Avx2),
-    }
+    let f = match isa {
+        Isa::Avx512 => avx512::pointwise_kernel(),
+        Isa::Avx2 => avx2::pointwise_kernel(),
+    }?;
+    Some(Pointwise { f })
 }
 
 impl Pointwise {
     /// `out[o * 16 + l] = sum over kk < k of w[kk * w_stride + o] * a[kk * a_stride + l]`
     /// (`o, l < 16`).
-    pub fn run(&self, a: (&[f32], usize), k: usize, w: (&[f32], usize), out: &mut [f32]) {
-        match self {
-            Self::Avx512(p) => p.run(a, k, w, out),
-            Self::Avx2(p) => p.run(a, k, w, out),
+    pub fn run(
+        &self,
+        (a, a_stride): (&[f32], usize),
+        k: usize,
+        (w, w_stride): (&[f32], usize),
+        out: &mut [f32],
+    ) {
+        assert!(k > 0);
+        assert!(
+            (k - 1) * a_stride + LANES <= a.len(),
+            "pointwise: input out of bounds"
+        );
+        assert!(
+            (k - 1) * w_stride + LANES <= w.len(),
+            "pointwise: weights out of bounds"
+        );
+        assert!(out.len() >= LANES * LANES);
+        // SAFETY: `pointwise` took `f` from its set's `pointwise_kernel`, which checked the CPU
+        // feature; the asserts above are the kernel's bounds contract.
+        unsafe {
+            (self.f)(
+                a.as_ptr(),
+                a_stride,
+                k,
+                w.as_ptr(),
+                w_stride,
+                out.as_mut_ptr(),
+            )
         }
     }
 }
