@@ -354,6 +354,14 @@ fn pointwise(
     Some(out)
 }
 
+/// The instruction set a pass on `storage` (the first operand) with geometry `g` runs with,
+/// or `None` where the direct path does not apply (not f32, a geometry it does not handle, no
+/// set with kernels on this CPU).
+fn applies(storage: &CpuStorage, g: &ConvGeom) -> Option<Isa> {
+    let isa = selected()?;
+    (matches!(storage, CpuStorage::F32(_)) && supports(g)).then_some(isa)
+}
+
 /// Forward pass on f32 storages, `None` where the direct path does not apply.
 pub(crate) fn forward(
     x: &CpuStorage,
@@ -362,12 +370,9 @@ pub(crate) fn forward(
     wl: &Layout,
     g: &ConvGeom,
 ) -> Result<Option<CpuStorage>> {
-    let Some(isa) = selected() else {
+    let Some(isa) = applies(x, g) else {
         return Ok(None);
     };
-    if !matches!(x, CpuStorage::F32(_)) || !supports(g) {
-        return Ok(None);
-    }
     let x = contiguous::<f32>(x, xl, "input")?;
     let w = contiguous::<f32>(w, wl, "weight")?;
     let y = if is_pointwise(g) {
@@ -390,12 +395,9 @@ pub(crate) fn backward_input(
     wl: &Layout,
     g: &ConvGeom,
 ) -> Result<Option<CpuStorage>> {
-    let Some(isa) = selected() else {
+    let Some(isa) = applies(dy, g) else {
         return Ok(None);
     };
-    if !matches!(dy, CpuStorage::F32(_)) || !supports(g) {
-        return Ok(None);
-    }
     let dy = contiguous::<f32>(dy, dyl, "output gradient")?;
     let w = contiguous::<f32>(w, wl, "weight")?;
     let dx = match flipped_geometry(g) {
@@ -585,12 +587,9 @@ pub(crate) fn backward_weight(
     dyl: &Layout,
     g: &ConvGeom,
 ) -> Result<Option<CpuStorage>> {
-    let Some(isa) = selected() else {
+    let Some(isa) = applies(x, g) else {
         return Ok(None);
     };
-    if !matches!(x, CpuStorage::F32(_)) || !supports(g) {
-        return Ok(None);
-    }
     let x = contiguous::<f32>(x, xl, "input")?;
     let dy = contiguous::<f32>(dy, dyl, "output gradient")?;
     Ok(weight_grad(isa, x, dy, g).map(|dw| {
