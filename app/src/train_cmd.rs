@@ -10,9 +10,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use cns_edit_engine::candle_core::Device;
-use cns_edit_engine::data::{
-    BenchDataset, CHAIR_VALIDATION_FRACTION, DEFAULT_VALIDATION_FRACTION, DatasetOptions,
-};
+use cns_edit_engine::data::{BenchDataset, DatasetOptions};
 use cns_edit_engine::model::weights::{ModelConfig, RepresentationConfig};
 use cns_edit_engine::train::bench_set::SplitTrainingSet;
 use cns_edit_engine::train::{CHECKPOINT_STATE, TrainConfig, TrainNetworks, Trainer};
@@ -348,12 +346,7 @@ pub fn load_dataset(
     let cache = cache.map_or_else(default_cache, Path::to_path_buf);
     let options = DatasetOptions {
         max_shapes,
-        validation_fraction: if category == "chair" {
-            CHAIR_VALIDATION_FRACTION
-        } else {
-            DEFAULT_VALIDATION_FRACTION
-        },
-        ..DatasetOptions::default()
+        ..DatasetOptions::for_category(category)
     };
     let bar = ProgressBar::new(0);
     bar.set_style(

@@ -23,9 +23,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use cns_edit_engine::candle_core::{DType, Device, Tensor};
-use cns_edit_engine::data::{
-    BenchDataset, CHAIR_VALIDATION_FRACTION, DEFAULT_VALIDATION_FRACTION, DatasetOptions,
-};
+use cns_edit_engine::data::{BenchDataset, DatasetOptions};
 use cns_edit_engine::model::weights::load_config;
 use cns_edit_engine::train::TrainingSet;
 use cns_edit_engine::train::bench_set::SplitTrainingSet;
@@ -51,12 +49,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let chairs = config.category == "chair";
     let options = DatasetOptions {
         max_shapes,
-        validation_fraction: if chairs {
-            CHAIR_VALIDATION_FRACTION
-        } else {
-            DEFAULT_VALIDATION_FRACTION
-        },
-        ..DatasetOptions::default()
+        ..DatasetOptions::for_category(&config.category)
     };
     let cache = PathBuf::from(cache);
     let dataset = if chairs {

@@ -63,6 +63,22 @@ pub struct DatasetOptions {
     pub max_shapes: Option<usize>,
 }
 
+impl DatasetOptions {
+    /// The defaults for a category: the validation fraction that keeps at least 100 shapes
+    /// held out ([`split::CHAIR_VALIDATION_FRACTION`] for `"chair"`, else
+    /// [`DEFAULT_VALIDATION_FRACTION`]).
+    pub fn for_category(category: &str) -> Self {
+        Self {
+            validation_fraction: if category == "chair" {
+                split::CHAIR_VALIDATION_FRACTION
+            } else {
+                DEFAULT_VALIDATION_FRACTION
+            },
+            ..Self::default()
+        }
+    }
+}
+
 impl Default for DatasetOptions {
     fn default() -> Self {
         Self {
@@ -1041,6 +1057,18 @@ mod tests {
             "24 benches prepared in {secs:.1} s; coarse mean {:?} std {:?}",
             ds.coarse_norm().mean,
             ds.coarse_norm().std
+        );
+    }
+
+    #[test]
+    fn categories_hold_out_their_own_fraction() {
+        assert_eq!(
+            DatasetOptions::for_category("chair").validation_fraction,
+            split::CHAIR_VALIDATION_FRACTION
+        );
+        assert_eq!(
+            DatasetOptions::for_category("bench"),
+            DatasetOptions::default()
         );
     }
 
