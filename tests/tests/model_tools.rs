@@ -74,39 +74,7 @@ fn eval_recon_scores_the_shipped_model() {
         model.display()
     );
     let tmp = tempfile::tempdir().expect("tempdir");
-    let json = tmp.path().join("recon.json");
-    cns_edit_app::cli::run_args([
-        "cns-edit",
-        "eval-recon",
-        "--model",
-        &model.display().to_string(),
-        "--data",
-        &data.display().to_string(),
-        "--cache",
-        &tmp.path().join("cache").display().to_string(),
-        "--max-shapes",
-        "60",
-        "--limit",
-        "2",
-        "--steps",
-        "2",
-        "--chamfer-samples",
-        "500",
-        "--json",
-        &json.display().to_string(),
-    ])
-    .expect("eval-recon");
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).expect("report")).expect("JSON");
-    assert_eq!(report["shapes"], 2);
-    let summary = report["summary"].as_array().expect("summary");
-    let iou = |mode: &str| {
-        summary
-            .iter()
-            .find(|s| s["mode"] == mode)
-            .and_then(|s| s["iou"].as_f64())
-            .expect("mode in summary")
-    };
+    let iou = eval_recon(&model, &data, tmp.path(), "60", "2");
     for mode in ["coarse", "detail", "renoise", "invert", "generate"] {
         let v = iou(mode);
         assert!((0.0..=1.0).contains(&v), "{mode}: IoU {v}");
@@ -157,32 +125,49 @@ fn the_shipped_chair_model_reconstructs_chairs() {
     let Some(data) = shared_data("the_shipped_chair_model_reconstructs_chairs") else {
         return;
     };
-    let json = tmp.path().join("recon.json");
+    let iou = eval_recon(&model_dir, &data, tmp.path(), "40", "4");
+    // Chairs are 32^3 occupancy: the coarse volume keeps nearly all of a chair, and the edit
+    // engine's decode (inversion to t = 200 and back) keeps most of it.
+    assert!(iou("coarse") > 0.85, "coarse {}", iou("coarse"));
+    assert!(iou("invert") > 0.75, "invert {}", iou("invert"));
+}
+
+/// Runs `cns-edit eval-recon` with `model` on the first 2 validation shapes of the first
+/// `max_shapes` of its category, `steps` DDIM steps, caching under `tmp`; asserts the report
+/// covers 2 shapes and returns the summary's IoU by decode mode.
+fn eval_recon(
+    model: &std::path::Path,
+    data: &std::path::Path,
+    tmp: &std::path::Path,
+    max_shapes: &str,
+    steps: &str,
+) -> impl Fn(&str) -> f64 {
+    let json = tmp.join("recon.json");
     cns_edit_app::cli::run_args([
         "cns-edit",
         "eval-recon",
         "--model",
-        &model_dir.display().to_string(),
+        &model.display().to_string(),
         "--data",
         &data.display().to_string(),
         "--cache",
-        &tmp.path().join("cache").display().to_string(),
+        &tmp.join("cache").display().to_string(),
         "--max-shapes",
-        "40",
+        max_shapes,
         "--limit",
         "2",
         "--steps",
-        "4",
+        steps,
         "--chamfer-samples",
         "500",
         "--json",
         &json.display().to_string(),
     ])
-    .expect("eval-recon on chairs");
+    .expect("eval-recon");
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).expect("report")).expect("JSON");
     assert_eq!(report["shapes"], 2);
-    let iou = |mode: &str| {
+    move |mode: &str| {
         report["summary"]
             .as_array()
             .expect("summary")
@@ -190,11 +175,7 @@ fn the_shipped_chair_model_reconstructs_chairs() {
             .find(|s| s["mode"] == mode)
             .and_then(|s| s["iou"].as_f64())
             .expect("mode in summary")
-    };
-    // Chairs are 32^3 occupancy: the coarse volume keeps nearly all of a chair, and the edit
-    // engine's decode (inversion to t = 200 and back) keeps most of it.
-    assert!(iou("coarse") > 0.85, "coarse {}", iou("coarse"));
-    assert!(iou("invert") > 0.75, "invert {}", iou("invert"));
+    }
 }
 
 /// Occupancy IoU of two TSDFs on the same grid (inside: negative).
