@@ -120,7 +120,7 @@ fn the_shipped_chair_model_reconstructs_chairs() {
     let loaded = cns_edit_engine::geometry::import::load_mesh(&mesh).expect("decoded mesh");
     let decoded =
         cns_edit_engine::geometry::tsdf::tsdf_from_mesh(&loaded, &params).expect("decoded TSDF");
-    let iou = occupancy_iou(&truth.data, &decoded.data);
+    let iou = truth.occupancy_iou(&decoded);
     assert!(iou > 0.6, "demo chair round trip IoU {iou}");
     let Some(data) = shared_data("the_shipped_chair_model_reconstructs_chairs") else {
         return;
@@ -176,15 +176,4 @@ fn eval_recon(
             .and_then(|s| s["iou"].as_f64())
             .expect("mode in summary")
     }
-}
-
-/// Occupancy IoU of two TSDFs on the same grid (inside: negative).
-fn occupancy_iou(a: &[f32], b: &[f32]) -> f64 {
-    let (mut both, mut either) = (0usize, 0usize);
-    for (x, y) in a.iter().zip(b) {
-        let (p, q) = (*x < 0.0, *y < 0.0);
-        both += usize::from(p && q);
-        either += usize::from(p || q);
-    }
-    both as f64 / either.max(1) as f64
 }
