@@ -80,11 +80,6 @@ pub fn run() -> Result<()> {
     .map_err(|e| anyhow!("could not open the editor window: {e}"))
 }
 
-/// The default shape: the procedural demo bench as an `n`^3 TSDF.
-pub fn default_shape_volume_at(n: usize) -> Result<Volume> {
-    default_shape_of("bench", n)
-}
-
 /// The procedural demo shape of a model category (`primitives::demo_shape`) as an `n`^3 TSDF.
 pub fn default_shape_of(category: &str, n: usize) -> Result<Volume> {
     Ok(tsdf::tsdf_from_mesh(
@@ -93,9 +88,9 @@ pub fn default_shape_of(category: &str, n: usize) -> Result<Volume> {
     )?)
 }
 
-/// The default shape at [`DEFAULT_RESOLUTION`].
+/// The default shape, the demo bench, at [`DEFAULT_RESOLUTION`].
 pub fn default_shape_volume() -> Result<Volume> {
-    default_shape_volume_at(DEFAULT_RESOLUTION)
+    default_shape_of("bench", DEFAULT_RESOLUTION)
 }
 
 /// What the editor starts with.
