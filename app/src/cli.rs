@@ -18,6 +18,10 @@ pub struct Cli {
     /// Headless command to run; none opens the editor.
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// The editor's document resolution: opened shapes are held as an exact TSDF on a
+    /// `res`^3 grid (64-256), shown, picked and exported at it.
+    #[arg(long, default_value_t = cns_edit_engine::edit::composite::DEFAULT_RESOLUTION)]
+    pub res: usize,
 }
 
 /// The headless subcommands.

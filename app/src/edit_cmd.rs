@@ -1,6 +1,9 @@
 //! `cns-edit edit`: apply an edit spec (JSON) to a mesh, voxel file or saved latent with the
 //! shipped model, stream the optimisation on a progress bar (and optionally as preview
-//! meshes), and write the result with its latent beside it so edits chain.
+//! meshes), and write the result with its latent beside it so edits chain. The shape is held
+//! as its exact TSDF at `--res` (default 128); `--mode` picks the result: the composite
+//! (the exact proposal with the model's change around the edit), the proposal alone, or the
+//! model's whole-shape decode.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -9,6 +12,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::cns::{CnsConfig, OptimizedVariables};
+use cns_edit_engine::edit::composite::{self, CompositeMode};
 use cns_edit_engine::edit::spec::{self, EditSpec};
 use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLatent, ShapeState};
 use cns_edit_engine::geometry::frame::CanonicalFrame;
@@ -55,6 +59,35 @@ pub struct EditArgs {
     /// What the optimisation moves: x_t near the edit (default) or the paper's code z.
     #[arg(long, value_enum, default_value_t = OptimizeArg::XT)]
     pub optimize: OptimizeArg,
+    /// What the result is made of.
+    #[arg(long, value_enum, default_value_t = ModeArg::Composite)]
+    pub mode: ModeArg,
+    /// Resolution of the shape's exact TSDF (64-256) for mesh and voxel inputs; a latent
+    /// input keeps the one saved in it.
+    #[arg(long, default_value_t = composite::DEFAULT_RESOLUTION)]
+    pub res: usize,
+}
+
+/// What an edit's result is made of (`--mode`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ModeArg {
+    /// The exact geometric proposal with the model's change blended in around the edit.
+    Composite,
+    /// The exact geometric proposal alone.
+    Geometry,
+    /// The model's decode of the whole shape (the paper's way).
+    Model,
+}
+
+impl ModeArg {
+    /// The engine's mode.
+    pub fn mode(self) -> CompositeMode {
+        match self {
+            ModeArg::Composite => CompositeMode::Composite,
+            ModeArg::Geometry => CompositeMode::Geometry,
+            ModeArg::Model => CompositeMode::Model,
+        }
+    }
 }
 
 /// What the optimisation moves (`--optimize`; `eval` ablates it).
@@ -122,6 +155,7 @@ pub fn edit(args: &EditArgs) -> Result<()> {
             bail!("{}: file exists (use --force to overwrite)", path.display());
         }
     }
+    composite::check_resolution(args.res, "--res")?;
     let spec: EditSpec = spec::load(&args.spec)?;
     let model_dir = args
         .model
@@ -141,6 +175,7 @@ pub fn edit(args: &EditArgs) -> Result<()> {
         config.refine_steps = steps;
     }
     args.optimize.apply(&mut config.cns);
+    config.composite.mode = args.mode.mode();
     config.preview_every = usize::from(args.previews.is_some());
     let engine = EditEngine::new(model, config)?;
     // The grid-dependent checks, still before any work on the shape.
@@ -161,7 +196,7 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     }
 
     let start = Instant::now();
-    let shape = load_input(&engine, &args.input)?;
+    let shape = load_input(&engine, &args.input, args.res)?;
     let loaded_secs = start.elapsed().as_secs_f32();
 
     let progress = Progress::new("edit");
@@ -194,7 +229,9 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     }
     let out_mesh = in_frame(&edited.mesh, edited.latent.frame, args.canonical);
     export::save_mesh(&out_mesh, &args.out, args.force)?;
-    edited.latent.save_with(&latent_out, args.force)?;
+    edited
+        .latent
+        .save_shape(Some(&edited.volume), &latent_out, args.force)?;
     let first = outcome.losses.first().copied().unwrap_or(0.0);
     let last = outcome.losses.last().copied().unwrap_or(0.0);
     println!(
@@ -213,6 +250,20 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     for (i, p) in outcome.drag_points.iter().enumerate() {
         println!("drag {}: tracked point ended at {:?}", i + 1, p.to_array());
     }
+    let c = &outcome.composite;
+    println!(
+        "{} at {}^3: model share {:.2}, components {} (input {}, proposal {}), {} cells \
+         flipped against the proposal, mean change {:.5} over {} zone cells",
+        c.mode.name(),
+        edited.volume.n,
+        c.model_share,
+        c.components,
+        c.input_components,
+        c.proposal_components,
+        c.flipped_cells,
+        c.mean_change,
+        c.zone_cells
+    );
     let stats = out_mesh.stats();
     println!(
         "wrote {} ({} frame; {} vertices, {} triangles, watertight: {}) and {}",
@@ -246,19 +297,21 @@ pub fn frame_name(frame: Option<CanonicalFrame>, canonical: bool) -> &'static st
     }
 }
 
-/// A mesh or voxel file through the geometry pipeline at the model's resolution (the latent
-/// remembers the file's frame), or a saved latent.
-pub fn load_input(engine: &EditEngine, input: &Path) -> Result<ShapeState> {
+/// A mesh or voxel file through the geometry pipeline at `res`^3 (the document's exact
+/// TSDF; the latent remembers the file's frame), then encoded; or a saved latent, with the
+/// exact TSDF saved in it when it has one.
+pub fn load_input(engine: &EditEngine, input: &Path, res: usize) -> Result<ShapeState> {
     if is_latent(input) {
-        let latent = ShapeLatent::load(input)?;
+        let (latent, exact) = ShapeLatent::load_shape(input)?;
         return engine
-            .from_latent(&latent)
+            .from_latent_with(&latent, exact.map(std::sync::Arc::new), &mut |_, _| Ok(()))
             .with_context(|| format!("{}: decoding the latent failed", input.display()));
     }
+    composite::check_resolution(res, "--res")?;
     let shape = import::load_shape(input)?;
     let params = TsdfParams {
         truncation: engine.model().config.representation.truncation,
-        ..TsdfParams::with_resolution(engine.resolution())
+        ..TsdfParams::with_resolution(res)
     };
     let progress = Progress::new("load");
     let tsdf = pipeline::shape_tsdf(&shape, &params, &|stage, f| progress.set(stage, f * 0.5))

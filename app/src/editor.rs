@@ -14,6 +14,7 @@ use std::time::Instant;
 
 use anyhow::{Result, anyhow};
 use cns_edit_engine::edit::ShapeLatent;
+use cns_edit_engine::edit::composite::{self, CompositeMode};
 use cns_edit_engine::geometry::{
     CanonicalFrame, Volume, primitives,
     tsdf::{self, TsdfParams},
@@ -32,8 +33,9 @@ use crate::viewport::{
     Marker, PreviewMesh, RegionOverlay, SdfRenderer, SdfScene, Viewport, adapter,
 };
 
-/// Resolution of the default shape's TSDF when no model says otherwise.
-pub const DEFAULT_RESOLUTION: usize = 64;
+/// Resolution of the document's exact TSDF (shown, picked, exported; the model sees it
+/// resampled to its own), unless `cns-edit --res` says otherwise.
+pub const DEFAULT_RESOLUTION: usize = composite::DEFAULT_RESOLUTION;
 
 const CTRL_O: egui::KeyboardShortcut =
     egui::KeyboardShortcut::new(egui::Modifiers::COMMAND, egui::Key::O);
@@ -52,8 +54,9 @@ const TARGET_COLOR: egui::Color32 = egui::Color32::from_rgb(80, 220, 120);
 const PIVOT_COLOR: egui::Color32 = egui::Color32::from_rgb(60, 200, 255);
 const REGION_COLOR: egui::Color32 = egui::Color32::from_rgb(255, 120, 40);
 
-/// Opens the editor window and blocks until it is closed.
-pub fn run() -> Result<()> {
+/// Opens the editor window with the document at `resolution`^3 and blocks until it is closed.
+pub fn run(resolution: usize) -> Result<()> {
+    composite::check_resolution(resolution, "--res")?;
     let model_dir = engine_link::default_model_dir();
     let model = match LoadedModel::load(&model_dir) {
         Ok(model) => Some(model),
@@ -62,7 +65,7 @@ pub fn run() -> Result<()> {
             None
         }
     };
-    let init = EditorInit::new(model)?;
+    let init = EditorInit::with_resolution(model, resolution)?;
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("cns-edit")
@@ -88,11 +91,6 @@ pub fn default_shape_of(category: &str, n: usize) -> Result<Volume> {
     )?)
 }
 
-/// The default shape, the demo bench, at [`DEFAULT_RESOLUTION`].
-pub fn default_shape_volume() -> Result<Volume> {
-    default_shape_of("bench", DEFAULT_RESOLUTION)
-}
-
 /// What the editor starts with.
 pub struct EditorInit {
     /// The shape shown first: the model category's demo shape.
@@ -106,11 +104,13 @@ pub struct EditorInit {
 }
 
 impl EditorInit {
-    /// The default shape at the model's resolution (or [`DEFAULT_RESOLUTION`]).
+    /// The default shape at [`DEFAULT_RESOLUTION`].
     pub fn new(model: Option<LoadedModel>) -> Result<Self> {
-        let n = model
-            .as_ref()
-            .map_or(DEFAULT_RESOLUTION, LoadedModel::resolution);
+        Self::with_resolution(model, DEFAULT_RESOLUTION)
+    }
+
+    /// The default shape at `n`^3 (the document's resolution).
+    pub fn with_resolution(model: Option<LoadedModel>, n: usize) -> Result<Self> {
         let category = model
             .as_ref()
             .map_or_else(|| "bench".to_string(), |m| m.category().to_string());
@@ -183,6 +183,8 @@ pub struct EditorApp {
     /// The engine preview on the viewport (to tell a new one).
     shown_preview: Option<Arc<cns_edit_engine::geometry::TriMesh>>,
     previews_shown: usize,
+    /// What an edit's result is made of (the Result setting beside Apply).
+    edit_mode: CompositeMode,
 }
 
 impl EditorApp {
@@ -265,6 +267,7 @@ impl EditorApp {
             viewport_rect: None,
             shown_preview: None,
             previews_shown: 0,
+            edit_mode: CompositeMode::default(),
         };
         let first = app.doc.current();
         let prepared = prepare_scene(first.volume.clone(), &first.mesh);
@@ -287,8 +290,9 @@ impl EditorApp {
                     None
                 }
             });
+        let exact = self.doc.current().volume.clone();
         if let (Some(latent), Some(engine)) = (latent, &mut self.engine) {
-            match engine.decode_as(label.to_owned(), latent) {
+            match engine.decode_as(label.to_owned(), latent, exact) {
                 Ok(_) => {
                     self.encoding_for = Some(self.doc.current().id);
                     return;
@@ -355,6 +359,11 @@ impl EditorApp {
     /// Milliseconds the last frame's UI code took (the engine runs elsewhere).
     pub fn ui_milliseconds(&self) -> f32 {
         self.ui_ms
+    }
+
+    /// The resolution new documents get: the present one's.
+    fn document_resolution(&self) -> usize {
+        self.doc.current().volume.n
     }
 
     fn mask_resolution(&self) -> usize {
@@ -443,17 +452,6 @@ impl EditorApp {
         if state.shape.is_some() {
             return;
         }
-        if state.volume.n != engine.resolution() {
-            self.notifications.push(
-                Level::Warning,
-                format!(
-                    "The shape is {}³, the model works at {}³: it cannot be edited.",
-                    state.volume.n,
-                    engine.resolution()
-                ),
-            );
-            return;
-        }
         match engine.encode(label.to_owned(), state.volume.clone()) {
             Ok(_) => self.encoding_for = Some(state.id),
             Err(e) => self
@@ -491,16 +489,18 @@ impl EditorApp {
                     .push(Level::Warning, "Opening a latent needs the trained model.");
                 return;
             };
-            let submitted = ShapeLatent::load(path)
+            let submitted = ShapeLatent::load_shape(path)
                 .map_err(anyhow::Error::from)
-                .and_then(|latent| engine.decode(path.to_path_buf(), latent));
+                .and_then(|(latent, exact)| {
+                    engine.decode(path.to_path_buf(), latent, exact.map(Arc::new))
+                });
             if let Err(e) = submitted {
                 self.notifications.error(format!("Open failed: {e:#}"));
             }
             return;
         }
         let ctx = ctx.clone();
-        let n = self.mask_resolution();
+        let n = self.document_resolution();
         match LoadTask::spawn(path.to_path_buf(), n, move || ctx.request_repaint()) {
             Ok(task) => {
                 self.load = Some(task);
@@ -526,7 +526,13 @@ impl EditorApp {
                     "the shape is not encoded yet: there is no latent to save"
                 ));
             };
-            shape.latent.save_with(path, overwrite)?;
+            // The latent carries the document's frame and its exact shape, so it reopens as
+            // the user saw it, where it was.
+            let latent = ShapeLatent {
+                frame: Some(self.doc.frame),
+                ..shape.latent.clone()
+            };
+            latent.save_shape(Some(&shape.volume), path, overwrite)?;
             self.notifications.info(format!("Saved {}", path.display()));
             return Ok(());
         }
@@ -629,7 +635,7 @@ impl EditorApp {
             );
             return;
         };
-        if let Err(e) = engine.edit(label, shape, vec![op]) {
+        if let Err(e) = engine.edit(label, shape, vec![op], self.edit_mode) {
             self.notifications.error(format!("{e:#}"));
         }
     }
@@ -711,13 +717,9 @@ impl EditorApp {
                 let name = path
                     .file_name()
                     .map_or_else(|| "latent".into(), |s| s.to_string_lossy().into_owned());
+                let frame = shape.latent.frame.unwrap_or(CanonicalFrame::IDENTITY);
                 let state = DocState::from_shape(*shape);
-                self.doc = Document::new(
-                    format!("Open {name}"),
-                    state,
-                    Some(path),
-                    CanonicalFrame::IDENTITY,
-                );
+                self.doc = Document::new(format!("Open {name}"), state, Some(path), frame);
                 self.reset_tools();
                 self.show_current(true);
                 self.notifications
@@ -978,13 +980,25 @@ impl EditorApp {
         ui.separator();
         let busy = self.is_busy();
         ui.add_enabled_ui(!busy, |ui| {
-            if ui
-                .add(egui::Button::new("Apply").min_size(egui::vec2(120.0, 28.0)))
-                .on_hover_text("Send the edit to the engine")
-                .clicked()
-            {
-                self.apply();
-            }
+            ui.horizontal(|ui| {
+                if ui
+                    .add(egui::Button::new("Apply").min_size(egui::vec2(120.0, 28.0)))
+                    .on_hover_text("Send the edit to the engine")
+                    .clicked()
+                {
+                    self.apply();
+                }
+                egui::ComboBox::from_id_salt("edit_mode")
+                    .selected_text(mode_label(self.edit_mode))
+                    .show_ui(ui, |ui| {
+                        for mode in CompositeMode::ALL {
+                            ui.selectable_value(&mut self.edit_mode, mode, mode_label(mode))
+                                .on_hover_text(mode_help(mode));
+                        }
+                    })
+                    .response
+                    .on_hover_text("What the result is made of");
+            });
         });
         self.job_ui(ui);
     }
@@ -1007,14 +1021,16 @@ impl EditorApp {
         };
         let what = kind_label(&job.kind);
         let loss = match (&job.kind, job.loss) {
-            (JobKind::Edit(_), Some(loss)) => format!(" · loss {loss:.4}"),
+            (JobKind::Edit(_), Some(loss)) if job.step > 0 => format!(" · loss {loss:.4}"),
             _ => String::new(),
         };
-        ui.add(
-            egui::ProgressBar::new(fraction)
-                .text(format!("{what}: step {}/{}{loss}", job.step, job.max_steps))
-                .animate(true),
-        );
+        let text = match job.kind {
+            JobKind::Edit(_) if job.step == 0 && job.loss.is_some() => {
+                format!("{what}: the geometric proposal, the model next")
+            }
+            _ => format!("{what}: step {}/{}{loss}", job.step, job.max_steps),
+        };
+        ui.add(egui::ProgressBar::new(fraction).text(text).animate(true));
         if let Some(preview) = self.engine.as_ref().and_then(|e| e.preview.as_ref()) {
             ui.label(format!("Preview: {} triangles", preview.triangles.len()));
         }
@@ -1376,6 +1392,30 @@ type PreparedScene = (Arc<SdfScene>, Picker);
 fn prepare_scene(volume: Arc<Volume>, mesh: &cns_edit_engine::geometry::TriMesh) -> PreparedScene {
     let scene = Arc::new(SdfScene::new(volume, TsdfParams::default().truncation));
     (scene, Picker::new(mesh))
+}
+
+/// The Result setting's name of `mode`.
+fn mode_label(mode: CompositeMode) -> &'static str {
+    match mode {
+        CompositeMode::Composite => "Composite",
+        CompositeMode::Geometry => "Geometry only",
+        CompositeMode::Model => "Model (whole shape)",
+    }
+}
+
+/// What `mode` does, for its tooltip.
+fn mode_help(mode: CompositeMode) -> &'static str {
+    match mode {
+        CompositeMode::Composite => {
+            "The exact geometric edit, with the model's change blended in around it; \
+             the rest of the shape stays exactly as it was"
+        }
+        CompositeMode::Geometry => "The exact geometric edit alone (no model)",
+        CompositeMode::Model => {
+            "The model's decode of the whole edited shape (the paper's way; it may change \
+             parts you did not touch)"
+        }
+    }
 }
 
 fn kind_label(kind: &JobKind) -> String {

@@ -9,6 +9,7 @@ use std::sync::Arc;
 use anyhow::{Context as _, Result, anyhow};
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::edit::backend::{EngineBackend, EngineRequest};
+use cns_edit_engine::edit::composite::CompositeMode;
 use cns_edit_engine::edit::{EditConfig, EditEngine, ShapeLatent, ShapeState};
 use cns_edit_engine::geometry::Volume;
 use cns_edit_engine::model::weights::ShapeModel;
@@ -109,7 +110,7 @@ pub enum JobResult {
 
 /// The worker and its job.
 pub struct EngineLink {
-    worker: Worker<EngineRequest>,
+    worker: Worker<EngineRequest, ShapeState>,
     resolution: usize,
     running: Option<RunningJob>,
     /// The newest preview mesh of the running edit.
@@ -165,30 +166,54 @@ impl EngineLink {
         Ok(id)
     }
 
-    /// Encodes `volume` (at [`Self::resolution`]); `label` names the result in the history.
+    /// Encodes `volume` (the document's TSDF, any resolution: the state keeps showing it);
+    /// `label` names the result in the history.
     pub fn encode(&mut self, label: String, volume: Arc<Volume>) -> Result<JobId> {
-        self.submit(JobKind::Encode(label), EngineRequest::LoadVolume(volume))
+        self.submit(JobKind::Encode(label), EngineRequest::Encode(volume))
     }
 
-    /// Decodes `latent` in place of encoding the current shape: the result replaces the
-    /// current state like an [`Self::encode`] does.
-    pub fn decode_as(&mut self, label: String, latent: ShapeLatent) -> Result<JobId> {
-        self.submit(JobKind::Encode(label), EngineRequest::LoadLatent(latent))
+    /// Decodes `latent` in place of encoding the current shape `exact` (a shipped default
+    /// latent of the shape on screen): the result replaces the current state like an
+    /// [`Self::encode`] does, still showing `exact`.
+    pub fn decode_as(
+        &mut self,
+        label: String,
+        latent: ShapeLatent,
+        exact: Arc<Volume>,
+    ) -> Result<JobId> {
+        let request = EngineRequest::Decode {
+            latent,
+            exact: Some(exact),
+        };
+        self.submit(JobKind::Encode(label), request)
     }
 
-    /// Decodes the latent read from `path` into a new document.
-    pub fn decode(&mut self, path: PathBuf, latent: ShapeLatent) -> Result<JobId> {
-        self.submit(JobKind::Decode(path), EngineRequest::LoadLatent(latent))
+    /// Decodes the latent read from `path` (with the exact TSDF saved in it, if any) into a
+    /// new document.
+    pub fn decode(
+        &mut self,
+        path: PathBuf,
+        latent: ShapeLatent,
+        exact: Option<Arc<Volume>>,
+    ) -> Result<JobId> {
+        self.submit(
+            JobKind::Decode(path),
+            EngineRequest::Decode { latent, exact },
+        )
     }
 
-    /// Runs `ops` on `shape`; `label` names the result in the history.
+    /// Runs `ops` on `shape` in `mode`; `label` names the result in the history.
     pub fn edit(
         &mut self,
         label: String,
         shape: Arc<ShapeState>,
         ops: Vec<Operation>,
+        mode: CompositeMode,
     ) -> Result<JobId> {
-        self.submit(JobKind::Edit(label), EngineRequest::Edit { shape, ops })
+        self.submit(
+            JobKind::Edit(label),
+            EngineRequest::Edit { shape, ops, mode },
+        )
     }
 
     /// Asks the running job to stop at its next step.
@@ -226,10 +251,7 @@ impl EngineLink {
                     let secs = job.started.elapsed().as_secs_f32();
                     self.running = None;
                     self.preview = None;
-                    return Some(match ShapeState::from_output(&output) {
-                        Some(shape) => JobResult::Done(kind, Box::new(shape), secs),
-                        None => JobResult::Failed(kind, "the engine returned no latent".into()),
-                    });
+                    return Some(JobResult::Done(kind, Box::new(output), secs));
                 }
                 Event::Cancelled { job: id } if id == job.id => {
                     let kind = job.kind.clone();

@@ -1,9 +1,11 @@
 //! `cns-edit eval`: the edit benchmark (issue 7). Runs every case of a suite on its
-//! validation shape with the coupled optimisation (`ours`) and the two baselines (`wavelet`:
-//! the operator applied to the coarse wavelet volume; `warp`: classical warp / CSG edits of
-//! the TSDF), scores them on geometry ([`cns_edit_engine::eval::metrics`]) and writes
-//! `results.csv`, `summary.md` and `renders/<case>.png` (input | methods, side by side, one
-//! camera for the whole row so that sizes compare).
+//! validation shape, held as its exact TSDF at `--res` (default 128, from the shape's own
+//! binvox), in the edit path's modes (`composite`, `model`: the coupled optimisation's
+//! whole-shape decode, `geometry`: the exact proposal) and the `wavelet` baseline (the
+//! operator applied to the coarse wavelet volume), scores them on geometry
+//! ([`cns_edit_engine::eval::metrics`]) and writes `results.csv`, `summary.md` and
+//! `renders/<case>.png` (input | methods, side by side, one camera for the whole row so that
+//! sizes compare).
 //!
 //! `--t`, `--feature-block` and `--x-t` give the ablations (the edit's timestep, the U-Net
 //! output block F is read at, and how x_t is made from the input).
@@ -17,11 +19,14 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::representation;
+use cns_edit_engine::edit::composite;
 use cns_edit_engine::edit::{EditConfig, EditEngine, XtMethod};
 use cns_edit_engine::eval::metrics::{self, Plausibility};
 use cns_edit_engine::eval::{self, CaseRun, EvalSettings, Evaluator, Method, report, suite};
 use cns_edit_engine::geometry::Volume;
 use cns_edit_engine::geometry::atomic::write_atomic;
+use cns_edit_engine::geometry::binvox::read_binvox;
+use cns_edit_engine::geometry::tsdf::{self, TsdfParams};
 use image::{Rgba, RgbaImage};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -67,9 +72,13 @@ pub struct EvalArgs {
     /// Step budget of our optimisation (default 300).
     #[arg(long)]
     pub max_steps: Option<usize>,
-    /// Methods to run, comma-separated.
-    #[arg(long, default_value = "ours,wavelet,warp")]
+    /// Methods to run, comma-separated (`ours` and `warp` are the earlier names of `model`
+    /// and `geometry`).
+    #[arg(long, default_value = "composite,model,wavelet,geometry")]
     pub methods: String,
+    /// Resolution of the inputs' exact TSDFs and of every result (64-256).
+    #[arg(long, default_value_t = composite::DEFAULT_RESOLUTION)]
+    pub res: usize,
     /// Diffusion timestep of the edit (ablation: 100 / 200 / 400).
     #[arg(long, default_value_t = 200)]
     pub t: usize,
@@ -128,6 +137,7 @@ fn edit_config(args: &EvalArgs) -> EditConfig {
 /// Runs `cns-edit eval`.
 pub fn eval(args: &EvalArgs) -> Result<()> {
     let methods = Method::parse_list(&args.methods).context("--methods")?;
+    composite::check_resolution(args.res, "--res")?;
     let suite = suite::load(&args.suite)?;
     let count = args
         .limit
@@ -240,7 +250,14 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let mut runs: Vec<CaseRun> = Vec::with_capacity(count);
     for (i, case) in cases.iter().enumerate() {
         let index = index_of[case.id.as_str()];
-        let input = representation::decode(split.coarse(index), Some(split.fine(index)), &rep)?;
+        let input = exact_input(args, &suite.category, &case.id, rep.truncation)
+            .transpose()
+            .unwrap_or_else(|| {
+                // No source file to rebuild it from: the dataset's TSDF, resampled.
+                let tsdf =
+                    representation::decode(split.coarse(index), Some(split.fine(index)), &rep)?;
+                Ok(composite::resampled(&tsdf, args.res))
+            })?;
         let run = evaluator
             .run_case(i + 1, case, &input, &mut |stage, done, total| {
                 bar.set_message(format!("{}: {stage} {done}/{total}", case.name));
@@ -307,6 +324,33 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         renders.display()
     );
     Ok(())
+}
+
+/// The exact TSDF at `--res` of validation shape `id`, from its own binvox solid (benches),
+/// or `None` when the category has no per-shape source file.
+fn exact_input(
+    args: &EvalArgs,
+    category: &str,
+    id: &str,
+    truncation: f32,
+) -> Result<Option<Volume>> {
+    if category != "bench" {
+        return Ok(None);
+    }
+    let path = args
+        .data
+        .join("shapenet-bench")
+        .join(format!("{id}.binvox"));
+    let grid = read_binvox(&path)?;
+    let frame = tsdf::voxel_frame(&grid)
+        .with_context(|| format!("{}: no occupied voxel", path.display()))?;
+    let params = TsdfParams {
+        truncation,
+        ..TsdfParams::with_resolution(args.res)
+    };
+    let volume = tsdf::tsdf_from_voxels(&grid, &frame, &params)
+        .with_context(|| format!("{}: building the TSDF", path.display()))?;
+    Ok(Some(volume))
 }
 
 /// `volumes` side by side, every tile from the same camera (framed on the first volume's
@@ -376,6 +420,7 @@ fn command_line(args: &EvalArgs) -> String {
     flag("refine-steps", args.refine_steps.map(|v| v.to_string()));
     flag("feature-block", args.feature_block.map(|v| v.to_string()));
     flag("methods", Some(args.methods.clone()));
+    flag("res", Some(args.res.to_string()));
     flag("t", Some(args.t.to_string()));
     flag("optimize", Some(args.optimize.name().into()));
     flag(

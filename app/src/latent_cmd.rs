@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLatent};
-use cns_edit_engine::geometry::export;
+use cns_edit_engine::geometry::{export, marching_cubes};
 use cns_edit_engine::model::ShapeModel;
 
 use crate::edit_cmd::{frame_name, in_frame, is_latent, load_input};
@@ -21,8 +21,8 @@ pub struct EncodeArgs {
     /// The latent to write (.cnslatent).
     #[arg(long)]
     pub out: PathBuf,
-    /// Also write the decoded shape as a mesh here (.glb, .gltf, .obj, .stl), in the input's
-    /// frame unless `--canonical`.
+    /// Also write the model's decode of the latent (its reconstruction of the shape) as a
+    /// mesh here (.glb, .gltf, .obj, .stl), in the input's frame unless `--canonical`.
     #[arg(long)]
     pub mesh: Option<PathBuf>,
     /// Write `--mesh` in the canonical frame instead of the input's.
@@ -37,6 +37,9 @@ pub struct EncodeArgs {
     /// Overwrite existing files.
     #[arg(long)]
     pub force: bool,
+    /// Resolution of the exact TSDF saved in the latent (64-256).
+    #[arg(long, default_value_t = cns_edit_engine::edit::composite::DEFAULT_RESOLUTION)]
+    pub res: usize,
 }
 
 /// Arguments of `cns-edit decode`.
@@ -51,6 +54,9 @@ pub struct DecodeArgs {
     /// Write the canonical frame even when the latent records the input's.
     #[arg(long)]
     pub canonical: bool,
+    /// Write the model's decode even when the latent carries the exact shape.
+    #[arg(long)]
+    pub model_decode: bool,
     /// Model folder; default: the shipped bench model.
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -93,10 +99,13 @@ pub fn encode(args: &EncodeArgs) -> Result<()> {
         }
     }
     let engine = engine(args.model.as_ref(), args.refine_steps)?;
-    let state = load_input(&engine, &args.input)?;
-    state.latent.save_with(&args.out, args.force)?;
+    let state = load_input(&engine, &args.input, args.res)?;
+    state
+        .latent
+        .save_shape(Some(&state.volume), &args.out, args.force)?;
     if let Some(mesh) = &args.mesh {
-        let m = in_frame(&state.mesh, state.latent.frame, args.canonical);
+        let decoded = marching_cubes::extract(&state.model_volume, 0.0);
+        let m = in_frame(&decoded, state.latent.frame, args.canonical);
         export::save_mesh(&m, mesh, args.force)?;
     }
     println!(
@@ -117,15 +126,21 @@ pub fn decode(args: &DecodeArgs) -> Result<()> {
             args.out.display()
         );
     }
-    let latent = ShapeLatent::load(&args.input)?;
+    let (latent, exact) = ShapeLatent::load_shape(&args.input)?;
+    let exact = exact.filter(|_| !args.model_decode);
+    let what = if exact.is_some() {
+        "the exact shape saved with the latent"
+    } else {
+        "the model's decode"
+    };
     let engine = engine(args.model.as_ref(), None)?;
     let state = engine
-        .from_latent(&latent)
+        .from_latent_with(&latent, exact.map(std::sync::Arc::new), &mut |_, _| Ok(()))
         .with_context(|| format!("{}: decoding the latent failed", args.input.display()))?;
     let mesh = in_frame(&state.mesh, latent.frame, args.canonical);
     export::save_mesh(&mesh, &args.out, args.force)?;
     println!(
-        "{} -> {} ({} frame)",
+        "{} -> {} ({what}, {} frame)",
         args.input.display(),
         args.out.display(),
         frame_name(latent.frame, args.canonical)

@@ -14,7 +14,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(command) => cns_edit_app::cli::run(command),
-        None => cns_edit_app::editor::run(),
+        None => cns_edit_app::editor::run(cli.res),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -3,8 +3,10 @@
 //! without the engine (the meshes are re-extracted from the TSDFs).
 //!
 //! Layout: `session.json` (format, version, entries with their labels and file names, the
-//! present index, source path, frame) beside `NNN.tsdf` (the TSDF: `n^3` little-endian f32,
-//! x-major like [`Volume::data`]) and `NNN.cnslatent` (the latent, when the entry has one).
+//! present index, source path, frame) beside `NNN.tsdf` (the document's exact TSDF: `n^3`
+//! little-endian f32, x-major like [`Volume::data`]), and when the entry is encoded
+//! `NNN.cnslatent` (the latent) and `NNN.model.tsdf` (what it decodes to, the
+//! reconstruction the next edit measures the model's change against).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -39,6 +41,37 @@ struct ManifestEntry {
     n: usize,
     tsdf: String,
     latent: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    model_n: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    model_tsdf: Option<String>,
+}
+
+/// Writes a TSDF as raw little-endian f32.
+fn write_tsdf(path: &Path, volume: &Volume) -> Result<()> {
+    write_atomic(path, true, |w| {
+        w.write_all(bytemuck::cast_slice(&volume.data))
+    })?;
+    Ok(())
+}
+
+/// Reads an `n^3` TSDF written by [`write_tsdf`].
+fn read_tsdf(path: &Path, n: usize) -> Result<Volume> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let cells = n * n * n;
+    if n == 0 || bytes.len() != 4 * cells {
+        bail!(
+            "{}: {} bytes, expected {}",
+            path.display(),
+            bytes.len(),
+            4 * cells
+        );
+    }
+    let data: Vec<f32> = bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    Ok(Volume { n, data })
 }
 
 /// Whether `path` names a session folder (by its extension).
@@ -60,22 +93,24 @@ pub fn save_session(doc: &Document, dir: &Path, overwrite: bool) -> Result<()> {
     for (index, entry) in doc.history.entries().iter().enumerate() {
         let tsdf = format!("{index:03}.tsdf");
         let volume = &entry.state.volume;
-        write_atomic(&dir.join(&tsdf), true, |w| {
-            w.write_all(bytemuck::cast_slice(&volume.data))
-        })?;
-        let latent = match &entry.state.shape {
-            Some(shape) => {
-                let name = format!("{index:03}.cnslatent");
-                shape.latent.save_with(&dir.join(&name), true)?;
-                Some(name)
-            }
-            None => None,
-        };
+        write_tsdf(&dir.join(&tsdf), volume)?;
+        let (mut latent, mut model_n, mut model_tsdf) = (None, None, None);
+        if let Some(shape) = &entry.state.shape {
+            let name = format!("{index:03}.cnslatent");
+            shape.latent.save_with(&dir.join(&name), true)?;
+            latent = Some(name);
+            let name = format!("{index:03}.model.tsdf");
+            write_tsdf(&dir.join(&name), &shape.model_volume)?;
+            model_n = Some(shape.model_volume.n);
+            model_tsdf = Some(name);
+        }
         entries.push(ManifestEntry {
             label: entry.label.clone(),
             n: volume.n,
             tsdf,
             latent,
+            model_n,
+            model_tsdf,
         });
     }
     let manifest = Manifest {
@@ -108,29 +143,20 @@ pub fn load_session(dir: &Path) -> Result<Document> {
     }
     let mut history: Option<History<DocState>> = None;
     for entry in &manifest.entries {
-        let path = dir.join(&entry.tsdf);
-        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-        let cells = entry.n * entry.n * entry.n;
-        if entry.n == 0 || bytes.len() != 4 * cells {
-            bail!(
-                "{}: {} bytes, expected {}",
-                path.display(),
-                bytes.len(),
-                4 * cells
-            );
-        }
-        let data: Vec<f32> = bytes
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        let volume = Arc::new(Volume { n: entry.n, data });
+        let volume = Arc::new(read_tsdf(&dir.join(&entry.tsdf), entry.n)?);
         let mut state = DocState::from_volume(volume);
         if let Some(name) = &entry.latent {
             let latent = ShapeLatent::load(&dir.join(name))?;
+            // Sessions from before the exact shape held the model's decode as the TSDF.
+            let model_volume = match (&entry.model_tsdf, entry.model_n) {
+                (Some(file), Some(n)) => Arc::new(read_tsdf(&dir.join(file), n)?),
+                _ => state.volume.clone(),
+            };
             state = DocState::from_shape(ShapeState {
                 latent,
                 volume: state.volume,
                 mesh: state.mesh,
+                model_volume,
             });
         }
         match &mut history {

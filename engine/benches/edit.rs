@@ -1,21 +1,26 @@
-//! Edits on the shipped model (issue 5 item 6): per operator, on the demo bench, the time to
-//! the first preview, the optimisation's time and steps, the final decode's time and the
-//! geometry measures of DESIGN §7; medians over `--reps` runs. With `--xt N`, also the x_t
+//! Edits on the shipped model (issue 5 item 6, issue 14): per operator, on the demo bench held
+//! as its exact TSDF at `--res` (default 128), in the composite mode (the default: the exact
+//! proposal with the model's change around the edit) and the whole-shape model mode in the
+//! same run, the time to the first preview, the optimisation's time and steps, the final
+//! decode and composite's time, Apply to final mesh, components and the geometry measures of
+//! DESIGN §7; medians over `--reps` runs. With `--xt N`, also the x_t
 //! study of DESIGN §4 on N validation benches of `../shared/data`: forward noising against
 //! DDIM inversion, by reconstruction IoU and by preservation outside a delete.
 //!
 //! `cargo bench -p cns-edit-engine --bench edit -- [--model DIR] [--reps R] [--steps S]
-//! [--preview-every K] [--coarse-preview] [--plateau R] [--only OPERATOR] [--xt N]` (a plain
-//! `main`).
+//! [--preview-every K] [--coarse-preview] [--plateau R] [--only OPERATOR] [--modes LIST]
+//! [--res R] [--xt N]` (a plain `main`; `--modes composite,model,geometry`).
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use candle_core::Device;
 use cns_edit_engine::data::split::{DEFAULT_VALIDATION_FRACTION, is_validation};
+use cns_edit_engine::edit::composite::{self, CompositeMode};
 use cns_edit_engine::edit::metrics;
 use cns_edit_engine::edit::{EditConfig, EditEngine, ShapeState, XtMethod};
 use cns_edit_engine::geometry::import::{self, LoadedShape};
+use cns_edit_engine::geometry::marching_cubes;
 use cns_edit_engine::geometry::tsdf::TsdfParams;
 use cns_edit_engine::geometry::{Volume, pipeline, primitives};
 use cns_edit_engine::model::ShapeModel;
@@ -38,11 +43,11 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn tsdf_of(shape: &LoadedShape, model: &ShapeModel) -> Result<Volume> {
+fn tsdf_of(shape: &LoadedShape, model: &ShapeModel, n: usize) -> Result<Volume> {
     let rep = &model.config.representation;
     let params = TsdfParams {
         truncation: rep.truncation,
-        ..TsdfParams::with_resolution(rep.resolution)
+        ..TsdfParams::with_resolution(n)
     };
     Ok(pipeline::shape_tsdf(shape, &params, &|_, _| {})?.volume)
 }
@@ -201,54 +206,83 @@ fn main() -> Result<()> {
     }
     config.preview_detail = !args.iter().any(|a| a == "--coarse-preview");
     let xt: usize = arg(&args, "--xt").unwrap_or(0);
-    println!("model {}, {:?}", model_dir.display(), config);
+    let res: usize = arg(&args, "--res").unwrap_or(composite::DEFAULT_RESOLUTION);
+    composite::check_resolution(res, "--res")?;
+    let modes: Vec<CompositeMode> = arg::<String>(&args, "--modes")
+        .unwrap_or_else(|| "composite,model".into())
+        .split(',')
+        .map(CompositeMode::parse)
+        .collect::<Result<_>>()?;
+    println!(
+        "model {}, document {res}^3, {:?}",
+        model_dir.display(),
+        config
+    );
 
-    let tsdf = tsdf_of(&LoadedShape::Mesh(primitives::demo_bench()), &model)?;
-    let engine = EditEngine::new(model, config.clone())?;
+    let tsdf = tsdf_of(&LoadedShape::Mesh(primitives::demo_bench()), &model, res)?;
+    let mut engine = EditEngine::new(model, config.clone())?;
     let load_start = Instant::now();
     let shape = engine.from_volume(&tsdf, &mut |_, _| Ok(()))?;
     println!(
-        "load (encode + {} refinement steps + decode): {:.2} s; reconstruction IoU {:.3}",
+        "load (encode + {} refinement steps + decode): {:.2} s; the model's reconstruction IoU \
+         {:.3} (the document shows the input itself)",
         config.refine_steps,
         load_start.elapsed().as_secs_f32(),
-        shape.volume.occupancy_iou(&tsdf)
+        composite::resampled(&shape.model_volume, res).occupancy_iou(&tsdf)
     );
     let cell = engine.grid().feature_cell_size();
     println!(
-        "\n| operator | first preview (s) | optimisation (s) | steps | decode (s) | end to end (s) | measure (last run) |"
+        "\n| operator | mode | first preview (s) | optimisation (s) | steps | decode + composite (s) | Apply to final mesh (s) | components in / proposal / out | model share | measure (last run) |"
     );
-    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     let only: Option<String> = arg(&args, "--only");
     for (name, op) in cases() {
         if only.as_deref().is_some_and(|o| o != name) {
             continue;
         }
-        let (mut first, mut opt, mut steps, mut dec, mut total) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut last = String::new();
-        for _ in 0..reps {
-            let start = Instant::now();
-            let (edited, outcome) =
-                engine.apply_detailed(&shape, std::slice::from_ref(&op), None, &mut |_| Ok(()))?;
-            total.push(start.elapsed().as_secs_f64());
-            first.push(
-                outcome
-                    .first_preview
-                    .map_or(f64::NAN, |d: Duration| d.as_secs_f64()),
+        for &mode in &modes {
+            let mut mode_config = config.clone();
+            mode_config.composite.mode = mode;
+            engine.set_config(mode_config);
+            let (mut first, mut opt, mut steps, mut dec, mut total) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            let mut last = String::new();
+            let mut report = None;
+            for _ in 0..reps {
+                let start = Instant::now();
+                let (edited, outcome) =
+                    engine
+                        .apply_detailed(&shape, std::slice::from_ref(&op), None, &mut |_| Ok(()))?;
+                // Apply to the final mesh: the surface the viewport and export use.
+                let mesh = marching_cubes::extract(&edited.volume, 0.0);
+                total.push(start.elapsed().as_secs_f64());
+                std::hint::black_box(mesh);
+                first.push(
+                    outcome
+                        .first_preview
+                        .map_or(f64::NAN, |d: Duration| d.as_secs_f64()),
+                );
+                opt.push(outcome.optimize_time.as_secs_f64());
+                steps.push(outcome.steps as f64);
+                dec.push(outcome.decode_time.as_secs_f64());
+                last = measure(&op, &shape, &edited, &outcome.drag_points, cell);
+                report = Some(outcome.composite);
+            }
+            let c = report.unwrap_or_default();
+            println!(
+                "| {name} | {} | {:.2} | {:.2} | {:.0} | {:.2} | {:.2} | {} / {} / {} | {:.2} | {last} |",
+                mode.name(),
+                median(first),
+                median(opt),
+                median(steps),
+                median(dec),
+                median(total),
+                c.input_components,
+                c.proposal_components,
+                c.components,
+                c.model_share
             );
-            opt.push(outcome.optimize_time.as_secs_f64());
-            steps.push(outcome.steps as f64);
-            dec.push(outcome.decode_time.as_secs_f64());
-            last = measure(&op, &shape, &edited, &outcome.drag_points, cell);
         }
-        println!(
-            "| {name} | {:.2} | {:.2} | {:.0} | {:.2} | {:.2} | {last} |",
-            median(first),
-            median(opt),
-            median(steps),
-            median(dec),
-            median(total)
-        );
     }
     if xt > 0 {
         xt_study(&root, &model_dir, &config, xt)?;
@@ -283,30 +317,35 @@ fn xt_study(root: &Path, model_dir: &Path, config: &EditConfig, count: usize) ->
     println!("| --- | --- | --- | --- | --- |");
     for method in [XtMethod::ForwardNoise, XtMethod::DdimInversion] {
         let model = ShapeModel::load(model_dir, &Device::Cpu)?;
-        let engine = EditEngine::new(
-            model,
-            EditConfig {
-                x_t_method: method,
-                preview_every: 0,
-                ..config.clone()
-            },
-        )?;
+        let mut study = EditConfig {
+            x_t_method: method,
+            preview_every: 0,
+            ..config.clone()
+        };
+        // The study is of the model's own decode.
+        study.composite.mode = CompositeMode::Model;
+        let engine = EditEngine::new(model, study)?;
         let (mut recon, mut removed, mut out_in, mut out_rec) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for path in &ids {
             let shape = import::load_shape(path)?;
-            let tsdf = tsdf_of(&shape, engine.model())?;
+            let n = engine.resolution();
+            let tsdf = tsdf_of(&shape, engine.model(), n)?;
             let state = engine.from_volume(&tsdf, &mut |_, _| Ok(()))?;
-            recon.push(state.volume.occupancy_iou(&tsdf));
+            recon.push(state.model_volume.occupancy_iou(&tsdf));
             let op = Operation::Delete {
                 region: region.clone(),
             };
             let (edited, _) = engine.apply_detailed(&state, &[op], None, &mut |_| Ok(()))?;
-            let before = metrics::occupied_in(&state.volume, &region) as f64;
-            let after = metrics::occupied_in(&edited.volume, &region) as f64;
+            let before = metrics::occupied_in(&state.model_volume, &region) as f64;
+            let after = metrics::occupied_in(&edited.model_volume, &region) as f64;
             removed.push(1.0 - after / before.max(1.0));
-            out_in.push(metrics::iou_outside(&edited.volume, &tsdf, &region));
-            out_rec.push(metrics::iou_outside(&edited.volume, &state.volume, &region));
+            out_in.push(metrics::iou_outside(&edited.model_volume, &tsdf, &region));
+            out_rec.push(metrics::iou_outside(
+                &edited.model_volume,
+                &state.model_volume,
+                &region,
+            ));
         }
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         println!(

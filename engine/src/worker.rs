@@ -4,8 +4,8 @@
 //! - Commands in: a job (load a shape, run an edit: whatever the backend's request type is),
 //!   or shutdown. Cancel is a flag the running job polls once per optimisation step
 //!   ([`JobContext::check_cancelled`]), so it takes effect within one step.
-//! - Events out: progress (step, loss, optional preview mesh), done (volume, mesh, latent),
-//!   cancelled, failed (the error in words). Progress is dropped rather than blocking when the
+//! - Events out: progress (step, loss, optional preview mesh), done (the backend's output
+//!   type: for the edit engine the shape itself, [`crate::edit::ShapeState`]), cancelled, failed (the error in words). Progress is dropped rather than blocking when the
 //!   UI is behind (the next one supersedes it); final events always arrive.
 //! - A panic inside a job becomes a failed event and the worker keeps serving.
 //! - After every event the wake-up callback runs (the UI passes `ctx.request_repaint()`).
@@ -16,8 +16,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 
-use crate::edit::ShapeLatent;
-use crate::geometry::{TriMesh, Volume};
+use crate::geometry::TriMesh;
 use crate::{Error, Result};
 
 /// Identifies one submitted job.
@@ -26,20 +25,9 @@ pub type JobId = u64;
 /// Capacity of the command and event channels.
 pub const CHANNEL_CAPACITY: usize = 16;
 
-/// What a finished job produces.
+/// Events from the worker to the UI; `O` is what a finished job produces.
 #[derive(Clone, Debug)]
-pub struct JobOutput {
-    /// The resulting TSDF.
-    pub volume: Arc<Volume>,
-    /// Its surface.
-    pub mesh: Arc<TriMesh>,
-    /// The shape's latent (code z and x_t), when the job has one.
-    pub latent: Option<Arc<ShapeLatent>>,
-}
-
-/// Events from the worker to the UI.
-#[derive(Clone, Debug)]
-pub enum Event {
+pub enum Event<O> {
     /// A job made a step.
     Progress {
         /// The job.
@@ -58,7 +46,7 @@ pub enum Event {
         /// The job.
         job: JobId,
         /// What it produced.
-        output: JobOutput,
+        output: O,
     },
     /// A job stopped because it was cancelled.
     Cancelled {
@@ -78,19 +66,25 @@ pub enum Event {
 pub trait Backend: Send + 'static {
     /// What a job asks for (e.g. load this file, apply this edit).
     type Request: Send + 'static;
+    /// What a finished job produces (e.g. the edited shape).
+    type Output: Send + 'static;
     /// Runs a job, reporting progress and polling for cancellation through `ctx`.
-    fn run(&mut self, request: Self::Request, ctx: &JobContext) -> Result<JobOutput>;
+    fn run(
+        &mut self,
+        request: Self::Request,
+        ctx: &JobContext<Self::Output>,
+    ) -> Result<Self::Output>;
 }
 
 /// The running job's link back to the UI.
-pub struct JobContext {
+pub struct JobContext<O> {
     job: JobId,
     cancel: Arc<AtomicBool>,
-    events: SyncSender<Event>,
+    events: SyncSender<Event<O>>,
     wake: Arc<dyn Fn() + Send + Sync>,
 }
 
-impl JobContext {
+impl<O> JobContext<O> {
     /// The job's id.
     pub fn job(&self) -> JobId {
         self.job
@@ -139,22 +133,22 @@ enum Command<R> {
 }
 
 /// The UI's handle on the worker thread.
-pub struct Worker<R: Send + 'static> {
+pub struct Worker<R: Send + 'static, O: Send + 'static> {
     commands: SyncSender<Command<R>>,
-    events: Receiver<Event>,
+    events: Receiver<Event<O>>,
     cancel: Arc<AtomicBool>,
     next_job: AtomicU64,
     thread: Option<JoinHandle<()>>,
 }
 
-impl<R: Send + 'static> Worker<R> {
+impl<R: Send + 'static, O: Send + 'static> Worker<R, O> {
     /// Starts the worker thread around `backend`; `wake` runs after every event.
-    pub fn spawn<B: Backend<Request = R>>(
+    pub fn spawn<B: Backend<Request = R, Output = O>>(
         mut backend: B,
         wake: impl Fn() + Send + Sync + 'static,
     ) -> Result<Self> {
         let (commands, command_rx) = sync_channel::<Command<R>>(CHANNEL_CAPACITY);
-        let (event_tx, events) = sync_channel::<Event>(CHANNEL_CAPACITY);
+        let (event_tx, events) = sync_channel::<Event<O>>(CHANNEL_CAPACITY);
         let cancel = Arc::new(AtomicBool::new(false));
         let wake: Arc<dyn Fn() + Send + Sync> = Arc::new(wake);
         let cancel_flag = cancel.clone();
@@ -220,12 +214,12 @@ impl<R: Send + 'static> Worker<R> {
     }
 
     /// The next event, if one is waiting.
-    pub fn try_recv(&self) -> Option<Event> {
+    pub fn try_recv(&self) -> Option<Event<O>> {
         self.events.try_recv().ok()
     }
 
     /// Waits up to `timeout` for the next event.
-    pub fn recv_timeout(&self, timeout: std::time::Duration) -> Option<Event> {
+    pub fn recv_timeout(&self, timeout: std::time::Duration) -> Option<Event<O>> {
         self.events.recv_timeout(timeout).ok()
     }
 
@@ -249,7 +243,7 @@ impl<R: Send + 'static> Worker<R> {
     }
 }
 
-impl<R: Send + 'static> Drop for Worker<R> {
+impl<R: Send + 'static, O: Send + 'static> Drop for Worker<R, O> {
     fn drop(&mut self) {
         self.stop();
     }
@@ -284,7 +278,8 @@ mod tests {
 
     impl Backend for Fake {
         type Request = Job;
-        fn run(&mut self, request: Job, ctx: &JobContext) -> Result<JobOutput> {
+        type Output = usize;
+        fn run(&mut self, request: Job, ctx: &JobContext<usize>) -> Result<usize> {
             match request {
                 Job::Panic => panic!("boom"),
                 Job::Fail => Err(Error::Invalid("bad edit".into())),
@@ -295,24 +290,13 @@ mod tests {
                         self.steps_run.fetch_add(1, Ordering::SeqCst);
                         ctx.progress(step, n, 1.0 / step as f32, None);
                     }
-                    Ok(JobOutput {
-                        volume: Arc::new(Volume::filled(4, 0.1)),
-                        mesh: Arc::new(TriMesh::default()),
-                        latent: Some(Arc::new(ShapeLatent {
-                            z: vec![n as f32],
-                            x_t: vec![0.0],
-                            x_t_dims: [1, 1, 1, 1, 1],
-                            t: 200,
-                            seed: 0,
-                            frame: None,
-                        })),
-                    })
+                    Ok(n)
                 }
             }
         }
     }
 
-    fn wait_final(w: &Worker<Job>) -> Event {
+    fn wait_final(w: &Worker<Job, usize>) -> Event<usize> {
         loop {
             match w
                 .recv_timeout(Duration::from_secs(10))
@@ -353,10 +337,7 @@ mod tests {
             panic!("expected done, got {done:?}");
         };
         assert_eq!(j, job);
-        assert_eq!(
-            output.latent.as_deref().map(|l| l.z.clone()),
-            Some(vec![3.0])
-        );
+        assert_eq!(output, 3);
         assert!(wakes.load(Ordering::SeqCst) >= 2);
         worker.shutdown();
     }

@@ -18,6 +18,7 @@ use std::time::Duration;
 
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::edit::backend::{EngineBackend, EngineRequest};
+use cns_edit_engine::edit::composite::CompositeMode;
 use cns_edit_engine::edit::metrics;
 use cns_edit_engine::edit::{EditConfig, EditEngine, EditOutcome, ShapeState};
 use cns_edit_engine::geometry::tsdf::TsdfParams;
@@ -256,7 +257,7 @@ fn rotate_turns_the_principal_axis() {
     );
 }
 
-fn worker(test: &str) -> Option<(Worker<EngineRequest>, Arc<ShapeState>)> {
+fn worker(test: &str) -> Option<(Worker<EngineRequest, ShapeState>, Arc<ShapeState>)> {
     let model = shipped_model(test)?;
     let tsdf = demo_tsdf(&model);
     let engine = EditEngine::new(
@@ -274,7 +275,7 @@ fn worker(test: &str) -> Option<(Worker<EngineRequest>, Arc<ShapeState>)> {
     Some((worker, Arc::new(shape)))
 }
 
-fn final_event(w: &Worker<EngineRequest>, progress: &mut usize) -> Event {
+fn final_event(w: &Worker<EngineRequest, ShapeState>, progress: &mut usize) -> Event<ShapeState> {
     loop {
         match w
             .recv_timeout(Duration::from_secs(120))
@@ -295,6 +296,7 @@ fn cancel_stops_an_edit_within_one_step() {
         .submit(EngineRequest::Edit {
             shape: shape.clone(),
             ops: vec![Operation::Delete { region: left_end() }],
+            mode: CompositeMode::Composite,
         })
         .expect("submits");
     let event = worker
@@ -304,23 +306,31 @@ fn cancel_stops_an_edit_within_one_step() {
         panic!("expected progress, got {event:?}");
     };
     let first = (step, preview);
+    assert_eq!(first.0, 0, "the first report is the exact proposal");
     assert!(
         first.1.is_some_and(|m| !m.is_empty()),
-        "the first step has a preview"
+        "the proposal has a preview"
     );
     worker.cancel();
     let mut later = 0;
     let event = final_event(&worker, &mut later);
     assert!(matches!(event, Event::Cancelled { .. }), "{event:?}");
     assert!(later <= 1, "{later} steps reported after the cancel");
-    // The worker still serves, and a load produces a latent.
+    // The worker still serves, and a load produces the shape with its latent.
     worker
-        .submit(EngineRequest::LoadLatent(shape.latent.clone()))
+        .submit(EngineRequest::Decode {
+            latent: shape.latent.clone(),
+            exact: Some(shape.volume.clone()),
+        })
         .expect("submits");
     let Event::Done { output, .. } = final_event(&worker, &mut 0) else {
         panic!("expected done");
     };
-    assert_eq!(output.latent.as_deref(), Some(&shape.latent));
+    assert_eq!(output.latent, shape.latent);
+    assert!(
+        Arc::ptr_eq(&output.volume, &shape.volume),
+        "the exact shape is kept"
+    );
 }
 
 #[test]
@@ -328,18 +338,21 @@ fn worker_survives_a_panicking_edit() {
     let Some((worker, shape)) = worker("panic") else {
         return;
     };
-    // A state whose volume has no data: delete's empty-space search indexes it and panics.
+    // A state whose volumes have no data: the proposal indexes them and panics.
+    let empty = Arc::new(Volume {
+        n: 64,
+        data: Vec::new(),
+    });
     let broken = Arc::new(ShapeState {
-        volume: Arc::new(Volume {
-            n: 64,
-            data: Vec::new(),
-        }),
+        volume: empty.clone(),
+        model_volume: empty,
         ..(*shape).clone()
     });
     worker
         .submit(EngineRequest::Edit {
             shape: broken,
             ops: vec![Operation::Delete { region: left_end() }],
+            mode: CompositeMode::Composite,
         })
         .expect("submits");
     let event = final_event(&worker, &mut 0);
@@ -348,7 +361,10 @@ fn worker_survives_a_panicking_edit() {
     };
     assert!(error.contains("crashed"), "{error}");
     worker
-        .submit(EngineRequest::LoadLatent(shape.latent.clone()))
+        .submit(EngineRequest::Decode {
+            latent: shape.latent.clone(),
+            exact: None,
+        })
         .expect("still serving");
     assert!(matches!(final_event(&worker, &mut 0), Event::Done { .. }));
 }

@@ -539,6 +539,8 @@ pub enum StopReason {
     Goal,
     /// The step budget ran out.
     Budget,
+    /// No optimisation ran (an edit in `geometry` mode).
+    Skipped,
 }
 
 #[cfg(test)]

@@ -1,35 +1,36 @@
-//! The [`EditEngine`] as the worker thread's backend: load a TSDF or a saved latent, apply an
-//! edit, with progress (step, loss, preview mesh) and cancellation through the job context.
+//! The [`EditEngine`] as the worker thread's backend: encode a TSDF or decode a saved latent,
+//! apply an edit, with progress (step, loss, preview mesh) and cancellation through the job
+//! context. Every job produces the shape itself ([`ShapeState`]).
 
 use std::sync::Arc;
 
-use super::spec::EditSpec;
+use super::composite::CompositeMode;
 use super::{EditEngine, ShapeLatent, ShapeState};
 use crate::Result;
 use crate::geometry::Volume;
 use crate::ops::Operation;
-use crate::worker::{Backend, JobContext, JobOutput};
+use crate::worker::{Backend, JobContext};
 
 /// What the UI asks the engine for.
 #[derive(Clone, Debug)]
 pub enum EngineRequest {
-    /// Encode a TSDF at the model's resolution (canonical frame).
-    LoadVolume(Arc<Volume>),
-    /// Decode a saved latent.
-    LoadLatent(ShapeLatent),
+    /// Encode a TSDF (canonical frame, the document's resolution): the state shows it exactly.
+    Encode(Arc<Volume>),
+    /// Decode a saved latent; the state shows `exact` when the file carried the exact shape.
+    Decode {
+        /// The latent.
+        latent: ShapeLatent,
+        /// The document's TSDF saved with it, if any.
+        exact: Option<Arc<Volume>>,
+    },
     /// Apply operations to a shape (one optimisation, one history entry).
     Edit {
         /// The shape to edit.
         shape: Arc<ShapeState>,
         /// The operations, applied together.
         ops: Vec<Operation>,
-    },
-    /// Apply a full spec (operations and an optional protected region) to a shape.
-    EditSpec {
-        /// The shape to edit.
-        shape: Arc<ShapeState>,
-        /// The operations and the protected region.
-        spec: EditSpec,
+        /// What the result is made of.
+        mode: CompositeMode,
     },
 }
 
@@ -50,18 +51,11 @@ impl EngineBackend {
     }
 }
 
-fn output(state: ShapeState) -> JobOutput {
-    JobOutput {
-        volume: state.volume,
-        mesh: state.mesh,
-        latent: Some(Arc::new(state.latent)),
-    }
-}
-
 impl Backend for EngineBackend {
     type Request = EngineRequest;
+    type Output = ShapeState;
 
-    fn run(&mut self, request: EngineRequest, ctx: &JobContext) -> Result<JobOutput> {
+    fn run(&mut self, request: EngineRequest, ctx: &JobContext<ShapeState>) -> Result<ShapeState> {
         let mut load_step = |done: usize, total: usize| {
             ctx.check_cancelled()?;
             if done > 1 {
@@ -69,19 +63,18 @@ impl Backend for EngineBackend {
             }
             Ok(())
         };
-        let state = match request {
-            EngineRequest::LoadVolume(volume) => {
-                self.engine.from_volume(&volume, &mut load_step)?
+        match request {
+            EngineRequest::Encode(volume) => self.engine.from_shared_volume(volume, &mut load_step),
+            EngineRequest::Decode { latent, exact } => {
+                self.engine.from_latent_with(&latent, exact, &mut load_step)
             }
-            EngineRequest::LoadLatent(latent) => {
-                self.engine.from_latent_with(&latent, &mut load_step)?
+            EngineRequest::Edit { shape, ops, mode } => {
+                let mut config = self.engine.config().clone();
+                config.composite.mode = mode;
+                self.engine.set_config(config);
+                self.edit(&shape, &ops, ctx)
             }
-            EngineRequest::Edit { shape, ops } => self.edit(&shape, &ops, None, ctx)?,
-            EngineRequest::EditSpec { shape, spec } => {
-                self.edit(&shape, &spec.operations, spec.protect.as_ref(), ctx)?
-            }
-        };
-        Ok(output(state))
+        }
     }
 }
 
@@ -90,10 +83,9 @@ impl EngineBackend {
         &self,
         shape: &ShapeState,
         ops: &[Operation],
-        protect: Option<&crate::ops::Region>,
-        ctx: &JobContext,
+        ctx: &JobContext<ShapeState>,
     ) -> Result<ShapeState> {
-        let (state, outcome) = self.engine.apply_detailed(shape, ops, protect, &mut |p| {
+        let (state, outcome) = self.engine.apply_detailed(shape, ops, None, &mut |p| {
             ctx.check_cancelled()?;
             ctx.progress(p.step, p.max_steps, p.loss, p.preview);
             Ok(())
@@ -102,6 +94,7 @@ impl EngineBackend {
             job = ctx.job(),
             steps = outcome.steps,
             stop = ?outcome.stop,
+            composite = ?outcome.composite,
             "edit done"
         );
         Ok(state)

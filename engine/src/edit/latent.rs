@@ -1,16 +1,21 @@
 //! A shape's place in the model's spaces, saved as a `.cnslatent` file so edits chain: the
 //! code z, the partially noised coarse volume x_t the edits decode from, its timestep and the
-//! seed that made it.
+//! seed that made it, and (since version 2, optional) the document's exact TSDF, so that a
+//! reopened shape is the one the user saw, not the model's reconstruction of it.
 //!
-//! The file is JSON (`{"format": "cns-latent", "version": 1, ...}`), written atomically; f32
-//! values round-trip exactly. Loading checks the header and that every length agrees, so a
-//! truncated, corrupt or foreign file is an error naming the file, never a panic.
+//! The file is JSON (`{"format": "cns-latent", "version": 2, ...}`), written atomically; f32
+//! values round-trip exactly (the exact TSDF as its little-endian f32 bytes, deflated and
+//! base64-encoded: `{"n": 128, "encoding": "f32le-deflate-base64", "data": "..."}`).
+//! Loading checks the header and that every length agrees, so a truncated, corrupt or foreign
+//! file is an error naming the file and field, never a panic.
 
+use std::io::{Read, Write};
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use crate::geometry::Volume;
 use crate::geometry::atomic::write_atomic;
 use crate::geometry::frame::CanonicalFrame;
 use crate::{Error, Result};
@@ -21,8 +26,11 @@ pub const LATENT_EXTENSION: &str = "cnslatent";
 /// The `format` field of a latent file.
 const FORMAT: &str = "cns-latent";
 
-/// The latent file version this build reads and writes.
-pub const LATENT_VERSION: u32 = 1;
+/// The latent file version this build writes (it reads 1 and 2; 1 has no exact TSDF).
+pub const LATENT_VERSION: u32 = 2;
+
+/// The `encoding` of a saved exact TSDF.
+const EXACT_ENCODING: &str = "f32le-deflate-base64";
 
 /// A shape in the model's spaces.
 #[derive(Clone, Debug, PartialEq)]
@@ -54,6 +62,71 @@ struct LatentFile {
     x_t: Vec<f32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     frame: Option<CanonicalFrame>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    exact: Option<ExactFile>,
+}
+
+/// The on-disk form of the exact TSDF.
+#[derive(Serialize, Deserialize)]
+struct ExactFile {
+    n: usize,
+    encoding: String,
+    data: String,
+}
+
+impl ExactFile {
+    fn encode(volume: &Volume) -> Result<Self> {
+        let mut encoder =
+            flate2::write::DeflateEncoder::new(Vec::new(), flate2::Compression::fast());
+        for v in &volume.data {
+            encoder
+                .write_all(&v.to_le_bytes())
+                .map_err(|e| Error::Invalid(format!("latent: compressing the TSDF: {e}")))?;
+        }
+        let bytes = encoder
+            .finish()
+            .map_err(|e| Error::Invalid(format!("latent: compressing the TSDF: {e}")))?;
+        Ok(Self {
+            n: volume.n,
+            encoding: EXACT_ENCODING.into(),
+            data: base64::encode(bytes),
+        })
+    }
+
+    fn decode(&self) -> std::result::Result<Volume, String> {
+        if self.encoding != EXACT_ENCODING {
+            return Err(format!(
+                "field `exact.encoding`: {:?}, expected {EXACT_ENCODING:?}",
+                self.encoding
+            ));
+        }
+        if self.n == 0 || self.n > 1024 {
+            return Err(format!("field `exact.n`: {} is not a grid size", self.n));
+        }
+        let packed = base64::decode(&self.data).map_err(|e| format!("field `exact.data`: {e}"))?;
+        let cells = self.n * self.n * self.n;
+        let mut bytes = Vec::with_capacity(cells * 4);
+        flate2::read::DeflateDecoder::new(&packed[..])
+            .take(cells as u64 * 4 + 1)
+            .read_to_end(&mut bytes)
+            .map_err(|e| format!("field `exact.data`: {e}"))?;
+        if bytes.len() != cells * 4 {
+            return Err(format!(
+                "field `exact.data`: {} bytes, a {}^3 TSDF needs {}",
+                bytes.len(),
+                self.n,
+                cells * 4
+            ));
+        }
+        let data: Vec<f32> = bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        if !data.iter().all(|v| v.is_finite()) {
+            return Err("field `exact.data`: non-finite values".into());
+        }
+        Ok(Volume { n: self.n, data })
+    }
 }
 
 impl ShapeLatent {
@@ -99,7 +172,14 @@ impl ShapeLatent {
     /// Writes the latent to `path` atomically; refuses to replace a file unless `overwrite`
     /// ([`Error::Exists`]).
     pub fn save_with(&self, path: &Path, overwrite: bool) -> Result<()> {
+        self.save_shape(None, path, overwrite)
+    }
+
+    /// Writes the latent with the document's exact TSDF `exact` (when given) to `path`
+    /// atomically; refuses to replace a file unless `overwrite`.
+    pub fn save_shape(&self, exact: Option<&Volume>, path: &Path, overwrite: bool) -> Result<()> {
         self.validate()?;
+        let exact = exact.map(ExactFile::encode).transpose()?;
         let file = LatentFile {
             format: FORMAT.into(),
             version: LATENT_VERSION,
@@ -109,14 +189,20 @@ impl ShapeLatent {
             z: self.z.clone(),
             x_t: self.x_t.clone(),
             frame: self.frame,
+            exact,
         };
         let json = serde_json::to_vec(&file)
             .map_err(|e| Error::Invalid(format!("{}: latent: {e}", path.display())))?;
         write_atomic(path, overwrite, |w| w.write_all(&json))
     }
 
-    /// Reads a latent written by [`Self::save`].
+    /// Reads a latent written by [`Self::save`] (an exact TSDF in it is checked, not kept).
     pub fn load(path: &Path) -> Result<Self> {
+        Self::load_shape(path).map(|(latent, _)| latent)
+    }
+
+    /// Reads a latent and the exact TSDF saved with it, if any.
+    pub fn load_shape(path: &Path) -> Result<(Self, Option<Volume>)> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         let file: LatentFile = serde_json::from_slice(&bytes)
             .map_err(|e| Error::import(path, format!("not a .{LATENT_EXTENSION} file: {e}")))?;
@@ -126,11 +212,11 @@ impl ShapeLatent {
                 format!("format {:?}, expected {FORMAT:?}", file.format),
             ));
         }
-        if file.version != LATENT_VERSION {
+        if !(1..=LATENT_VERSION).contains(&file.version) {
             return Err(Error::import(
                 path,
                 format!(
-                    "latent version {} (this build reads {LATENT_VERSION})",
+                    "latent version {} (this build reads 1 to {LATENT_VERSION})",
                     file.version
                 ),
             ));
@@ -146,7 +232,13 @@ impl ShapeLatent {
         latent
             .validate()
             .map_err(|e| Error::import(path, e.to_string()))?;
-        Ok(latent)
+        let exact = file
+            .exact
+            .as_ref()
+            .map(ExactFile::decode)
+            .transpose()
+            .map_err(|e| Error::import(path, e))?;
+        Ok((latent, exact))
     }
 
     /// `(z [1, z_dim], x_t [1, c, s, s, s])` on `device`.
@@ -243,6 +335,42 @@ mod tests {
             ..latent
         };
         assert!(bad.save(&path).is_err());
+    }
+
+    #[test]
+    fn the_exact_tsdf_round_trips_bit_for_bit_and_bad_ones_are_errors() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("exact.cnslatent");
+        let exact = Volume::from_fn(8, |i, j, k| {
+            ((i * 64 + j * 8 + k) as f32 * 0.37).sin() * 0.1
+        });
+        sample()
+            .save_shape(Some(&exact), &path, false)
+            .expect("saves");
+        let (latent, back) = ShapeLatent::load_shape(&path).expect("loads");
+        assert_eq!(latent, sample());
+        let back = back.expect("the exact TSDF");
+        assert_eq!(back.n, 8);
+        assert!(
+            back.data
+                .iter()
+                .zip(&exact.data)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
+        // A plain latent has none; a wrong size or encoding names the field.
+        sample().save(&path).expect("saves");
+        assert!(ShapeLatent::load_shape(&path).expect("loads").1.is_none());
+        sample()
+            .save_shape(Some(&exact), &path, true)
+            .expect("saves");
+        let text = std::fs::read_to_string(&path).expect("read");
+        std::fs::write(&path, text.replace("\"n\":8", "\"n\":9")).expect("write");
+        let err = ShapeLatent::load_shape(&path).expect_err("wrong size");
+        assert!(err.to_string().contains("exact.data"), "{err}");
+        assert!(err.to_string().contains("exact.cnslatent"), "{err}");
+        std::fs::write(&path, text.replace(EXACT_ENCODING, "raw")).expect("write");
+        let err = ShapeLatent::load_shape(&path).expect_err("encoding");
+        assert!(err.to_string().contains("exact.encoding"), "{err}");
     }
 
     #[test]

@@ -1,13 +1,16 @@
 //! Whole edits on a trained shape model: a TSDF -> its latent (encoder, z refinement, x_t),
 //! a latent -> its shape (DDIM from x_t, detail decoder, marching cubes), and a list of
-//! operations -> the edited shape (feature targets, the coupled optimisation of x_t near the
-//! edit and/or z with a preview mesh per step, the final decode).
+//! operations -> the edited shape: the exact geometric proposal on the document's TSDF (the
+//! first preview), the coupled optimisation of x_t near the edit and/or z with a preview per
+//! step, the final decode, and the composite of the two ([`composite`]: the input exactly
+//! outside the edit, the model's change only inside it).
 //!
 //! [`EditEngine`] owns the model and is what the worker thread ([`backend::EngineBackend`])
 //! and `cns-edit edit` drive. Every long loop calls back once per step; an error from the
 //! callback (e.g. [`Error::Cancelled`]) stops it at once.
 
 pub mod backend;
+pub mod composite;
 pub mod latent;
 pub mod metrics;
 pub mod spec;
@@ -28,6 +31,7 @@ use crate::model::ShapeModel;
 use crate::model::generate::RefineConfig;
 use crate::ops::{self, EditTargets, Operation, Region};
 use crate::{Error, Result};
+use composite::{CompositeMode, CompositeReport, CompositeSettings, Compositor};
 pub use latent::{LATENT_EXTENSION, ShapeLatent};
 
 /// How the edit's x_t is obtained from the input's coarse volume x0.
@@ -64,6 +68,10 @@ pub struct EditConfig {
     pub preview_detail: bool,
     /// Drag: the point counts as arrived within this many F cells of the target.
     pub drag_tolerance: f32,
+    /// What the result is made of: the composite (default), the proposal alone or the
+    /// model's whole-shape decode.
+    #[serde(default)]
+    pub composite: CompositeSettings,
 }
 
 impl Default for EditConfig {
@@ -81,29 +89,38 @@ impl Default for EditConfig {
             preview_every: 1,
             preview_detail: true,
             drag_tolerance: 0.5,
+            composite: CompositeSettings::default(),
         }
     }
 }
 
-/// A shape as the editor holds it: its latent and what it decodes to.
+/// A shape as the document holds it: its exact TSDF (what the user sees, picks and exports)
+/// and its place in the model's spaces.
 #[derive(Clone, Debug)]
 pub struct ShapeState {
     /// Where the shape sits in the model's spaces.
     pub latent: ShapeLatent,
-    /// Its TSDF at the model's resolution (canonical frame).
+    /// The shape: its exact TSDF at the document's resolution (canonical frame): the input's
+    /// own, then each edit's composite.
     pub volume: Arc<Volume>,
     /// Its surface (canonical frame).
     pub mesh: Arc<TriMesh>,
+    /// What the latent decodes to, at the model's resolution (the reconstruction edits
+    /// measure the model's change against).
+    pub model_volume: Arc<Volume>,
 }
 
 impl ShapeState {
-    /// The state a worker job produced, when it carries a latent.
-    pub fn from_output(output: &crate::worker::JobOutput) -> Option<Self> {
-        Some(Self {
-            latent: output.latent.as_deref()?.clone(),
-            volume: output.volume.clone(),
-            mesh: output.mesh.clone(),
-        })
+    /// A state showing `volume` (the document's TSDF) with the model's `latent` and its
+    /// decode `model_volume`; the surface is extracted here.
+    pub fn new(latent: ShapeLatent, volume: Arc<Volume>, model_volume: Arc<Volume>) -> Self {
+        let mesh = Arc::new(marching_cubes::extract(&volume, 0.0));
+        Self {
+            latent,
+            volume,
+            mesh,
+            model_volume,
+        }
     }
 }
 
@@ -131,8 +148,10 @@ pub struct EditOutcome {
     pub stop: StopReason,
     /// Final tracked point of each drag (canonical frame), in the order of the operations.
     pub drag_points: Vec<Vec3>,
-    /// From the start of the edit to its first preview.
+    /// From the start of the edit to its first preview (the exact proposal's).
     pub first_preview: Option<Duration>,
+    /// What the model did to the proposal.
+    pub composite: CompositeReport,
     /// Setup (F0, targets) and optimisation, previews included.
     pub optimize_time: Duration,
     /// The final decode (DDIM, detail decoder, marching cubes).
@@ -234,18 +253,29 @@ impl EditEngine {
         self.config.decode_steps.min(self.config.cns.t + 1)
     }
 
-    /// Encodes a TSDF (at [`Self::resolution`], canonical frame): encoder, z refinement,
-    /// x_t, then the decode of that latent (so the state shows what edits start from).
-    /// `on_step(done, total)` runs before each model call; an error from it cancels.
+    /// Encodes a TSDF (canonical frame, any resolution: it is the document's shape, and the
+    /// model sees it resampled to [`Self::resolution`]): encoder, z refinement, x_t, then the
+    /// decode of that latent (the reconstruction edits measure the model's change against).
+    /// The state shows `tsdf` itself. `on_step(done, total)` runs before each model call; an
+    /// error from it cancels.
     pub fn from_volume(
         &self,
         tsdf: &Volume,
         on_step: &mut dyn FnMut(usize, usize) -> Result<()>,
     ) -> Result<ShapeState> {
-        if tsdf.n != self.layout.resolution {
+        self.from_shared_volume(Arc::new(tsdf.clone()), on_step)
+    }
+
+    /// [`Self::from_volume`] for a TSDF the caller shares (the state keeps that `Arc`).
+    pub fn from_shared_volume(
+        &self,
+        tsdf: Arc<Volume>,
+        on_step: &mut dyn FnMut(usize, usize) -> Result<()>,
+    ) -> Result<ShapeState> {
+        if tsdf.n < 4 {
             return Err(Error::Invalid(format!(
-                "the TSDF is {}^3, the model works at {}^3",
-                tsdf.n, self.layout.resolution
+                "the TSDF is {}^3, too small to encode",
+                tsdf.n
             )));
         }
         let total = self.load_steps();
@@ -254,43 +284,40 @@ impl EditEngine {
             done += 1;
             on_step(done, total)
         };
-        let x0 = self.model.coarse_of(tsdf, &self.device)?;
+        let model_input = composite::resampled(&tsdf, self.layout.resolution);
+        let x0 = self.model.coarse_of(&model_input, &self.device)?;
         let z0 = self.model.encode(&x0)?;
         let z = self.refine_z(&x0, &z0, &mut || tick(on_step))?;
         let x_t = self.x_t_of(&x0, &z, &mut || tick(on_step))?;
         let latent = ShapeLatent::from_tensors(&z, &x_t, self.config.cns.t, self.config.cns.seed)?;
-        let (volume, mesh) =
-            self.decode_tensors(&x_t, &z, self.config.cns.t, &mut || tick(on_step))?;
-        Ok(ShapeState {
-            latent,
-            volume: Arc::new(volume),
-            mesh: Arc::new(mesh),
-        })
+        let model_volume =
+            self.decode_volume(&x_t, &z, self.config.cns.t, &mut || tick(on_step))?;
+        Ok(ShapeState::new(latent, tsdf, Arc::new(model_volume)))
     }
 
-    /// Decodes a saved latent.
+    /// Decodes a saved latent; the state shows the decode (no exact shape).
     pub fn from_latent(&self, latent: &ShapeLatent) -> Result<ShapeState> {
-        self.from_latent_with(latent, &mut |_, _| Ok(()))
+        self.from_latent_with(latent, None, &mut |_, _| Ok(()))
     }
 
-    /// [`Self::from_latent`] with a per-model-call callback (`(done, total)`; an error cancels).
+    /// Decodes a saved latent with a per-model-call callback (`(done, total)`; an error
+    /// cancels). The state shows `exact` when given (the document's own TSDF, saved beside
+    /// the latent), else the decode.
     pub fn from_latent_with(
         &self,
         latent: &ShapeLatent,
+        exact: Option<Arc<Volume>>,
         on_step: &mut dyn FnMut(usize, usize) -> Result<()>,
     ) -> Result<ShapeState> {
         let (z, x_t) = self.latent_tensors(latent)?;
         let total = self.config.decode_steps.min(latent.t + 1);
         let mut done = 0;
-        let (volume, mesh) = self.decode_tensors(&x_t, &z, latent.t, &mut || {
+        let model_volume = Arc::new(self.decode_volume(&x_t, &z, latent.t, &mut || {
             done += 1;
             on_step(done, total)
-        })?;
-        Ok(ShapeState {
-            latent: latent.clone(),
-            volume: Arc::new(volume),
-            mesh: Arc::new(mesh),
-        })
+        })?);
+        let volume = exact.unwrap_or_else(|| model_volume.clone());
+        Ok(ShapeState::new(latent.clone(), volume, model_volume))
     }
 
     /// Checks a latent against the model and makes its tensors.
@@ -345,6 +372,9 @@ impl EditEngine {
 
     /// [`Self::apply`] with an optional protected region (F kept at F0 there, an extra L1
     /// term) and the edit's record.
+    ///
+    /// The first preview (step 0) is the exact proposal on the document's TSDF; the model's
+    /// previews and the result are composited as the config's [`CompositeSettings`] say.
     pub fn apply_detailed(
         &self,
         shape: &ShapeState,
@@ -361,6 +391,49 @@ impl EditEngine {
                 "field `protect`: the region is empty or outside the grid".into(),
             ));
         }
+        let truncation = self.model.config.representation.truncation;
+        let settings = self.config.composite;
+        let proposal = composite::exact_proposal(&shape.volume, ops, truncation)?;
+        let max_steps = match settings.mode {
+            CompositeMode::Geometry => 0,
+            _ => self.config.cns.max_steps,
+        };
+        on_step(EditProgress {
+            step: 0,
+            max_steps,
+            loss: 0.0,
+            preview: Some(Arc::new(marching_cubes::extract(&proposal, 0.0))),
+        })?;
+        let first_preview = Some(start.elapsed());
+        let compositor = Compositor::new(
+            &shape.volume,
+            &proposal,
+            &shape.model_volume,
+            ops,
+            truncation,
+            settings,
+        )?;
+        if settings.mode == CompositeMode::Geometry {
+            // The model re-encodes the result, so later edits start from it.
+            let proposal = Arc::new(proposal.clone());
+            let mut state = self.from_shared_volume(proposal.clone(), &mut |_, _| Ok(()))?;
+            state.latent.frame = shape.latent.frame;
+            let report = compositor.finish(&state.model_volume).report;
+            let optimize_time = start.elapsed();
+            return Ok((
+                state,
+                EditOutcome {
+                    steps: 0,
+                    losses: Vec::new(),
+                    stop: StopReason::Skipped,
+                    drag_points: Vec::new(),
+                    first_preview,
+                    composite: report,
+                    optimize_time,
+                    decode_time: Duration::ZERO,
+                },
+            ));
+        }
         let (z0, x_t) = self.latent_tensors(&shape.latent)?;
         let t = shape.latent.t;
         let cns = CnsConfig {
@@ -368,12 +441,11 @@ impl EditEngine {
             ..self.config.cns
         };
         let mut session = CnsSession::from_x_t(&self.model.unet, x_t, &z0, cns)?;
-        let truncation = self.model.config.representation.truncation;
         let mut source = EditTargets::new(
             ops,
             &session,
             &self.grid,
-            &shape.volume,
+            &shape.model_volume,
             truncation,
             self.config.drag_tolerance,
         )?;
@@ -393,8 +465,6 @@ impl EditEngine {
             }
             None => None,
         };
-        let max_steps = cns.max_steps;
-        let mut first_preview = None;
         let preview_every = self.config.preview_every;
         let optimized = session.optimize_with(
             &mut source,
@@ -402,9 +472,9 @@ impl EditEngine {
             &mut |view: &StepView<'_>| {
                 let step = view.report.step;
                 let preview = if preview_every > 0 && (step - 1).is_multiple_of(preview_every) {
-                    let mesh = self.preview(view, t)?;
-                    first_preview.get_or_insert_with(|| start.elapsed());
-                    Some(Arc::new(mesh))
+                    let model = self.preview(view, t)?;
+                    let volume = compositor.preview(&model);
+                    Some(Arc::new(marching_cubes::extract(&volume, 0.0)))
                 } else {
                     None
                 };
@@ -426,9 +496,11 @@ impl EditEngine {
             "edit optimised"
         );
         let decode_start = Instant::now();
-        let (volume, mesh) =
-            self.decode_tensors(&optimized.x_t, &optimized.z, t, &mut || Ok(()))?;
+        let model_volume =
+            Arc::new(self.decode_volume(&optimized.x_t, &optimized.z, t, &mut || Ok(()))?);
+        let composited = compositor.finish(&model_volume);
         let decode_time = decode_start.elapsed();
+        tracing::info!(report = ?composited.report, "edit composited");
         let latent = ShapeLatent {
             frame: shape.latent.frame,
             ..ShapeLatent::from_tensors(&optimized.z, &optimized.x_t, t, shape.latent.seed)?
@@ -439,17 +511,14 @@ impl EditEngine {
             .map(|c| self.grid.world_from_feature(c))
             .collect();
         Ok((
-            ShapeState {
-                latent,
-                volume: Arc::new(volume),
-                mesh: Arc::new(mesh),
-            },
+            ShapeState::new(latent, Arc::new(composited.volume), model_volume),
             EditOutcome {
                 steps: optimized.steps,
                 losses: optimized.losses,
                 stop: optimized.stop,
                 drag_points,
                 first_preview,
+                composite: composited.report,
                 optimize_time,
                 decode_time,
             },
@@ -458,19 +527,18 @@ impl EditEngine {
 
     /// The preview of one optimisation step: x0_hat from the step's own noise prediction,
     /// decoded (with or without the detail decoder) and meshed.
-    fn preview(&self, view: &StepView<'_>, t: usize) -> Result<TriMesh> {
+    fn preview(&self, view: &StepView<'_>, t: usize) -> Result<Volume> {
         let c = cerr("edit preview");
         let eps = self.model.unet.finish(view.cut).map_err(&c)?.detach();
         let x0_hat = self
             .schedule
             .x0_from_eps(&view.x_t.detach(), &[t], &eps)
             .map_err(&c)?;
-        let volume = if self.config.preview_detail {
-            self.model.decode(&x0_hat)?
+        if self.config.preview_detail {
+            self.model.decode(&x0_hat)
         } else {
-            self.decode_coarse(&x0_hat)?
-        };
-        Ok(marching_cubes::extract(&volume, 0.0))
+            self.decode_coarse(&x0_hat)
+        }
     }
 
     /// A normalised coarse volume -> TSDF with every finer detail zeroed (no network).
@@ -551,15 +619,14 @@ impl EditEngine {
         Ok(self.model.unet.forward(x, &tt, z).map_err(&c)?.detach())
     }
 
-    /// Deterministic DDIM from x_t at `t` to the clean sample with z, then the detail decoder
-    /// and marching cubes.
-    fn decode_tensors(
+    /// Deterministic DDIM from x_t at `t` to the clean sample with z, then the detail decoder.
+    fn decode_volume(
         &self,
         x_t: &Tensor,
         z: &Tensor,
         t: usize,
         tick: &mut dyn FnMut() -> Result<()>,
-    ) -> Result<(Volume, TriMesh)> {
+    ) -> Result<Volume> {
         let c = cerr("decode");
         let timesteps = respaced_timesteps(
             self.schedule.num_train_timesteps(),
@@ -578,9 +645,7 @@ impl EditEngine {
                 .map_err(&c)?
                 .sample;
         }
-        let volume = self.model.decode(&x)?;
-        let mesh = marching_cubes::extract(&volume, 0.0);
-        Ok((volume, mesh))
+        self.model.decode(&x)
     }
 }
 

@@ -41,12 +41,23 @@ fn load_edit_and_chain_with_the_tiny_model() {
     assert_eq!(calls.last(), Some(&(e.load_steps(), e.load_steps())));
     assert_eq!(shape.latent.x_t_dims, [1, 8, 16, 16, 16]);
     assert_eq!(shape.latent.z.len(), 16);
-    assert_eq!(shape.volume.n, 64);
+    // The state shows the input itself; the model's reconstruction sits beside it.
+    assert_eq!(*shape.volume, sphere(64));
+    assert_eq!(shape.model_volume.n, 64);
     // The same latent decodes to the same volume.
     let again = e.from_latent(&shape.latent).expect("decodes");
-    assert_eq!(again.volume.data, shape.volume.data);
-    // A wrong-sized TSDF is refused.
-    assert!(e.from_volume(&sphere(32), &mut |_, _| Ok(())).is_err());
+    assert_eq!(again.model_volume.data, shape.model_volume.data);
+    assert_eq!(
+        again.volume.data, shape.model_volume.data,
+        "no exact shape: the decode"
+    );
+    // Any document resolution is taken (the model sees it resampled); a tiny one is not.
+    let coarse = e
+        .from_volume(&sphere(32), &mut |_, _| Ok(()))
+        .expect("32^3");
+    assert_eq!(coarse.volume.n, 32);
+    assert_eq!(coarse.model_volume.n, 64);
+    assert!(e.from_volume(&sphere(2), &mut |_, _| Ok(())).is_err());
 
     let ops = [Operation::Copy {
         region: Region::Box {
@@ -63,7 +74,8 @@ fn load_edit_and_chain_with_the_tiny_model() {
             Ok(())
         })
         .expect("edits");
-    assert_eq!(steps, (1..=outcome.steps).collect::<Vec<_>>());
+    // Step 0 is the exact proposal's preview.
+    assert_eq!(steps, (0..=outcome.steps).collect::<Vec<_>>());
     assert!(outcome.steps <= 6);
     assert!(outcome.first_preview.is_some());
     // The default optimises x_t near the edit only; the paper's variant moves z only.
@@ -85,7 +97,8 @@ fn load_edit_and_chain_with_the_tiny_model() {
         .expect("edits by z");
     assert_eq!(by_z.latent.x_t, shape.latent.x_t, "z-only edits keep x_t");
     assert_ne!(by_z.latent.z, shape.latent.z, "the z-only edit moved z");
-    // Cancel on the second step: exactly two steps seen, then Cancelled.
+    // Cancel on the second call (the first optimisation step): two calls seen, then
+    // Cancelled.
     let mut seen = 0;
     let err = e
         .apply(&shape, &ops, &mut |_| {
@@ -142,4 +155,82 @@ fn drag_tracks_and_protect_and_inversion_run() {
         outcome.stop,
         StopReason::Goal | StopReason::Budget
     ));
+}
+
+#[test]
+fn edits_keep_the_input_outside_the_zone_in_every_mode_and_chain() {
+    let e = engine(quick());
+    // A document at 96^3: finer than the model's 64^3.
+    let shape = e
+        .from_volume(&sphere(96), &mut |_, _| Ok(()))
+        .expect("loads");
+    let ops = [Operation::Delete {
+        region: Region::Box {
+            min: Vec3::new(0.2, -0.6, -0.6),
+            max: Vec3::new(0.6, 0.6, 0.6),
+        },
+    }];
+    let truncation = e.model().config.representation.truncation;
+    let proposal = composite::exact_proposal(&shape.volume, &ops, truncation).expect("proposal");
+    let band = e.config().composite.seam_band;
+    let w = composite::zone_weight(&shape.volume, &proposal, &ops, band);
+    let outside_kept = |v: &Volume| {
+        w.iter()
+            .enumerate()
+            .filter(|(_, w)| **w == 0.0)
+            .all(|(i, _)| v.data[i].to_bits() == shape.volume.data[i].to_bits())
+    };
+    let (edited, outcome) = e
+        .apply_detailed(&shape, &ops, None, &mut |_| Ok(()))
+        .expect("composite edit");
+    assert_eq!(edited.volume.n, 96);
+    assert!(outside_kept(&edited.volume));
+    assert!(outcome.composite.components <= outcome.composite.proposal_components);
+    assert_eq!(outcome.composite.mode, CompositeMode::Composite);
+    // The region is gone: the proposal emptied it, whatever the tiny model did.
+    assert!(edited.volume.sample(Vec3::new(0.45, 0.0, 0.0)) > 0.0);
+    // A chained edit starts from the composite and keeps it outside its own zone.
+    let ops2 = [Operation::Delete {
+        region: Region::Box {
+            min: Vec3::new(-0.6, -0.6, -0.6),
+            max: Vec3::new(-0.3, 0.6, 0.6),
+        },
+    }];
+    let (chained, _) = e
+        .apply_detailed(&edited, &ops2, None, &mut |_| Ok(()))
+        .expect("chained edit");
+    let p2 = composite::exact_proposal(&edited.volume, &ops2, truncation).expect("proposal");
+    let w2 = composite::zone_weight(&edited.volume, &p2, &ops2, band);
+    for (i, wi) in w2.iter().enumerate() {
+        if *wi == 0.0 {
+            assert_eq!(
+                chained.volume.data[i].to_bits(),
+                edited.volume.data[i].to_bits()
+            );
+        }
+    }
+    // Geometry mode: the proposal exactly, no optimisation, the latent re-encoded from it.
+    let mut config = quick();
+    config.composite.mode = CompositeMode::Geometry;
+    let g = engine(config);
+    let (geometric, outcome) = g
+        .apply_detailed(&shape, &ops, None, &mut |p| {
+            assert_eq!(p.step, 0, "geometry mode makes only the proposal's preview");
+            Ok(())
+        })
+        .expect("geometry edit");
+    assert_eq!(*geometric.volume, proposal);
+    assert_eq!(outcome.steps, 0);
+    assert_eq!(outcome.stop, StopReason::Skipped);
+    assert_ne!(
+        geometric.latent.x_t, shape.latent.x_t,
+        "re-encoded from the proposal"
+    );
+    // Model mode: the whole-shape decode, resampled to the document's resolution.
+    let mut config = quick();
+    config.composite.mode = CompositeMode::Model;
+    let (whole, _) = engine(config)
+        .apply_detailed(&shape, &ops, None, &mut |_| Ok(()))
+        .expect("model edit");
+    assert_eq!(*whole.volume, composite::resampled(&whole.model_volume, 96));
 }

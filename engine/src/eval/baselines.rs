@@ -7,165 +7,17 @@
 //!   shifted cells, resize and rotate resample the moved region (trilinear; cells the region
 //!   leaves become empty), cut-paste deletes then copies, drag moves a neighbourhood of the
 //!   handle by the displacement with a smooth falloff;
-//! - **warp**: classical geometric edits on the TSDF itself: a smooth space warp for drag and
-//!   resize, CSG subtraction `max(d, -region)` for delete, CSG union of the moved part
-//!   (`max(d, region)` carried along) for copy and rotate, both for cut-paste.
-//!
-//! Warps are applied backwards: the value at `p` is the input's at `f^-1(p)`, the inverse
-//! found by fixed-point iteration (the falloffs keep `f - id` a contraction). Operations of
-//! one case are applied in order.
+//! - **warp**: classical geometric edits on the TSDF itself, the edit path's exact proposal
+//!   ([`crate::ops::geometry::proposal`], where each operator's geometry is defined once).
 
 use glam::Vec3;
 
 use crate::geometry::Volume;
-use crate::geometry::primitives::cuboid_sdf;
 use crate::model::ShapeModel;
-use crate::ops::warp::{self, DRAG_FALLOFF, falloff, invert_warp};
+use crate::ops::geometry::region_bounds;
+use crate::ops::warp::{self, DRAG_FALLOFF, invert_warp};
 use crate::ops::{Operation, Region, unrotate};
 use crate::{Error, Result};
-
-/// Width (world units) over which a resize's stretch fades out beside its region.
-pub const RESIZE_FALLOFF: f32 = 0.25;
-
-/// Axis-aligned bounds of a region (a mask's occupied cells).
-pub fn region_bounds(region: &Region) -> Option<(Vec3, Vec3)> {
-    match region {
-        Region::Box { min, max } => Some((*min, *max)),
-        Region::Mask { n, cells } => {
-            let h = 2.0 / *n as f32;
-            let mut lo = Vec3::splat(f32::INFINITY);
-            let mut hi = Vec3::splat(f32::NEG_INFINITY);
-            for i in 0..*n {
-                for j in 0..*n {
-                    for k in 0..*n {
-                        if cells.get((i * n + j) * n + k).copied().unwrap_or(false) {
-                            let c = Vec3::new(i as f32, j as f32, k as f32) * h - Vec3::ONE;
-                            lo = lo.min(c);
-                            hi = hi.max(c + Vec3::splat(h));
-                        }
-                    }
-                }
-            }
-            (lo.cmple(hi).all()).then_some((lo, hi))
-        }
-    }
-}
-
-/// Signed distance to a region (negative inside): exact for boxes, a half-cell step for masks.
-fn region_sdf(region: &Region, p: Vec3) -> f32 {
-    match region {
-        Region::Box { min, max } => cuboid_sdf(p, *min, *max),
-        Region::Mask { n, .. } => {
-            let half = 1.0 / *n as f32;
-            if region.contains(p) { -half } else { half }
-        }
-    }
-}
-
-/// The resize's displacement field: stretch along the axis about the anchor inside the
-/// region's slab (points beyond it move rigidly), fading out beside the region.
-fn resize_displacement(
-    bounds: (Vec3, Vec3),
-    anchor: Vec3,
-    axis: Vec3,
-    factor: f32,
-) -> impl Fn(Vec3) -> Vec3 {
-    let axis = axis.normalize();
-    let (lo, hi) = bounds;
-    let corners = (0..8).map(|c| {
-        Vec3::new(
-            if c & 1 == 0 { lo.x } else { hi.x },
-            if c & 2 == 0 { lo.y } else { hi.y },
-            if c & 4 == 0 { lo.z } else { hi.z },
-        )
-    });
-    let (mut s_lo, mut s_hi) = (f32::INFINITY, f32::NEG_INFINITY);
-    for c in corners {
-        let s = (c - anchor).dot(axis);
-        s_lo = s_lo.min(s);
-        s_hi = s_hi.max(s);
-    }
-    move |q: Vec3| {
-        let s = (q - anchor).dot(axis);
-        let clamped = s.clamp(s_lo, s_hi);
-        // Distance to the box across the axis: the axis coordinate moved into its slab.
-        let across = cuboid_sdf(q + (clamped - s) * axis, lo, hi).max(0.0);
-        axis * ((factor - 1.0) * clamped * falloff(across, RESIZE_FALLOFF))
-    }
-}
-
-/// The inverse rotation of a rotate operation as a point map.
-fn map_cells(volume: &Volume, f: impl Fn(Vec3, f32) -> f32) -> Volume {
-    let n = volume.n;
-    let mut out = volume.clone();
-    for i in 0..n {
-        for j in 0..n {
-            for k in 0..n {
-                let p = volume.cell_center(i, j, k);
-                out.set(i, j, k, f(p, volume.get(i, j, k)));
-            }
-        }
-    }
-    out
-}
-
-/// The classical geometric edit of a TSDF (see the module docs); values stay within
-/// `±truncation`.
-pub fn warp_edit(tsdf: &Volume, ops: &[Operation], truncation: f32) -> Result<Volume> {
-    if ops.is_empty() {
-        return Err(Error::Invalid("the edit has no operations".into()));
-    }
-    let mut volume = tsdf.clone();
-    for op in ops {
-        let src = volume.clone();
-        // The part of `src` in `region`, seen at `q`.
-        let part = |region: &Region, q: Vec3| src.sample(q).max(region_sdf(region, q));
-        volume = match op {
-            Operation::Delete { region } => map_cells(&src, |p, d| d.max(-region_sdf(region, p))),
-            Operation::Copy {
-                region,
-                displacement,
-            } => map_cells(&src, |p, d| d.min(part(region, p - *displacement))),
-            Operation::CutPaste {
-                region,
-                displacement,
-            } => map_cells(&src, |p, d| {
-                d.max(-region_sdf(region, p))
-                    .min(part(region, p - *displacement))
-            }),
-            Operation::Rotate {
-                region,
-                pivot,
-                axis,
-                angle_degrees,
-            } => {
-                let back = unrotate(*pivot, *axis, *angle_degrees);
-                map_cells(&src, |p, d| {
-                    d.max(-region_sdf(region, p)).min(part(region, back(p)))
-                })
-            }
-            Operation::Resize {
-                region,
-                anchor,
-                axis,
-                factor,
-            } => {
-                let bounds = region_bounds(region)
-                    .ok_or_else(|| Error::Invalid("resize: the region is empty".into()))?;
-                let disp = resize_displacement(bounds, *anchor, *axis, *factor);
-                map_cells(&src, |p, _| src.sample(invert_warp(p, &disp)))
-            }
-            Operation::Drag { handle, target } => {
-                let disp = warp::drag_displacement(*handle, *target, DRAG_FALLOFF);
-                map_cells(&src, |p, _| src.sample(invert_warp(p, &disp)))
-            }
-        };
-    }
-    for v in &mut volume.data {
-        *v = v.clamp(-truncation, truncation);
-    }
-    Ok(volume)
-}
 
 /// A coarse wavelet volume: `channels` values per cell of an `s^3` grid over [-1, 1]^3,
 /// channel-major (`data[((c * s + i) * s + j) * s + k]`, the layout of x0 `[1, C, s, s, s]`).
@@ -336,6 +188,8 @@ pub fn wavelet_edit(
 mod tests {
     use super::*;
     use crate::eval::metrics::{occupancy_left, occupied};
+    use crate::geometry::primitives::cuboid_sdf;
+    use crate::ops::geometry::proposal;
 
     fn bar(n: usize, lo: Vec3, hi: Vec3) -> Volume {
         let proto = Volume::filled(n, 0.0);
@@ -364,7 +218,7 @@ mod tests {
     fn csg_delete_empties_the_region_and_keeps_the_rest() {
         let input = two_bars();
         let ops = [Operation::Delete { region: left() }];
-        let out = warp_edit(&input, &ops, 0.1).expect("edit");
+        let out = proposal(&input, &ops, 0.1).expect("edit");
         assert_eq!(occupancy_left(&input, &out, &left(), |_| false), Some(0.0));
         let right = Region::Box {
             min: Vec3::new(0.2, -0.2, -0.2),
@@ -380,7 +234,7 @@ mod tests {
             region: left(),
             displacement: Vec3::new(0.0, 0.5, 0.0),
         }];
-        let out = warp_edit(&input, &ops, 0.1).expect("edit");
+        let out = proposal(&input, &ops, 0.1).expect("edit");
         // The copy sits above the left bar; the original parts stay.
         assert!(occupied(out.sample(Vec3::new(-0.5, 0.5, 0.0))));
         assert!(!occupied(input.sample(Vec3::new(-0.5, 0.5, 0.0))));
@@ -396,7 +250,7 @@ mod tests {
         let handle = Vec3::new(-0.3, 0.0, 0.0);
         let target = Vec3::new(-0.15, 0.0, 0.0);
         let ops = [Operation::Drag { handle, target }];
-        let out = warp_edit(&input, &ops, 0.1).expect("edit");
+        let out = proposal(&input, &ops, 0.1).expect("edit");
         // The bar's end now reaches past its old end, close to the target.
         assert!(occupied(out.sample(Vec3::new(-0.2, 0.0, 0.0))));
         assert!(!occupied(input.sample(Vec3::new(-0.2, 0.0, 0.0))));
@@ -415,7 +269,7 @@ mod tests {
             axis: Vec3::X,
             factor: 1.5,
         }];
-        let out = warp_edit(&input, &ops, 0.1).expect("edit");
+        let out = proposal(&input, &ops, 0.1).expect("edit");
         // The left bar (length 0.4 from -0.7) now reaches -0.1.
         assert!(occupied(out.sample(Vec3::new(-0.15, 0.0, 0.0))));
         assert!(!occupied(out.sample(Vec3::new(-0.02, 0.0, 0.0))));
@@ -437,7 +291,7 @@ mod tests {
             axis: Vec3::Y,
             factor: 0.7,
         }];
-        let out = warp_edit(&input, &ops, 0.1).expect("edit");
+        let out = proposal(&input, &ops, 0.1).expect("edit");
         // New bottom: -0.027 + 0.7 * (-0.35 + 0.027) = -0.253.
         assert!(!occupied(out.sample(Vec3::new(0.0, -0.3, 0.0))));
         assert!(occupied(out.sample(Vec3::new(0.0, -0.22, 0.0))));

@@ -13,94 +13,24 @@
 //! - rotate: the angle about the axis whose rotation of the input's region best matches the
 //!   result (IoU, searched in 1 degree steps), minus the requested angle, in degrees.
 //!
-//! The edited zone ([`EditZone`]) is every cell an operation may change: the region and
-//! where it goes (shifted, scaled or turned), and for a drag a capsule of radius
-//! [`DRAG_ZONE_RADIUS`] around the segment from handle to target. Preservation is occupancy
+//! The edited zone ([`EditZone`], defined with the operators' geometry in
+//! [`crate::ops::geometry`]) is every cell an operation may change. Preservation is occupancy
 //! IoU and Chamfer distance outside it.
 
 use glam::{Quat, Vec3};
 
 use crate::data::representation::{SURFACE_TOLERANCE, mirror_x};
 use crate::diffusion::SeededRng;
+use crate::geometry::components::count_components;
 use crate::geometry::{Volume, marching_cubes};
 use crate::metrics::surface_samples;
-use crate::ops::{Operation, Region, unrotate};
-
-/// Radius (world units) of the zone a drag counts as edited around its handle-target segment.
-pub const DRAG_ZONE_RADIUS: f32 = 0.25;
+use crate::ops::geometry::{EditZone, in_target};
+use crate::ops::{Operation, Region};
 
 /// True when a TSDF value counts as occupied.
 #[inline]
 pub fn occupied(v: f32) -> bool {
     v < -SURFACE_TOLERANCE
-}
-
-/// Maps a point of the edited shape back to the point of the input it came from (`None`
-/// outside the part that moved).
-fn source_point(op: &Operation, p: Vec3) -> Option<Vec3> {
-    match op {
-        Operation::Copy { displacement, .. } | Operation::CutPaste { displacement, .. } => {
-            Some(p - *displacement)
-        }
-        Operation::Resize {
-            anchor,
-            axis,
-            factor,
-            ..
-        } => {
-            let axis = axis.normalize();
-            Some(p + (1.0 / factor - 1.0) * (p - *anchor).dot(axis) * axis)
-        }
-        Operation::Rotate {
-            pivot,
-            axis,
-            angle_degrees,
-            ..
-        } => Some(unrotate(*pivot, *axis, *angle_degrees)(p)),
-        Operation::Delete { .. } | Operation::Drag { .. } => None,
-    }
-}
-
-/// True when `p` lies where `op` puts its region (the region moved, scaled or turned).
-pub fn in_target(op: &Operation, p: Vec3) -> bool {
-    match (op.region(), source_point(op, p)) {
-        (Some(region), Some(q)) => region.contains(q),
-        _ => false,
-    }
-}
-
-/// Distance from `p` to the segment `a`-`b`.
-fn segment_distance(p: Vec3, a: Vec3, b: Vec3) -> f32 {
-    let ab = b - a;
-    let t = if ab.length_squared() > 0.0 {
-        ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    p.distance(a + t * ab)
-}
-
-/// The cells an edit may change: the union over its operations (see the module docs).
-#[derive(Clone, Debug)]
-pub struct EditZone<'a> {
-    ops: &'a [Operation],
-}
-
-impl<'a> EditZone<'a> {
-    /// The zone of `ops`.
-    pub fn new(ops: &'a [Operation]) -> Self {
-        Self { ops }
-    }
-
-    /// True when world point `p` is in the zone.
-    pub fn contains(&self, p: Vec3) -> bool {
-        self.ops.iter().any(|op| match op {
-            Operation::Drag { handle, target } => {
-                segment_distance(p, *handle, *target) <= DRAG_ZONE_RADIUS
-            }
-            other => other.region().is_some_and(|r| r.contains(p)) || in_target(other, p),
-        })
-    }
 }
 
 /// Occupancy IoU of `a` and `b` over the cells whose centres satisfy `keep` (1 when neither is
@@ -408,6 +338,101 @@ pub fn point_chamfer(a: &[Vec3], b: &[Vec3]) -> Option<f64> {
             / from.len() as f64
     };
     Some(one_way(a, b) + one_way(b, a))
+}
+
+/// How an edit's result joins the shape: its solid's connected components, and the seam
+/// where the model's change meets the untouched input.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Joins {
+    /// 6-connected solid components of the input.
+    pub input_components: usize,
+    /// Of the result.
+    pub components: usize,
+    /// Occupancy IoU with the input outside the composite zone (the cells where the edit's
+    /// proposal changes nothing and that lie out of the edited zone and its seam band).
+    pub keep_iou_outside: f64,
+    /// Whether every cell outside that zone holds the input's value bit for bit.
+    pub outside_exact: bool,
+    /// Mean normal jump (`1 - cos` between neighbouring surface cells' normals) of the result
+    /// in the seam band, or `None` when the band holds no surface.
+    pub seam_jump: Option<f64>,
+    /// The same measure over the whole input surface: the shape's own roughness.
+    pub input_jump: Option<f64>,
+}
+
+/// Mean normal jump of `volume`'s surface cells (`|d| < one cell`) for which `keep(index)`
+/// holds: `1 - n_a . n_b` over face-neighbouring surface cell pairs, normals from central
+/// differences.
+pub fn normal_jump(volume: &Volume, keep: impl Fn(usize) -> bool) -> Option<f64> {
+    let n = volume.n;
+    let h = volume.voxel_size();
+    let surface = |i: usize, j: usize, k: usize| volume.get(i, j, k).abs() < h;
+    let normal = |i: usize, j: usize, k: usize| {
+        let g = Vec3::new(
+            volume.get(i + 1, j, k) - volume.get(i - 1, j, k),
+            volume.get(i, j + 1, k) - volume.get(i, j - 1, k),
+            volume.get(i, j, k + 1) - volume.get(i, j, k - 1),
+        );
+        (g.length() > 1e-9).then(|| g.normalize())
+    };
+    let (mut sum, mut count) = (0.0f64, 0usize);
+    for i in 1..n.saturating_sub(2) {
+        for j in 1..n.saturating_sub(2) {
+            for k in 1..n.saturating_sub(2) {
+                if !surface(i, j, k) || !keep(volume.index(i, j, k)) {
+                    continue;
+                }
+                let Some(a) = normal(i, j, k) else { continue };
+                for (x, y, z) in [(i + 1, j, k), (i, j + 1, k), (i, j, k + 1)] {
+                    if surface(x, y, z)
+                        && let Some(b) = normal(x, y, z)
+                    {
+                        sum += f64::from(1.0 - a.dot(b));
+                        count += 1;
+                    }
+                }
+            }
+        }
+    }
+    (count > 0).then(|| sum / count as f64)
+}
+
+/// [`Joins`] of `result` (at the input's resolution) for an edit `ops` of `input`, with the
+/// composite zone of `seam_band` around the proposal.
+pub fn joins(
+    input: &Volume,
+    result: &Volume,
+    ops: &[Operation],
+    truncation: f32,
+    seam_band: f32,
+) -> crate::Result<Joins> {
+    let proposal = crate::ops::geometry::proposal(input, ops, truncation)?;
+    let w = crate::edit::composite::zone_weight(input, &proposal, ops, seam_band);
+    let result = crate::edit::composite::resampled(result, input.n);
+    let outside = |idx: usize| w[idx] == 0.0;
+    let (mut inter, mut union) = (0usize, 0usize);
+    let mut exact = true;
+    for (idx, (&a, &b)) in input.data.iter().zip(&result.data).enumerate() {
+        if !outside(idx) {
+            continue;
+        }
+        exact &= a.to_bits() == b.to_bits();
+        let (x, y) = (occupied(a), occupied(b));
+        inter += usize::from(x && y);
+        union += usize::from(x || y);
+    }
+    Ok(Joins {
+        input_components: count_components(input, 0.0),
+        components: count_components(&result, 0.0),
+        keep_iou_outside: if union == 0 {
+            1.0
+        } else {
+            inter as f64 / union as f64
+        },
+        outside_exact: exact,
+        seam_jump: normal_jump(&result, |idx| w[idx] > 0.0 && w[idx] < 1.0),
+        input_jump: normal_jump(input, |_| true),
+    })
 }
 
 /// Plausibility of a set of edited shapes against real shapes (both as surface samples).

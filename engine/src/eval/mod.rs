@@ -1,9 +1,13 @@
-//! The edit benchmark (issue 7, DESIGN §7): a suite of edit cases on held-out shapes, run with
-//! the coupled optimisation ("ours") and two baselines, judged on geometry.
+//! The edit benchmark (issue 7, DESIGN §7): a suite of edit cases on held-out shapes, run in
+//! the edit path's three modes (`composite`: the exact proposal with the model's change
+//! blended in around the edit; `geometry`: the proposal alone; `model`: the coupled
+//! optimisation's whole-shape decode, the paper's way) and the wavelet baseline, judged on
+//! geometry at the document's resolution R.
 //!
 //! - [`suite`]: the JSON suite format and its loader;
 //! - [`baselines`]: direct wavelet-volume editing and classical geometric edits (warp / CSG);
-//! - [`metrics`]: matching per operator, preservation, symmetry, plausibility;
+//! - [`metrics`]: matching per operator, preservation, components and seams, symmetry,
+//!   plausibility;
 //! - [`report`]: the CSV and markdown tables.
 //!
 //! [`Evaluator::run_case`] runs one case with each requested [`Method`] and scores it; the
@@ -22,7 +26,7 @@ use candle_core::{DType, Device};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
-use crate::edit::{EditEngine, ShapeState};
+use crate::edit::{EditEngine, ShapeState, composite};
 use crate::geometry::Volume;
 use crate::model::ShapeModel;
 use crate::model::weights::{WEIGHTS_FILE, load_config};
@@ -34,38 +38,57 @@ use suite::EvalCase;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
-    /// The coupled optimisation against feature targets ([`EditEngine`]'s settings).
-    Ours,
+    /// The edit path's default: the exact proposal with the model's change composited in
+    /// ([`crate::edit::composite`]).
+    Composite,
+    /// The coupled optimisation's whole-shape decode ([`EditEngine`]'s settings; `ours`
+    /// before the composite existed).
+    Model,
     /// The operator applied directly to the coarse wavelet volume ([`baselines::wavelet_edit`]).
     Wavelet,
-    /// Classical geometric edits of the TSDF ([`baselines::warp_edit`]).
-    Warp,
+    /// The exact geometric proposal alone ([`crate::ops::geometry::proposal`]; `warp` before).
+    Geometry,
 }
 
 impl Method {
     /// Every method, in report order.
-    pub const ALL: [Method; 3] = [Method::Ours, Method::Wavelet, Method::Warp];
+    pub const ALL: [Method; 4] = [
+        Method::Composite,
+        Method::Model,
+        Method::Wavelet,
+        Method::Geometry,
+    ];
 
     /// The method's name on the command line and in reports.
     pub fn name(self) -> &'static str {
         match self {
-            Method::Ours => "ours",
+            Method::Composite => "composite",
+            Method::Model => "model",
             Method::Wavelet => "wavelet",
-            Method::Warp => "warp",
+            Method::Geometry => "geometry",
         }
     }
 
-    /// Parses a comma-separated list (`ours,wavelet,warp`), keeping report order and
-    /// dropping repeats.
+    /// The method a command-line name means (the earlier names `ours` and `warp` included).
+    fn from_name(name: &str) -> Option<Method> {
+        match name {
+            "ours" => Some(Method::Model),
+            "warp" => Some(Method::Geometry),
+            _ => Method::ALL.into_iter().find(|m| m.name() == name),
+        }
+    }
+
+    /// Parses a comma-separated list (`composite,model,wavelet,geometry`), keeping report
+    /// order and dropping repeats.
     pub fn parse_list(text: &str) -> Result<Vec<Method>> {
         let mut wanted = Vec::new();
         for part in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-            let Some(m) = Method::ALL.iter().find(|m| m.name() == part) else {
+            let Some(m) = Method::from_name(part) else {
                 return Err(Error::Invalid(format!(
-                    "unknown method {part:?} (expected ours, wavelet or warp)"
+                    "unknown method {part:?} (expected composite, model, wavelet or geometry)"
                 )));
             };
-            wanted.push(*m);
+            wanted.push(m);
         }
         if wanted.is_empty() {
             return Err(Error::Invalid("no method given".into()));
@@ -74,6 +97,11 @@ impl Method {
             .into_iter()
             .filter(|m| wanted.contains(m))
             .collect())
+    }
+
+    /// Whether the method runs the coupled optimisation.
+    fn uses_model(self) -> bool {
+        matches!(self, Method::Composite | Method::Model)
     }
 }
 
@@ -108,18 +136,23 @@ pub struct MethodRun {
     pub matching: Matching,
     /// Preservation of the input outside the edited zone.
     pub preservation: Preservation,
-    /// Preservation of the method's own unedited result (ours: the latent's decode; wavelet:
-    /// the decode of the unedited x0; warp: the input), so reconstruction error is not
-    /// counted against the edit.
+    /// Preservation of the method's own unedited result (model: the latent's decode; wavelet:
+    /// the decode of the unedited x0; composite and geometry: the input), so reconstruction
+    /// error is not counted against the edit.
     pub preservation_recon: Preservation,
     /// Mirror IoU lost (cases marked symmetric only).
     pub symmetry_error: Option<f64>,
     /// Seconds of the edit itself.
     pub secs: f64,
-    /// Seconds of the shape's preparation (ours: encoding, counted once per shape).
+    /// Seconds of the shape's preparation (composite and model: encoding, counted once per
+    /// shape).
     pub setup_secs: f64,
-    /// Optimisation steps (ours only).
+    /// Optimisation steps (composite and model only).
     pub steps: Option<usize>,
+    /// Components and seams.
+    pub joins: metrics::Joins,
+    /// What the model did to the proposal (composite only).
+    pub composite: Option<crate::edit::composite::CompositeReport>,
 }
 
 /// One case's results.
@@ -161,9 +194,11 @@ impl Default for EvalSettings {
     }
 }
 
-/// A shape prepared for every method: its encoded state (ours) and unedited decodes.
+/// A shape prepared for every method: its encoded state (composite, model) and unedited
+/// decodes at the input's resolution.
 struct PreparedShape {
     state: Option<ShapeState>,
+    model_recon: Option<Volume>,
     wavelet_recon: Option<Volume>,
     encode_secs: f64,
     charged: bool,
@@ -208,7 +243,7 @@ impl<'a> Evaluator<'a> {
     ) -> Result<&mut PreparedShape> {
         if !self.shapes.contains_key(id) {
             let start = Instant::now();
-            let state = if self.methods.contains(&Method::Ours) {
+            let state = if self.methods.iter().any(|m| m.uses_model()) {
                 Some(
                     self.engine
                         .from_volume(input, &mut |done, total| on_step("encode", done, total))?,
@@ -217,9 +252,14 @@ impl<'a> Evaluator<'a> {
                 None
             };
             let encode_secs = start.elapsed().as_secs_f64();
+            let model_recon = state
+                .as_ref()
+                .map(|s| composite::resampled(&s.model_volume, input.n));
             let wavelet_recon = if self.methods.contains(&Method::Wavelet) {
                 let model = self.engine.model();
-                Some(model.decode(&model.coarse_of(input, &self.device)?)?)
+                let at_model = composite::resampled(input, self.engine.resolution());
+                let recon = model.decode(&model.coarse_of(&at_model, &self.device)?)?;
+                Some(composite::resampled(&recon, input.n))
             } else {
                 None
             };
@@ -227,6 +267,7 @@ impl<'a> Evaluator<'a> {
                 id.to_owned(),
                 PreparedShape {
                     state,
+                    model_recon,
                     wavelet_recon,
                     encode_secs,
                     charged: false,
@@ -238,8 +279,8 @@ impl<'a> Evaluator<'a> {
             .ok_or_else(|| Error::Invalid(format!("shape {id} was not prepared")))
     }
 
-    /// Runs case `index` (1-based) on `input`, the exact TSDF of its shape at the model's
-    /// resolution. `on_step(stage, done, total)` sees the encoding's model calls and the
+    /// Runs case `index` (1-based) on `input`, the exact TSDF of its shape at the document's
+    /// resolution R (the model sees it resampled to its own). `on_step(stage, done, total)` sees the encoding's model calls and the
     /// optimisation's steps; an error from it stops the case.
     pub fn run_case(
         &mut self,
@@ -261,38 +302,73 @@ impl<'a> Evaluator<'a> {
             prepared.charged = true;
             prepared.encode_secs
         };
+        // One optimisation serves both model methods: the composite is the engine's result,
+        // the model's whole-shape decode its `model_volume`.
+        let mut model_edit = None;
+        if methods.iter().any(|m| m.uses_model()) {
+            let state = prepared.state.as_ref().ok_or_else(|| {
+                Error::Invalid("the shape was not encoded for the model methods".into())
+            })?;
+            let start = Instant::now();
+            let (edited, outcome) = engine.apply_detailed(
+                state,
+                &case.operations,
+                case.protect.as_ref(),
+                &mut |p| on_step("edit", p.step, p.max_steps),
+            )?;
+            model_edit = Some((edited, outcome, start.elapsed().as_secs_f64()));
+        }
+        let seam_band = engine.config().composite.seam_band;
         let mut runs = Vec::with_capacity(methods.len());
         for method in methods {
             let start = Instant::now();
-            let (volume, recon, steps): (Volume, &Volume, Option<usize>) = match method {
-                Method::Ours => {
-                    let state = prepared.state.as_ref().ok_or_else(|| {
-                        Error::Invalid("the shape was not encoded for ours".into())
-                    })?;
-                    let (edited, outcome) = engine.apply_detailed(
-                        state,
-                        &case.operations,
-                        case.protect.as_ref(),
-                        &mut |p| on_step("edit", p.step, p.max_steps),
-                    )?;
-                    let volume = Volume::clone(&edited.volume);
-                    (volume, &state.volume, Some(outcome.steps))
-                }
-                Method::Wavelet => {
-                    let recon = prepared.wavelet_recon.as_ref().ok_or_else(|| {
-                        Error::Invalid("the shape was not prepared for wavelet".into())
-                    })?;
-                    let volume =
-                        baselines::wavelet_edit(engine.model(), input, &case.operations, &device)?;
-                    (volume, recon, None)
-                }
-                Method::Warp => (
-                    baselines::warp_edit(input, &case.operations, truncation)?,
-                    input,
-                    None,
-                ),
-            };
-            let secs = start.elapsed().as_secs_f64();
+            let mut report = None;
+            let (volume, recon, steps, secs): (Volume, &Volume, Option<usize>, Option<f64>) =
+                match (method, &model_edit) {
+                    (Method::Composite, Some((edited, outcome, secs))) => {
+                        report = Some(outcome.composite);
+                        (
+                            Volume::clone(&edited.volume),
+                            input,
+                            Some(outcome.steps),
+                            Some(*secs),
+                        )
+                    }
+                    (Method::Model, Some((edited, outcome, secs))) => {
+                        let recon = prepared.model_recon.as_ref().ok_or_else(|| {
+                            Error::Invalid("the shape was not encoded for model".into())
+                        })?;
+                        (
+                            composite::resampled(&edited.model_volume, input.n),
+                            recon,
+                            Some(outcome.steps),
+                            Some(*secs),
+                        )
+                    }
+                    (Method::Composite | Method::Model, None) => {
+                        return Err(Error::Invalid("the model edit did not run".into()));
+                    }
+                    (Method::Wavelet, _) => {
+                        let recon = prepared.wavelet_recon.as_ref().ok_or_else(|| {
+                            Error::Invalid("the shape was not prepared for wavelet".into())
+                        })?;
+                        let at_model = composite::resampled(input, engine.resolution());
+                        let volume = baselines::wavelet_edit(
+                            engine.model(),
+                            &at_model,
+                            &case.operations,
+                            &device,
+                        )?;
+                        (composite::resampled(&volume, input.n), recon, None, None)
+                    }
+                    (Method::Geometry, _) => (
+                        crate::ops::geometry::proposal(input, &case.operations, truncation)?,
+                        input,
+                        None,
+                        None,
+                    ),
+                };
+            let secs = secs.unwrap_or_else(|| start.elapsed().as_secs_f64());
             let ops = &case.operations;
             runs.push(MethodRun {
                 method,
@@ -303,12 +379,10 @@ impl<'a> Evaluator<'a> {
                     .symmetric
                     .then(|| metrics::symmetry_error(input, &volume)),
                 secs,
-                setup_secs: if method == Method::Ours {
-                    setup_secs
-                } else {
-                    0.0
-                },
+                setup_secs: if method.uses_model() { setup_secs } else { 0.0 },
                 steps,
+                joins: metrics::joins(input, &volume, ops, truncation, seam_band)?,
+                composite: report,
                 volume,
             });
         }
@@ -330,7 +404,11 @@ mod tests {
     fn method_lists_parse_in_report_order() {
         assert_eq!(
             Method::parse_list("warp, ours,warp").expect("parses"),
-            vec![Method::Ours, Method::Warp]
+            vec![Method::Model, Method::Geometry]
+        );
+        assert_eq!(
+            Method::parse_list("geometry,composite").expect("parses"),
+            vec![Method::Composite, Method::Geometry]
         );
         let err = Method::parse_list("ours,magic").expect_err("unknown");
         assert!(err.to_string().contains("magic"));

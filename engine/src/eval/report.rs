@@ -1,6 +1,6 @@
 //! The benchmark's tables: one CSV row per case and method, and a markdown summary with a
 //! table per operator (method x metric, means over the cases) and one over all cases
-//! (preservation, symmetry, time, plausibility).
+//! (preservation, components and seams, the model's share, symmetry, time, plausibility).
 
 use std::fmt::Write as _;
 
@@ -70,7 +70,8 @@ fn opt(v: Option<f64>) -> String {
 /// The CSV header of [`csv`].
 pub const CSV_HEADER: &str = "case,key,id,name,operator,method,delete_left,copy_iou,\
 resize_error,drag_distance,rotate_error,keep_iou,keep_chamfer,keep_iou_recon,\
-keep_chamfer_recon,symmetry_error,secs,setup_secs,steps";
+keep_chamfer_recon,symmetry_error,secs,setup_secs,steps,input_components,components,\
+keep_iou_outside,outside_exact,seam_jump,input_jump,model_share,flipped_cells";
 
 fn quoted(s: &str) -> String {
     format!("\"{}\"", s.replace('"', "\"\""))
@@ -85,7 +86,7 @@ pub fn csv(cases: &[CaseRun]) -> String {
             let m = &r.matching;
             let _ = writeln!(
                 out,
-                "{},{},{},{},{},{},{},{},{},{},{},{:.5},{},{:.5},{},{},{:.3},{:.3},{}",
+                "{},{},{},{},{},{},{},{},{},{},{},{:.5},{},{:.5},{},{},{:.3},{:.3},{},{},{},{:.5},{},{},{},{},{}",
                 c.index,
                 c.key,
                 c.case.id,
@@ -105,6 +106,18 @@ pub fn csv(cases: &[CaseRun]) -> String {
                 r.secs,
                 r.setup_secs,
                 r.steps.map(|s| s.to_string()).unwrap_or_default(),
+                r.joins.input_components,
+                r.joins.components,
+                r.joins.keep_iou_outside,
+                r.joins.outside_exact,
+                opt(r.joins.seam_jump),
+                opt(r.joins.input_jump),
+                r.composite
+                    .map(|c| format!("{:.2}", c.model_share))
+                    .unwrap_or_default(),
+                r.composite
+                    .map(|c| c.flipped_cells.to_string())
+                    .unwrap_or_default(),
             );
         }
     }
@@ -184,9 +197,9 @@ pub fn markdown(
     let _ = writeln!(out, "### all cases ({})\n", all.len());
     let _ = writeln!(
         out,
-        "| method | keep IoU | keep Chamfer | symmetry error | s/edit | s/shape setup | MMD (lower better) | 1-NNA (0.5 best) |"
+        "| method | keep IoU | keep Chamfer | keep IoU outside the composite zone | cases bit-exact outside | cases with more components than the input | seam normal jump (input's own) | model share | symmetry error | s/edit | s/shape setup | MMD (lower better) | 1-NNA (0.5 best) |"
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for &method in methods {
         let runs = runs_of(&all, method);
         if runs.is_empty() {
@@ -201,12 +214,28 @@ pub fn markdown(
             .map(|r| r.setup_secs)
             .filter(|s| *s > 0.0)
             .collect();
+        let n = runs.len();
+        let exact = runs.iter().filter(|r| r.joins.outside_exact).count();
+        let more = runs
+            .iter()
+            .filter(|r| r.joins.components > r.joins.input_components)
+            .count();
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {exact}/{n} | {more}/{n} | {} ({}) | {} | {} | {} | {} | {} | {} |",
             method.name(),
             cell(mean(runs.iter().map(|r| r.preservation.iou)), 4),
             cell(mean(runs.iter().filter_map(|r| r.preservation.chamfer)), 5),
+            cell(mean(runs.iter().map(|r| r.joins.keep_iou_outside)), 4),
+            cell(mean(runs.iter().filter_map(|r| r.joins.seam_jump)), 4),
+            cell(mean(runs.iter().filter_map(|r| r.joins.input_jump)), 4),
+            cell(
+                mean(
+                    runs.iter()
+                        .filter_map(|r| r.composite.map(|c| f64::from(c.model_share)))
+                ),
+                2
+            ),
             cell(mean(runs.iter().filter_map(|r| r.symmetry_error)), 4),
             cell(mean(runs.iter().map(|r| r.secs)), 2),
             cell(mean(setups.into_iter()), 2),
@@ -223,7 +252,7 @@ pub fn markdown(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::metrics::Preservation;
+    use crate::eval::metrics::{Joins, Preservation};
     use crate::eval::suite::EvalCase;
     use crate::geometry::Volume;
     use crate::ops::{Operation, Region};
@@ -246,6 +275,15 @@ mod tests {
             secs: 1.5,
             setup_secs: 0.0,
             steps: None,
+            joins: Joins {
+                input_components: 1,
+                components: 1,
+                keep_iou_outside: 1.0,
+                outside_exact: method == Method::Geometry,
+                seam_jump: None,
+                input_jump: Some(0.01),
+            },
+            composite: None,
         }
     }
 
@@ -269,8 +307,8 @@ mod tests {
                 key: format!("0{i}_delete_abc"),
                 case: case.clone(),
                 runs: vec![
-                    run(Method::Ours, 0.1 * i as f64, 0.9),
-                    run(Method::Warp, 0.0, 1.0),
+                    run(Method::Model, 0.1 * i as f64, 0.9),
+                    run(Method::Geometry, 0.0, 1.0),
                 ],
             })
             .collect();
@@ -288,11 +326,12 @@ mod tests {
             CSV_HEADER.split(',').count() + 1,
             "the quoted name holds one comma"
         );
-        let md = markdown("# run", &cases, &[Method::Ours, Method::Warp], &[]);
+        let md = markdown("# run", &cases, &[Method::Model, Method::Geometry], &[]);
         assert!(md.contains("### delete (2 cases)"), "{md}");
-        // Mean occupancy left of ours: (0.1 + 0.2) / 2.
-        assert!(md.contains("| ours | 0.1500 | 0.9000 |"), "{md}");
-        assert!(md.contains("| warp | 0.0000 | 1.0000 |"), "{md}");
+        // Mean occupancy left of the model: (0.1 + 0.2) / 2.
+        assert!(md.contains("| model | 0.1500 | 0.9000 |"), "{md}");
+        assert!(md.contains("| geometry | 0.0000 | 1.0000 |"), "{md}");
+        assert!(md.contains("| 2/2 | 0/2 |"), "{md}");
         assert!(md.contains("### all cases (2)"), "{md}");
     }
 }

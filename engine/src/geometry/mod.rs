@@ -4,6 +4,7 @@
 pub mod atomic;
 pub mod binvox;
 pub mod bvh;
+pub mod components;
 pub mod edt;
 pub mod export;
 pub mod frame;

@@ -16,6 +16,7 @@
 //! optimisation ([`crate::cns::CnsSession::optimize_with`]) asks for.
 
 pub mod drag;
+pub mod geometry;
 pub mod warp;
 
 use candle_core::Tensor;

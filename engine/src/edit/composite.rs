@@ -1,0 +1,416 @@
+//! Edits that keep the user's shape: the exact geometric proposal, with the model's change
+//! blended in only around the edit.
+//!
+//! The document holds the input's exact TSDF at a display/export resolution R (default
+//! [`DEFAULT_RESOLUTION`]). An edit is
+//!
+//! - the **proposal** `P`: the operations applied to the exact TSDF geometrically
+//!   ([`crate::ops::geometry::proposal`]): what a classical 3D tool would do;
+//! - the **model's edit**: the coupled optimisation, decoded at the model's resolution
+//!   (`M_after`), beside the decode of the latent before the edit (`M_before`);
+//! - the **composite**: inside a zone around the edit (the cells the proposal changes and the
+//!   edited zone of [`EditZone`], dilated by a seam band over which a weight `w` falls
+//!   smoothly from 1 to 0), the model's change is added:
+//!   - [`CompositeForm::Residual`] (default): `P + w (M_after - op(M_before))`, where
+//!     `op(M_before)` is the same proposal applied to the model's own reconstruction, so the
+//!     model's reconstruction error cancels and only what the model *changes* is kept;
+//!   - [`CompositeForm::Replace`]: `P + w (M_after - P)`, the zone replaced by the model's
+//!     output (the alternative the issue asked to measure against).
+//!
+//! Outside the zone (`w = 0`) the result is the input's TSDF, bit for bit. The model's share
+//! `s` scales `w`; it is lowered (1, 1/2, 1/4, then 0: the proposal alone) until the composite
+//! has no more 6-connected solid components than the proposal and, for a drag, still holds
+//! the target within one cell, so the model can never tear the shape or undo the user's move.
+//!
+//! [`CompositeMode`] picks the result: the composite, the proposal alone (`geometry`), or the
+//! model's whole-shape decode (`model`, the paper's way, resampled to R).
+
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::Volume;
+use crate::geometry::components::count_components;
+use crate::geometry::edt::squared_distance_to;
+use crate::ops::Operation;
+use crate::ops::geometry::{EditZone, proposal};
+use crate::ops::warp::falloff;
+use crate::{Error, Result};
+
+/// The document's default TSDF resolution.
+pub const DEFAULT_RESOLUTION: usize = 128;
+
+/// The resolutions a document may use.
+pub const RESOLUTION_RANGE: std::ops::RangeInclusive<usize> = 64..=256;
+
+/// Checks a document resolution (`field` names the option or setting in the message).
+pub fn check_resolution(n: usize, field: &str) -> Result<()> {
+    if RESOLUTION_RANGE.contains(&n) {
+        Ok(())
+    } else {
+        Err(Error::Invalid(format!(
+            "{field}: resolution {n} is outside {}-{}",
+            RESOLUTION_RANGE.start(),
+            RESOLUTION_RANGE.end()
+        )))
+    }
+}
+
+/// What an edit's result is made of.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CompositeMode {
+    /// The proposal with the model's change blended in around the edit (the default).
+    #[default]
+    Composite,
+    /// The exact geometric proposal alone (no model).
+    Geometry,
+    /// The model's whole-shape decode (the paper's way).
+    Model,
+}
+
+impl CompositeMode {
+    /// Every mode, in the order the UI lists them.
+    pub const ALL: [CompositeMode; 3] = [Self::Composite, Self::Geometry, Self::Model];
+
+    /// The mode's name as the CLI and the settings write it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Composite => "composite",
+            Self::Geometry => "geometry",
+            Self::Model => "model",
+        }
+    }
+
+    /// The mode named `name`.
+    pub fn parse(name: &str) -> Result<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == name)
+            .ok_or_else(|| {
+                Error::Invalid(format!(
+                    "unknown edit mode {name:?} (expected composite, geometry or model)"
+                ))
+            })
+    }
+}
+
+/// How the model's output enters the zone.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CompositeForm {
+    /// `P + w (M_after - op(M_before))`: the model's change only.
+    #[default]
+    Residual,
+    /// `P + w (M_after - P)`: the model's output replaces the zone.
+    Replace,
+}
+
+/// Settings of the composite.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CompositeSettings {
+    /// The result's make-up.
+    pub mode: CompositeMode,
+    /// How the model's output enters the zone.
+    pub form: CompositeForm,
+    /// Width (world units) of the seam band over which the model's weight falls to 0.
+    pub seam_band: f32,
+}
+
+impl Default for CompositeSettings {
+    fn default() -> Self {
+        Self {
+            mode: CompositeMode::Composite,
+            form: CompositeForm::Residual,
+            // Two cells of the model's 64^3 grid.
+            seam_band: 0.0625,
+        }
+    }
+}
+
+/// What the model did to an edit's proposal.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CompositeReport {
+    /// The mode the result was made in.
+    pub mode: CompositeMode,
+    /// The model's share that passed the checks (1: all of it; 0: the proposal alone).
+    pub model_share: f32,
+    /// Solid components of the input.
+    pub input_components: usize,
+    /// Solid components of the proposal.
+    pub proposal_components: usize,
+    /// Solid components of the result.
+    pub components: usize,
+    /// Cells whose occupancy differs between the result and the proposal.
+    pub flipped_cells: usize,
+    /// Mean |result - proposal| over the zone (`w > 0`), world units.
+    pub mean_change: f32,
+    /// Cells with `w > 0` (the whole grid in `model` mode, none in `geometry` mode).
+    pub zone_cells: usize,
+}
+
+/// A composited edit and what the model did to it.
+#[derive(Clone, Debug)]
+pub struct Composited {
+    /// The result at the input's resolution.
+    pub volume: Volume,
+    /// The model's part in it.
+    pub report: CompositeReport,
+}
+
+/// The per-cell weight of the model's change at the resolution of `input`: 1 on the cells
+/// the proposal changes and in the edited zone, falling to 0 over `seam_band`.
+pub fn zone_weight(
+    input: &Volume,
+    proposal: &Volume,
+    ops: &[Operation],
+    seam_band: f32,
+) -> Vec<f32> {
+    let n = input.n;
+    let zone = EditZone::new(ops);
+    let mut mask = vec![false; input.data.len()];
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                let idx = input.index(i, j, k);
+                mask[idx] = input.data[idx] != proposal.data[idx]
+                    || zone.contains(input.cell_center(i, j, k));
+            }
+        }
+    }
+    let band_cells = seam_band / input.voxel_size();
+    squared_distance_to(&mask, [n; 3], true)
+        .into_iter()
+        .map(|d2| {
+            if d2 == 0.0 {
+                1.0
+            } else if band_cells <= 0.0 {
+                0.0
+            } else {
+                falloff(d2.sqrt(), band_cells)
+            }
+        })
+        .collect()
+}
+
+/// `volume` resampled (trilinear) onto an `n^3` grid; the same volume when it already is.
+pub fn resampled(volume: &Volume, n: usize) -> Volume {
+    if volume.n == n {
+        return volume.clone();
+    }
+    let grid = Volume::filled(n, 0.0);
+    Volume::from_fn(n, |i, j, k| volume.sample(grid.cell_center(i, j, k)))
+}
+
+/// The exact proposal of `ops` on the input's TSDF (see the module docs).
+pub fn exact_proposal(input: &Volume, ops: &[Operation], truncation: f32) -> Result<Volume> {
+    proposal(input, ops, truncation)
+}
+
+/// True when the solid of `volume` is within one of its cells of every drag's target.
+pub fn drags_reached(volume: &Volume, ops: &[Operation]) -> bool {
+    ops.iter().all(|op| match op {
+        Operation::Drag { target, .. } => volume.sample(*target) <= volume.voxel_size(),
+        _ => true,
+    })
+}
+
+/// One edit's composite, set up once (zone weights, the operator on the model's
+/// reconstruction) and then applied to the model's output: each preview's and the final one.
+pub struct Compositor<'a> {
+    input: &'a Volume,
+    proposal: &'a Volume,
+    ops: &'a [Operation],
+    truncation: f32,
+    settings: CompositeSettings,
+    weight: Vec<f32>,
+    zone_cells: usize,
+    operated_before: Option<Volume>,
+    input_components: usize,
+    proposal_components: usize,
+}
+
+impl<'a> Compositor<'a> {
+    /// The composite of an edit of `input` whose exact proposal is `proposal` (both at the
+    /// document's resolution), against the model's reconstruction `model_before`.
+    pub fn new(
+        input: &'a Volume,
+        proposal_volume: &'a Volume,
+        model_before: &Volume,
+        ops: &'a [Operation],
+        truncation: f32,
+        settings: CompositeSettings,
+    ) -> Result<Self> {
+        if proposal_volume.n != input.n {
+            return Err(Error::Invalid(format!(
+                "composite: the proposal is {}^3, the input {}^3",
+                proposal_volume.n, input.n
+            )));
+        }
+        let composite = settings.mode == CompositeMode::Composite;
+        let weight = if composite {
+            zone_weight(input, proposal_volume, ops, settings.seam_band)
+        } else {
+            Vec::new()
+        };
+        let operated_before = match (composite, settings.form) {
+            (true, CompositeForm::Residual) => Some(proposal(model_before, ops, truncation)?),
+            _ => None,
+        };
+        Ok(Self {
+            input,
+            proposal: proposal_volume,
+            ops,
+            truncation,
+            settings,
+            zone_cells: weight.iter().filter(|&&v| v > 0.0).count(),
+            weight,
+            operated_before,
+            input_components: count_components(input, 0.0),
+            proposal_components: count_components(proposal_volume, 0.0),
+        })
+    }
+
+    /// The model's change at each zone cell (0 elsewhere).
+    fn change(&self, model_after: &Volume) -> Vec<f32> {
+        let n = self.input.n;
+        let mut change = vec![0.0f32; self.input.data.len()];
+        for i in 0..n {
+            for j in 0..n {
+                for k in 0..n {
+                    let idx = self.input.index(i, j, k);
+                    if self.weight[idx] == 0.0 {
+                        continue;
+                    }
+                    let p: Vec3 = self.input.cell_center(i, j, k);
+                    let after = model_after.sample(p);
+                    change[idx] = match &self.operated_before {
+                        Some(before) => after - before.sample(p),
+                        None => after - self.proposal.data[idx],
+                    };
+                }
+            }
+        }
+        change
+    }
+
+    /// The composite at model share `share`, and its mean change over the zone.
+    fn build(&self, change: &[f32], share: f32) -> (Volume, f32) {
+        let mut out = self.input.clone();
+        let mut total = 0.0f64;
+        for (idx, &w) in self.weight.iter().enumerate() {
+            if w == 0.0 {
+                continue;
+            }
+            let p = self.proposal.data[idx];
+            let v = (p + share * w * change[idx]).clamp(-self.truncation, self.truncation);
+            total += f64::from((v - p).abs());
+            out.data[idx] = v;
+        }
+        let mean = if self.zone_cells > 0 {
+            (total / self.zone_cells as f64) as f32
+        } else {
+            0.0
+        };
+        (out, mean)
+    }
+
+    /// A preview of the result for the model output `model_after` (no checks).
+    pub fn preview(&self, model_after: &Volume) -> Volume {
+        match self.settings.mode {
+            CompositeMode::Geometry => self.proposal.clone(),
+            CompositeMode::Model => resampled(model_after, self.input.n),
+            CompositeMode::Composite => self.build(&self.change(model_after), 1.0).0,
+        }
+    }
+
+    /// The result for the model's final output (see the module docs for the checks).
+    pub fn finish(&self, model_after: &Volume) -> Composited {
+        let done = |volume: Volume, share: f32, zone_cells: usize, mean_change: f32| {
+            let flipped_cells = volume
+                .data
+                .iter()
+                .zip(&self.proposal.data)
+                .filter(|(a, b)| (**a < 0.0) != (**b < 0.0))
+                .count();
+            Composited {
+                report: CompositeReport {
+                    mode: self.settings.mode,
+                    model_share: share,
+                    input_components: self.input_components,
+                    proposal_components: self.proposal_components,
+                    components: count_components(&volume, 0.0),
+                    flipped_cells,
+                    mean_change,
+                    zone_cells,
+                },
+                volume,
+            }
+        };
+        match self.settings.mode {
+            CompositeMode::Geometry => done(self.proposal.clone(), 0.0, 0, 0.0),
+            CompositeMode::Model => {
+                let volume = resampled(model_after, self.input.n);
+                let n = volume.data.len();
+                let mean = mean_abs_difference(&volume, self.proposal);
+                done(volume, 1.0, n, mean)
+            }
+            CompositeMode::Composite => {
+                let change = self.change(model_after);
+                let proposal_reaches = drags_reached(self.proposal, self.ops);
+                for share in [1.0f32, 0.5, 0.25] {
+                    let (volume, mean) = self.build(&change, share);
+                    let components = count_components(&volume, 0.0);
+                    let reaches = !proposal_reaches || drags_reached(&volume, self.ops);
+                    if components <= self.proposal_components && reaches {
+                        return done(volume, share, self.zone_cells, mean);
+                    }
+                    tracing::info!(
+                        share,
+                        components,
+                        proposal = self.proposal_components,
+                        reaches,
+                        "the model's change is refused at this share"
+                    );
+                }
+                let (volume, mean) = self.build(&change, 0.0);
+                done(volume, 0.0, self.zone_cells, mean)
+            }
+        }
+    }
+}
+
+fn mean_abs_difference(a: &Volume, b: &Volume) -> f32 {
+    let total: f64 = a
+        .data
+        .iter()
+        .zip(&b.data)
+        .map(|(x, y)| f64::from((x - y).abs()))
+        .sum();
+    (total / a.data.len().max(1) as f64) as f32
+}
+
+/// The result of an edit in `settings.mode` (see the module docs). `input` and
+/// `proposal_volume` are at the document's resolution; `model_before` and `model_after` at
+/// the model's.
+pub fn composite(
+    input: &Volume,
+    proposal_volume: &Volume,
+    model_before: &Volume,
+    model_after: &Volume,
+    ops: &[Operation],
+    truncation: f32,
+    settings: &CompositeSettings,
+) -> Result<Composited> {
+    let compositor = Compositor::new(
+        input,
+        proposal_volume,
+        model_before,
+        ops,
+        truncation,
+        *settings,
+    )?;
+    Ok(compositor.finish(model_after))
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,112 @@
+//! Connected components of a TSDF's solid: the occupied cells (`value < iso`), joined across
+//! shared faces (6-connectivity). The edit path uses the count to refuse model corrections
+//! that break a shape into pieces, and `cns-edit eval` reports it against the input's.
+
+use super::volume::Volume;
+
+/// The solid's components: how many, and the cell count of each (largest first).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Components {
+    /// Cells per component, largest first.
+    pub sizes: Vec<usize>,
+}
+
+impl Components {
+    /// The number of components.
+    pub fn count(&self) -> usize {
+        self.sizes.len()
+    }
+
+    /// The number of components with at least `min_cells` cells.
+    pub fn count_at_least(&self, min_cells: usize) -> usize {
+        self.sizes.iter().filter(|&&s| s >= min_cells).count()
+    }
+}
+
+/// The 6-connected components of the cells of `volume` below `iso`.
+pub fn components(volume: &Volume, iso: f32) -> Components {
+    let n = volume.n;
+    let solid: Vec<bool> = volume.data.iter().map(|&v| v < iso).collect();
+    let mut seen = vec![false; solid.len()];
+    let mut sizes = Vec::new();
+    let mut stack = Vec::new();
+    let plane = n * n;
+    for start in 0..solid.len() {
+        if !solid[start] || seen[start] {
+            continue;
+        }
+        seen[start] = true;
+        stack.push(start);
+        let mut size = 0usize;
+        while let Some(c) = stack.pop() {
+            size += 1;
+            let (i, j, k) = (c / plane, (c / n) % n, c % n);
+            let mut visit = |next: usize| {
+                if solid[next] && !seen[next] {
+                    seen[next] = true;
+                    stack.push(next);
+                }
+            };
+            if i > 0 {
+                visit(c - plane);
+            }
+            if i + 1 < n {
+                visit(c + plane);
+            }
+            if j > 0 {
+                visit(c - n);
+            }
+            if j + 1 < n {
+                visit(c + n);
+            }
+            if k > 0 {
+                visit(c - 1);
+            }
+            if k + 1 < n {
+                visit(c + 1);
+            }
+        }
+        sizes.push(size);
+    }
+    sizes.sort_unstable_by(|a, b| b.cmp(a));
+    Components { sizes }
+}
+
+/// The number of 6-connected components of the cells of `volume` below `iso`.
+pub fn count_components(volume: &Volume, iso: f32) -> usize {
+    components(volume, iso).count()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_boxes_are_two_components_and_a_bridge_joins_them() {
+        let n = 16;
+        let in_box = |i: usize, lo: usize, hi: usize| (lo..hi).contains(&i);
+        let mut v = Volume::from_fn(n, |i, j, k| {
+            let a = in_box(i, 2, 6) && in_box(j, 2, 6) && in_box(k, 2, 6);
+            let b = in_box(i, 9, 13) && in_box(j, 2, 6) && in_box(k, 2, 6);
+            if a || b { -1.0 } else { 1.0 }
+        });
+        let c = components(&v, 0.0);
+        assert_eq!(c.count(), 2);
+        assert_eq!(c.sizes, vec![64, 64]);
+        // A diagonal contact does not join (6-connectivity) ...
+        v.set(6, 6, 6, -1.0);
+        assert_eq!(count_components(&v, 0.0), 3);
+        // ... a face-connected bridge does.
+        for i in 6..9 {
+            v.set(i, 3, 3, -1.0);
+        }
+        let c = components(&v, 0.0);
+        assert_eq!(
+            c.count(),
+            2,
+            "the bridge joins the boxes; the corner cell stays alone"
+        );
+        assert_eq!(c.count_at_least(2), 1);
+        assert_eq!(count_components(&Volume::filled(n, 1.0), 0.0), 0);
+    }
+}

@@ -1,0 +1,241 @@
+//! The one geometric definition of each operator, shared by the edit path's exact proposal
+//! ([`crate::edit::composite`]), the eval suite's warp baseline and its metrics, and the
+//! feature targets' inverse rotation:
+//!
+//! - **point maps**: [`source_point`] takes a point of the edited shape back to where it came
+//!   from (copy and cut-paste: the shift; resize: the scaling about the anchor; rotate: the
+//!   inverse turn), [`in_target`] says whether a point lies where an operation puts its region;
+//! - **the edited zone** ([`EditZone`]): the region and where it goes, and for a drag a capsule
+//!   of radius [`DRAG_ZONE_RADIUS`] around the handle-target segment;
+//! - **the proposal** ([`proposal`]): classical geometric edits of the TSDF itself: a smooth
+//!   space warp for drag and resize (the resize's warp is the scaling of [`source_point`]
+//!   inside the region's slab, fading out over [`RESIZE_FALLOFF`] beside it), CSG subtraction
+//!   `max(d, -region)` for delete, CSG union of the moved part (`max(d, region)` carried
+//!   along) for copy and rotate, both for cut-paste.
+//!
+//! Warps are applied backwards: the value at `p` is the input's at `f^-1(p)`, the inverse
+//! found by fixed-point iteration (the falloffs keep `f - id` a contraction). Operations of
+//! one edit are applied in order. Every map is resolution-free: the proposal works on a TSDF
+//! of any size.
+
+use glam::Vec3;
+
+use super::warp::{self, DRAG_FALLOFF, falloff, invert_warp};
+use super::{Operation, Region, unrotate};
+use crate::geometry::Volume;
+use crate::geometry::primitives::cuboid_sdf;
+use crate::{Error, Result};
+
+/// Radius (world units) of the zone a drag counts as edited around its handle-target segment.
+pub const DRAG_ZONE_RADIUS: f32 = 0.25;
+
+/// Width (world units) over which a resize's stretch fades out beside its region.
+pub const RESIZE_FALLOFF: f32 = 0.25;
+
+/// Axis-aligned bounds of a region (a mask's occupied cells).
+pub fn region_bounds(region: &Region) -> Option<(Vec3, Vec3)> {
+    match region {
+        Region::Box { min, max } => Some((*min, *max)),
+        Region::Mask { n, cells } => {
+            let h = 2.0 / *n as f32;
+            let mut lo = Vec3::splat(f32::INFINITY);
+            let mut hi = Vec3::splat(f32::NEG_INFINITY);
+            for i in 0..*n {
+                for j in 0..*n {
+                    for k in 0..*n {
+                        if cells.get((i * n + j) * n + k).copied().unwrap_or(false) {
+                            let c = Vec3::new(i as f32, j as f32, k as f32) * h - Vec3::ONE;
+                            lo = lo.min(c);
+                            hi = hi.max(c + Vec3::splat(h));
+                        }
+                    }
+                }
+            }
+            (lo.cmple(hi).all()).then_some((lo, hi))
+        }
+    }
+}
+
+/// Signed distance to a region (negative inside): exact for boxes, a half-cell step for masks.
+pub fn region_sdf(region: &Region, p: Vec3) -> f32 {
+    match region {
+        Region::Box { min, max } => cuboid_sdf(p, *min, *max),
+        Region::Mask { n, .. } => {
+            let half = 1.0 / *n as f32;
+            if region.contains(p) { -half } else { half }
+        }
+    }
+}
+
+/// The resize's displacement field: stretch along the axis about the anchor inside the
+/// region's slab (points beyond it move rigidly), fading out beside the region.
+fn resize_displacement(
+    bounds: (Vec3, Vec3),
+    anchor: Vec3,
+    axis: Vec3,
+    factor: f32,
+) -> impl Fn(Vec3) -> Vec3 {
+    let axis = axis.normalize();
+    let (lo, hi) = bounds;
+    let corners = (0..8).map(|c| {
+        Vec3::new(
+            if c & 1 == 0 { lo.x } else { hi.x },
+            if c & 2 == 0 { lo.y } else { hi.y },
+            if c & 4 == 0 { lo.z } else { hi.z },
+        )
+    });
+    let (mut s_lo, mut s_hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for c in corners {
+        let s = (c - anchor).dot(axis);
+        s_lo = s_lo.min(s);
+        s_hi = s_hi.max(s);
+    }
+    move |q: Vec3| {
+        let s = (q - anchor).dot(axis);
+        let clamped = s.clamp(s_lo, s_hi);
+        // Distance to the box across the axis: the axis coordinate moved into its slab.
+        let across = cuboid_sdf(q + (clamped - s) * axis, lo, hi).max(0.0);
+        axis * ((factor - 1.0) * clamped * falloff(across, RESIZE_FALLOFF))
+    }
+}
+
+/// `volume` with each cell's value replaced by `f(cell centre, value)`.
+fn map_cells(volume: &Volume, f: impl Fn(Vec3, f32) -> f32) -> Volume {
+    let n = volume.n;
+    let mut out = volume.clone();
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                let p = volume.cell_center(i, j, k);
+                out.set(i, j, k, f(p, volume.get(i, j, k)));
+            }
+        }
+    }
+    out
+}
+
+/// The operations applied to the TSDF geometrically, in order (see the module docs): the
+/// edit's exact proposal. Values stay within `±truncation`.
+pub fn proposal(tsdf: &Volume, ops: &[Operation], truncation: f32) -> Result<Volume> {
+    if ops.is_empty() {
+        return Err(Error::Invalid("the edit has no operations".into()));
+    }
+    let mut volume = tsdf.clone();
+    for op in ops {
+        let src = volume.clone();
+        // The part of `src` in `region`, seen at `q`.
+        let part = |region: &Region, q: Vec3| src.sample(q).max(region_sdf(region, q));
+        volume = match op {
+            Operation::Delete { region } => map_cells(&src, |p, d| d.max(-region_sdf(region, p))),
+            Operation::Copy {
+                region,
+                displacement,
+            } => map_cells(&src, |p, d| d.min(part(region, p - *displacement))),
+            Operation::CutPaste {
+                region,
+                displacement,
+            } => map_cells(&src, |p, d| {
+                d.max(-region_sdf(region, p))
+                    .min(part(region, p - *displacement))
+            }),
+            Operation::Rotate {
+                region,
+                pivot,
+                axis,
+                angle_degrees,
+            } => {
+                let back = unrotate(*pivot, *axis, *angle_degrees);
+                map_cells(&src, |p, d| {
+                    d.max(-region_sdf(region, p)).min(part(region, back(p)))
+                })
+            }
+            Operation::Resize {
+                region,
+                anchor,
+                axis,
+                factor,
+            } => {
+                let bounds = region_bounds(region)
+                    .ok_or_else(|| Error::Invalid("resize: the region is empty".into()))?;
+                let disp = resize_displacement(bounds, *anchor, *axis, *factor);
+                map_cells(&src, |p, _| src.sample(invert_warp(p, &disp)))
+            }
+            Operation::Drag { handle, target } => {
+                let disp = warp::drag_displacement(*handle, *target, DRAG_FALLOFF);
+                map_cells(&src, |p, _| src.sample(invert_warp(p, &disp)))
+            }
+        };
+    }
+    for v in &mut volume.data {
+        *v = v.clamp(-truncation, truncation);
+    }
+    Ok(volume)
+}
+
+/// Maps a point of the edited shape back to the point of the input it came from (`None`
+/// outside the part that moved).
+pub fn source_point(op: &Operation, p: Vec3) -> Option<Vec3> {
+    match op {
+        Operation::Copy { displacement, .. } | Operation::CutPaste { displacement, .. } => {
+            Some(p - *displacement)
+        }
+        Operation::Resize {
+            anchor,
+            axis,
+            factor,
+            ..
+        } => {
+            let axis = axis.normalize();
+            Some(p + (1.0 / factor - 1.0) * (p - *anchor).dot(axis) * axis)
+        }
+        Operation::Rotate {
+            pivot,
+            axis,
+            angle_degrees,
+            ..
+        } => Some(unrotate(*pivot, *axis, *angle_degrees)(p)),
+        Operation::Delete { .. } | Operation::Drag { .. } => None,
+    }
+}
+
+/// True when `p` lies where `op` puts its region (the region moved, scaled or turned).
+pub fn in_target(op: &Operation, p: Vec3) -> bool {
+    match (op.region(), source_point(op, p)) {
+        (Some(region), Some(q)) => region.contains(q),
+        _ => false,
+    }
+}
+
+/// Distance from `p` to the segment `a`-`b`.
+fn segment_distance(p: Vec3, a: Vec3, b: Vec3) -> f32 {
+    let ab = b - a;
+    let t = if ab.length_squared() > 0.0 {
+        ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    p.distance(a + t * ab)
+}
+
+/// The cells an edit may change: the union over its operations (see the module docs).
+#[derive(Clone, Debug)]
+pub struct EditZone<'a> {
+    ops: &'a [Operation],
+}
+
+impl<'a> EditZone<'a> {
+    /// The zone of `ops`.
+    pub fn new(ops: &'a [Operation]) -> Self {
+        Self { ops }
+    }
+
+    /// True when world point `p` is in the zone.
+    pub fn contains(&self, p: Vec3) -> bool {
+        self.ops.iter().any(|op| match op {
+            Operation::Drag { handle, target } => {
+                segment_distance(p, *handle, *target) <= DRAG_ZONE_RADIUS
+            }
+            other => other.region().is_some_and(|r| r.contains(p)) || in_target(other, p),
+        })
+    }
+}
