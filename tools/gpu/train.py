@@ -36,13 +36,28 @@ them, so ``ShapeModel::load`` reads the folder), ``losses.csv`` (the Rust traine
 columns: step,loss_eps,loss_detail,grad_norm,lr,elapsed_secs) and ``summary.json``.
 
 ``--minutes`` bounds the wall time: training stops when the next step would end past the
-budget minus the time the export needs, then exports.
+budget minus the time the export needs, then exports. SIGTERM / SIGINT stop it the same way
+(after the current step: final validation, export, checkpoint).
+
+``--checkpoint-minutes M`` (0: off) writes ``OUT/checkpoint/`` every M minutes and at the
+end: ``checkpoint.safetensors`` (``p.`` live weights, ``ema.`` averages, ``m.`` / ``v.`` Adam
+moments of the trained weights, f32) and ``checkpoint.json`` (step, Adam step, generator
+state, settings, model config), swapped in as a whole folder (the previous one is
+``OUT/checkpoint.old`` for a moment). Each checkpoint also re-exports ``OUT/model`` (and
+``OUT/model_live`` with ``--export-live-too``), so the current weights can be evaluated at any
+time. ``--resume`` continues the run in ``--out`` from that checkpoint exactly (weights, EMA,
+Adam moments and step, generator, the ``--warmup`` ramp), appending to ``losses.csv`` and
+``valid.csv`` (rows after the checkpoint's step are dropped); ``--init OUT/checkpoint`` with
+another ``--out`` starts a new run from it.
 """
 
 import argparse
+import base64
 import csv
 import json
 import os
+import shutil
+import signal
 import sys
 import time
 
@@ -95,7 +110,8 @@ class TimestepSampler:
 
 def load_init(path):
     """(model config, live state, ema state, adam moments {name: (m, v)} or None, step,
-    train config or None) from a model folder or a checkpoint folder."""
+    train config or None, checkpoint state dict or {}) from a model folder or a checkpoint
+    folder."""
     ckpt_json = os.path.join(path, "checkpoint.json")
     if os.path.exists(ckpt_json):
         with open(ckpt_json) as f:
@@ -105,12 +121,62 @@ def load_init(path):
         live, ema = pick("p."), pick("ema.")
         m, v = pick("m."), pick("v.")
         moments = {k: (m[k], v[k]) for k in live if k in m and k in v}
-        return state["model"], live, ema, moments, int(state["step"]), state.get("train")
+        return (state["model"], live, ema, moments, int(state["step"]), state.get("train"),
+                state)
     cfg = M.load_config(path)
     live = M.load_safetensors_state(os.path.join(path, "model.safetensors"))
     training = cfg.get("training") or {}
     step = int(training.get("step", 0)) if isinstance(training, dict) else 0
-    return cfg, live, {k: v.clone() for k, v in live.items()}, None, step, None
+    return cfg, live, {k: v.clone() for k, v in live.items()}, None, step, None, {}
+
+
+CKPT_DIR = "checkpoint"
+
+
+def find_checkpoint(out):
+    """The checkpoint folder of the run in ``out`` (``checkpoint``, or ``checkpoint.old`` when a
+    save was cut between its two renames), or None."""
+    for name in (CKPT_DIR, CKPT_DIR + ".old"):
+        d = os.path.join(out, name)
+        if os.path.exists(os.path.join(d, "checkpoint.json")):
+            return d
+    return None
+
+
+def write_json_atomic(path, obj):
+    tmp = os.path.join(os.path.dirname(path), "." + os.path.basename(path) + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def drop_rows_after(path, step):
+    """Keeps the header and the rows of a CSV log whose step is <= ``step`` (a resumed run
+    trains the steps after its checkpoint again and logs them again)."""
+    if not os.path.exists(path):
+        return
+    with open(path) as f:
+        lines = f.read().splitlines()
+    kept = [ln for i, ln in enumerate(lines)
+            if i == 0 or not ln.split(",")[0].isdigit() or int(ln.split(",")[0]) <= step]
+    if len(kept) != len(lines):
+        tmp = path + ".tmp"
+        with open(tmp, "w") as f:
+            f.write("\n".join(kept) + "\n")
+        os.replace(tmp, path)
+
+
+def open_log(path, header, append):
+    """A csv writer on ``path`` (appending when ``append`` and it exists, else new with
+    ``header``) and its file."""
+    exists = append and os.path.exists(path) and os.path.getsize(path) > 0
+    f = open(path, "a" if exists else "w", newline="")
+    w = csv.writer(f)
+    if not exists:
+        w.writerow(header)
+    return w, f
 
 
 def validation_loss(unet, encoder, x0, sqrt_ab, sqrt_1mab, amp, batch=64, seed=1234):
@@ -140,7 +206,12 @@ def main():
     ap.add_argument("--detail-valid", help="the same for the validation split")
     ap.add_argument("--only-detail", action="store_true",
                     help="train the detail decoder alone (needs --detail-pack)")
-    ap.add_argument("--init", required=True, help="model folder or checkpoint folder")
+    ap.add_argument("--init", help="model folder or checkpoint folder (not with --resume)")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the run in --out from OUT/checkpoint")
+    ap.add_argument("--checkpoint-minutes", type=float, default=0.0,
+                    help="write OUT/checkpoint (and re-export OUT/model) every this many "
+                         "minutes and at the end (0: no checkpoint)")
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--minutes", type=float, default=9.0, help="wall-clock budget")
@@ -168,6 +239,27 @@ def main():
     ap.add_argument("--threads", type=int, default=1, help="CPU threads (torch)")
     ap.add_argument("--log-every", type=int, default=50)
     args = ap.parse_args()
+    existing = find_checkpoint(args.out)
+    if args.resume:
+        if existing is None:
+            raise SystemExit(f"--resume: no checkpoint in {args.out}")
+        if args.init and os.path.abspath(args.init) != os.path.abspath(existing):
+            raise SystemExit("--resume takes the checkpoint in --out: leave --init out")
+        args.init = existing
+    elif args.init is None:
+        raise SystemExit("--init is required (unless --resume)")
+    elif existing is not None and args.checkpoint_minutes > 0:
+        raise SystemExit(f"{args.out} already holds a checkpointed run: pass --resume to "
+                         "continue it, or choose another --out")
+
+    stop = {"signal": None}
+
+    def on_signal(signum, _frame):
+        stop["signal"] = signum
+        print(f"signal {signum}: stopping after this step", flush=True)
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
 
     t_start = time.time()
     torch.set_num_threads(args.threads)
@@ -181,8 +273,20 @@ def main():
     dev_gen = torch.Generator(device=dev).manual_seed(args.seed)
 
     os.makedirs(args.out, exist_ok=True)
-    cfg, live, ema_init, moments, step0, train_cfg = load_init(args.init)
+    cfg, live, ema_init, moments, step0, train_cfg, ckpt_state = load_init(args.init)
     train_cfg = train_cfg or {}
+    # A checkpoint of this script records the run it continues (the first init, the steps and
+    # seconds so far) and the Adam step count (the Rust trainer's is the global step).
+    run_before = ckpt_state.get("run") or {}
+    origin_init = run_before.get("init") or os.path.abspath(args.init)
+    origin_step = int(run_before.get("init_step", step0))
+    steps_before = int(run_before.get("steps", 0)) if args.resume else 0
+    secs_before = float(run_before.get("secs", 0.0)) if args.resume else 0.0
+    # the logs' elapsed_secs: wall time of the whole run (validation and checkpoints included)
+    wall_before = float(run_before.get("wall_secs", secs_before)) if args.resume else 0.0
+    if not args.resume:
+        origin_init, origin_step = os.path.abspath(args.init), step0
+    adam_step0 = int(ckpt_state.get("adam_step", step0))
     adam = train_cfg.get("adamw", {})
     lr = args.lr if args.lr is not None else adam.get("lr", 2e-4)
     beta1, beta2, eps_adam = adam.get("beta1", 0.9), adam.get("beta2", 0.999), adam.get("eps", 1e-8)
@@ -238,10 +342,14 @@ def main():
     if moments:
         for k, p in params:
             m, v = moments[k]
-            opt.state[p] = {"step": torch.tensor(float(step0)),
+            opt.state[p] = {"step": torch.tensor(float(adam_step0)),
                             "exp_avg": m.to(dev).float().clone(),
                             "exp_avg_sq": v.to(dev).float().clone()}
-        print(f"adam moments restored (step {step0})", flush=True)
+        print(f"adam moments restored (step {step0}, adam step {adam_step0})", flush=True)
+    if args.resume and ckpt_state.get("rng"):
+        dev_gen.set_state(torch.frombuffer(bytearray(base64.b64decode(ckpt_state["rng"])),
+                                           dtype=torch.uint8).clone())
+        print(f"resumed {args.out} at step {step0} (run step {steps_before})", flush=True)
 
     unet, encoder, detail = net.unet, net.encoder, net.detail
     if args.compile:
@@ -281,12 +389,14 @@ def main():
         return d.eval()
 
     vlog = vfile = None
+    if args.resume:
+        for name in ("losses.csv", "valid.csv"):
+            drop_rows_after(os.path.join(args.out, name), step0)
     if valid is not None or d_valid is not None:
-        vfile = open(os.path.join(args.out, "valid.csv"), "w", newline="")
-        vlog = csv.writer(vfile)
-        vlog.writerow(["step", "weights",
-                       "valid_loss_detail" if args.only_detail else "valid_loss_eps",
-                       "elapsed_secs"])
+        vlog, vfile = open_log(os.path.join(args.out, "valid.csv"),
+                               ["step", "weights",
+                                "valid_loss_detail" if args.only_detail else "valid_loss_eps",
+                                "elapsed_secs"], args.resume)
 
     valid_secs = [0.0]
 
@@ -301,16 +411,100 @@ def main():
             u, e = net.unet.eval(), net.encoder.eval()
             v = validation_loss(u, e, valid, sqrt_ab, sqrt_1mab, amp)
         net.train()
-        vlog.writerow([step, which, f"{v:.7g}", f"{time.time() - t_start:.1f}"])
+        vlog.writerow([step, which, f"{v:.7g}", f"{wall_before + time.time() - t_start:.1f}"])
         vfile.flush()
         name = "loss_detail" if args.only_detail else "loss_eps"
         print(f"validation step {step} {which}: {name} {v:.4f}", flush=True)
         valid_secs[0] += time.time() - tv
         return v
 
-    log = open(os.path.join(args.out, "losses.csv"), "w", newline="")
-    writer = csv.writer(log)
-    writer.writerow(["step", "loss_eps", "loss_detail", "grad_norm", "lr", "elapsed_secs"])
+    writer, log = open_log(os.path.join(args.out, "losses.csv"),
+                           ["step", "loss_eps", "loss_detail", "grad_norm", "lr",
+                            "elapsed_secs"], args.resume)
+    def out_config(step, local, loop_secs):
+        """The model config with this run's training record (``gpu_run``: the whole run,
+        across resumes)."""
+        out_cfg = json.loads(json.dumps(cfg))
+        record = out_cfg.get("training") if isinstance(out_cfg.get("training"), dict) else {}
+        record = dict(record)
+        record.update({
+            "batch_size": b, "step": step, "weights": args.export, "train_shapes": n_shapes,
+            "gpu_run": {"init": origin_init, "init_step": origin_step,
+                        "steps": steps_before + local,
+                        "device": torch.cuda.get_device_name(dev) if cuda else "cpu",
+                        "lr": lr, "amp": args.amp if cuda else "none",
+                        "secs": round(secs_before + loop_secs, 1),
+                        "detail_trained": has_detail, "only_detail": args.only_detail},
+        })
+        out_cfg["training"] = record
+        return out_cfg
+
+    def export(folder, source, out_cfg):
+        os.makedirs(folder, exist_ok=True)
+        from safetensors.torch import save_file
+        dt = torch.float16 if args.dtype == "f16" else torch.float32
+        tensors = {}
+        for k, p in net.named_parameters():
+            v = shadow[k] if source == "ema" else p.detach()
+            tensors[k] = v.to(dt).contiguous().cpu()
+        save_file(tensors, os.path.join(folder, ".model.safetensors.tmp"))
+        os.replace(os.path.join(folder, ".model.safetensors.tmp"),
+                   os.path.join(folder, "model.safetensors"))
+        c = dict(out_cfg)
+        c["training"] = dict(out_cfg["training"], weights=source)
+        write_json_atomic(os.path.join(folder, "config.json"), c)
+
+    def save_checkpoint(step, local, loop_secs, out_cfg):
+        """OUT/checkpoint as a whole: written to OUT/.checkpoint.tmp, then swapped in."""
+        from safetensors.torch import save_file
+        final = os.path.join(args.out, CKPT_DIR)
+        tmp = os.path.join(args.out, "." + CKPT_DIR + ".tmp")
+        old = final + ".old"
+        shutil.rmtree(tmp, ignore_errors=True)
+        os.makedirs(tmp)
+        tensors = {}
+        for k, p in net.named_parameters():
+            tensors["p." + k] = p.detach().float().contiguous().cpu()
+            tensors["ema." + k] = shadow[k].float().contiguous().cpu()
+        adam_step = None
+        for k, p in params:
+            st = opt.state.get(p)
+            if st and "exp_avg" in st:
+                tensors["m." + k] = st["exp_avg"].float().contiguous().cpu()
+                tensors["v." + k] = st["exp_avg_sq"].float().contiguous().cpu()
+                adam_step = int(float(st["step"]))
+        save_file(tensors, os.path.join(tmp, "checkpoint.safetensors"))
+        state = {
+            "step": step,
+            "adam_step": adam_step if adam_step is not None else adam_step0,
+            "rng": base64.b64encode(dev_gen.get_state().cpu().numpy().tobytes()).decode(),
+            "run": {"init": origin_init, "init_step": origin_step,
+                    "steps": steps_before + local, "secs": round(secs_before + loop_secs, 1),
+                    "wall_secs": round(wall_before + time.time() - t_start, 1)},
+            "train": {"batch_size": b, "warmup_steps": warmup_global, "run_warmup": args.warmup,
+                      "grad_clip": args.grad_clip, "ema_decay": ema_decay, "seed": args.seed,
+                      "adamw": {"lr": lr, "beta1": beta1, "beta2": beta2, "eps": eps_adam,
+                                "weight_decay": args.weight_decay},
+                      "timesteps": {"kind": "weighted", "small_t_max": args.small_t_max,
+                                    "small_t_prob": args.small_t_prob},
+                      "detail_batch": args.detail_batch, "only_detail": args.only_detail},
+            "model": out_cfg,
+        }
+        write_json_atomic(os.path.join(tmp, "checkpoint.json"), state)
+        if os.path.exists(final):
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(final, old)
+        os.replace(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+
+    def checkpoint_and_export(step, local, loop_secs):
+        out_cfg = out_config(step, local, loop_secs)
+        export(os.path.join(args.out, "model"), args.export, out_cfg)
+        if args.export_live_too:
+            export(os.path.join(args.out, "model_live"), "live", out_cfg)
+        if args.checkpoint_minutes > 0:
+            save_checkpoint(step, local, loop_secs, out_cfg)
+
     budget = args.minutes * 60.0
     export_margin = 20.0
     b = args.batch
@@ -323,7 +517,11 @@ def main():
         export_margin += 10.0
         valid_secs[0] = 0.0
     t_loop = time.time()
+    ckpt_every = args.checkpoint_minutes * 60.0
+    last_ckpt = time.time()
     while True:
+        if stop["signal"] is not None:
+            break
         if args.steps and local >= args.steps:
             break
         elapsed = time.time() - t_start
@@ -366,7 +564,7 @@ def main():
         local += 1
         step_lr = lr * min(1.0, step / max(1, warmup_global))
         if args.warmup > 0:
-            step_lr *= min(1.0, local / args.warmup)
+            step_lr *= min(1.0, (steps_before + local) / args.warmup)
         for group in opt.param_groups:
             group["lr"] = step_lr
         opt.step()
@@ -379,7 +577,7 @@ def main():
         if local % args.log_every == 0 or local <= 3 or args.steps:
             writer.writerow([step, f"{loss_eps.item():.7g}", f"{loss_detail.item():.7g}",
                              f"{gnorm.item():.7g}", f"{step_lr:.7g}",
-                             f"{time.time() - t_start:.1f}"])
+                             f"{wall_before + time.time() - t_start:.1f}"])
             log.flush()
         if validating and local % args.valid_every == 0:
             validate(step, "live")
@@ -390,6 +588,13 @@ def main():
             print(f"step {step} loss_eps {loss_eps.item():.4f} detail {loss_detail.item():.4f} "
                   f"gnorm {gnorm.item():.3f} lr {step_lr:.2e} "
                   f"{time.time() - t_start:.0f}s", flush=True)
+        if ckpt_every > 0 and time.time() - last_ckpt >= ckpt_every:
+            tc = time.time()
+            log.flush()
+            checkpoint_and_export(step, local, time.time() - t_loop - valid_secs[0])
+            valid_secs[0] += time.time() - tc  # not training time
+            last_ckpt = time.time()
+            print(f"checkpoint at step {step} ({time.time() - tc:.1f}s)", flush=True)
     if cuda:
         torch.cuda.synchronize()
     loop_secs = time.time() - t_loop - valid_secs[0]
@@ -399,42 +604,12 @@ def main():
         final_valid = {"live": validate(step, "live"), "ema": validate(step, "ema")}
         vfile.close()
 
-    out_cfg = json.loads(json.dumps(cfg))
-    record = out_cfg.get("training") if isinstance(out_cfg.get("training"), dict) else {}
-    record = dict(record)
-    record.update({
-        "batch_size": b, "step": step, "weights": args.export, "train_shapes": n_shapes,
-        "gpu_run": {"init": os.path.abspath(args.init), "init_step": step0, "steps": local,
-                    "device": torch.cuda.get_device_name(dev) if cuda else "cpu",
-                    "lr": lr, "amp": args.amp if cuda else "none",
-                    "secs": round(loop_secs, 1), "detail_trained": has_detail,
-                    "only_detail": args.only_detail},
-    })
-    out_cfg["training"] = record
-
-    def export(folder, source):
-        os.makedirs(folder, exist_ok=True)
-        from safetensors.torch import save_file
-        dt = torch.float16 if args.dtype == "f16" else torch.float32
-        tensors = {}
-        for k, p in net.named_parameters():
-            v = shadow[k] if source == "ema" else p.detach()
-            tensors[k] = v.to(dt).contiguous().cpu()
-        save_file(tensors, os.path.join(folder, ".model.safetensors.tmp"))
-        os.replace(os.path.join(folder, ".model.safetensors.tmp"),
-                   os.path.join(folder, "model.safetensors"))
-        c = dict(out_cfg)
-        c["training"] = dict(record, weights=source)
-        with open(os.path.join(folder, "config.json"), "w") as f:
-            json.dump(c, f, indent=2)
-
-    export(os.path.join(args.out, "model"), args.export)
-    if args.export_live_too:
-        export(os.path.join(args.out, "model_live"), "live")
+    checkpoint_and_export(step, local, loop_secs)
     shapes_per_s = local * b / loop_secs if loop_secs > 0 else 0.0
     summary = {"steps": local, "final_step": step, "batch": b, "loop_secs": loop_secs,
+               "run_steps": steps_before + local, "stopped_by_signal": stop["signal"],
                "steps_per_s": local / loop_secs if loop_secs > 0 else 0.0,
-               "shapes_per_s": shapes_per_s, "device": record["gpu_run"]["device"],
+               "shapes_per_s": shapes_per_s, "device": torch.cuda.get_device_name(dev) if cuda else "cpu",
                "last_loss_eps": float(loss_eps.item()) if local else None,
                "valid_loss_eps": final_valid, "total_secs": time.time() - t_start}
     with open(os.path.join(args.out, "summary.json"), "w") as f:
