@@ -19,7 +19,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::representation;
-use cns_edit_engine::edit::composite;
+use cns_edit_engine::edit::composite::{self, CompositeForm};
 use cns_edit_engine::edit::{EditConfig, EditEngine, XtMethod};
 use cns_edit_engine::eval::metrics::{self, Plausibility};
 use cns_edit_engine::eval::{self, CaseRun, EvalSettings, Evaluator, Method, report, suite};
@@ -34,6 +34,15 @@ use crate::edit_cmd::OptimizeArg;
 use crate::render_cmd::save_png;
 use crate::train_cmd::load_dataset;
 use crate::viewport::{OrbitCamera, SdfScene, ViewSettings, ViewUniforms, cpu_reference};
+
+/// How the model's output enters the composite (`--composite-form`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum FormArg {
+    /// The model's change only: `P + w (M_after - op(M_before))`.
+    Residual,
+    /// The zone replaced by the model's output: `P + w (M_after - P)`.
+    Replace,
+}
 
 /// How the edit's x_t is made (the x_t ablation).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -76,6 +85,17 @@ pub struct EvalArgs {
     /// and `geometry`).
     #[arg(long, default_value = "composite,model,wavelet,geometry")]
     pub methods: String,
+    /// How the model's output enters the composite's zone (the composite's ablation).
+    #[arg(long, value_enum, default_value_t = FormArg::Residual)]
+    pub composite_form: FormArg,
+    /// The composite's trust region: the most the model may move the proposal, in cells of
+    /// the document's grid (`inf`: no cap; default: the engine's).
+    #[arg(long)]
+    pub max_change_cells: Option<f32>,
+    /// The least occupancy IoU the composite keeps with the proposal over its zone (0: no
+    /// such check; default: the engine's).
+    #[arg(long)]
+    pub min_zone_iou: Option<f32>,
     /// Resolution of the inputs' exact TSDFs and of every result (64-256).
     #[arg(long, default_value_t = composite::DEFAULT_RESOLUTION)]
     pub res: usize,
@@ -131,6 +151,16 @@ fn edit_config(args: &EvalArgs) -> EditConfig {
         config.cns.x_t_start_from_operator = false;
     }
     config.preview_every = 0;
+    config.composite.form = match args.composite_form {
+        FormArg::Residual => CompositeForm::Residual,
+        FormArg::Replace => CompositeForm::Replace,
+    };
+    if let Some(cells) = args.max_change_cells {
+        config.composite.max_change_cells = cells;
+    }
+    if let Some(iou) = args.min_zone_iou {
+        config.composite.min_zone_iou = iou;
+    }
     config
 }
 
@@ -421,6 +451,15 @@ fn command_line(args: &EvalArgs) -> String {
     flag("feature-block", args.feature_block.map(|v| v.to_string()));
     flag("methods", Some(args.methods.clone()));
     flag("res", Some(args.res.to_string()));
+    flag(
+        "composite-form",
+        (args.composite_form == FormArg::Replace).then(|| "replace".into()),
+    );
+    flag(
+        "max-change-cells",
+        args.max_change_cells.map(|v| v.to_string()),
+    );
+    flag("min-zone-iou", args.min_zone_iou.map(|v| v.to_string()));
     flag("t", Some(args.t.to_string()));
     flag("optimize", Some(args.optimize.name().into()));
     flag(

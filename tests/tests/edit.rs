@@ -18,7 +18,7 @@ use std::time::Duration;
 
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::edit::backend::{EngineBackend, EngineRequest};
-use cns_edit_engine::edit::composite::CompositeMode;
+use cns_edit_engine::edit::composite::{self, CompositeMode};
 use cns_edit_engine::edit::metrics;
 use cns_edit_engine::edit::{EditConfig, EditEngine, EditOutcome, ShapeState};
 use cns_edit_engine::geometry::tsdf::TsdfParams;
@@ -456,6 +456,9 @@ fn cli_runs_every_operator_and_chains_latents() {
             .expect("the latent remembers the input's frame")
     };
     let frame = frame_of(&current);
+    // Every latent of the chain carries the document's exact shape at the default 128^3.
+    let (_, exact) = cns_edit_engine::edit::ShapeLatent::load_shape(&current).expect("loads");
+    assert_eq!(exact.expect("the exact TSDF").n, 128);
     assert!((frame.scale - 1.8 / (in_max - in_min).max_element()).abs() < 1e-4);
     let copied = dir.path().join("copy.cnslatent");
     assert_eq!(frame_of(&copied), frame);
@@ -535,6 +538,10 @@ fn cli_rejects_bad_specs_before_any_work() {
             r#"{"op": "drag", "handle": [0.1, 0.1, 0.1], "target": [0.1, 0.1, 0.1]}"#,
             "field `target`",
         ),
+        (
+            r#"{"op": "delete", "region": {"kind": "mask", "n": 2, "cells": [true, false]}}"#,
+            "the mask has 2 cells",
+        ),
     ];
     for (json, expected) in cases {
         let spec = dir.path().join("bad.json");
@@ -561,5 +568,130 @@ fn cli_rejects_bad_specs_before_any_work() {
             "{json}: took {:?}",
             start.elapsed()
         );
+    }
+}
+
+/// `--res` outside 64-256 is refused before any work, naming the option.
+#[test]
+fn cli_rejects_a_document_resolution_out_of_range() {
+    if shipped_model("cli bad res").is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = dir.path().join("bench.obj");
+    cns_edit_engine::geometry::export::save_mesh(&primitives::demo_bench(), &input, false)
+        .expect("writes the demo bench");
+    let spec = dir.path().join("delete.json");
+    std::fs::write(
+        &spec,
+        r#"{"op": "delete", "region": {"kind": "box", "min": [-1.0, -0.6, -0.4], "max": [-0.6, 0.6, 0.4]}}"#,
+    )
+    .expect("writes");
+    for res in ["32", "300"] {
+        let out = dir.path().join("out.glb");
+        let err = cns_edit_app::cli::run_args([
+            "cns-edit",
+            "edit",
+            "--input",
+            input.to_str().expect("utf8"),
+            "--spec",
+            spec.to_str().expect("utf8"),
+            "--out",
+            out.to_str().expect("utf8"),
+            "--res",
+            res,
+        ])
+        .expect_err("bad resolution");
+        let msg = format!("{err:#}");
+        assert!(msg.contains("--res") && msg.contains("64-256"), "{msg}");
+        assert!(!out.exists());
+    }
+}
+
+/// The composite on the shipped model, at the default document resolution (128^3): for every
+/// operator the input is kept bit for bit outside the composite zone, the result has no more
+/// solid components than the exact proposal, and a drag reaches its target within one cell.
+#[test]
+fn composite_keeps_the_input_outside_the_zone_for_every_operator() {
+    let Some(model) = shipped_model("composite") else {
+        return;
+    };
+    let rep = model.config.representation.clone();
+    let params = TsdfParams {
+        truncation: rep.truncation,
+        ..TsdfParams::with_resolution(128)
+    };
+    let shape = cns_edit_engine::geometry::import::LoadedShape::Mesh(primitives::demo_bench());
+    let input = pipeline::shape_tsdf(&shape, &params, &|_, _| {})
+        .expect("demo bench TSDF")
+        .volume;
+    let engine = EditEngine::new(model, test_config()).expect("engine");
+    let state = engine
+        .from_volume(&input, &mut |_, _| Ok(()))
+        .expect("encodes");
+    assert_eq!(*state.volume, input, "loading does not change the shape");
+    let leg = the_box([-0.9, -0.55, -0.35], [-0.7, -0.08, -0.15]);
+    let pivot = Vec3::new(-0.8, -0.08, -0.25);
+    let ops = [
+        Operation::Delete { region: left_end() },
+        Operation::Copy {
+            region: leg.clone(),
+            displacement: Vec3::new(0.5, 0.0, 0.0),
+        },
+        Operation::Resize {
+            region: leg.clone(),
+            anchor: pivot,
+            axis: Vec3::Y,
+            factor: 1.5,
+        },
+        Operation::Rotate {
+            region: leg.clone(),
+            pivot,
+            axis: Vec3::Z,
+            angle_degrees: 30.0,
+        },
+        Operation::CutPaste {
+            region: leg,
+            displacement: Vec3::new(0.5, 0.0, 0.0),
+        },
+        Operation::Drag {
+            handle: Vec3::new(0.8, 0.45, 0.28),
+            target: Vec3::new(0.8, 0.7, 0.28),
+        },
+    ];
+    let band = engine.config().composite.seam_band;
+    for op in ops {
+        let name = op.name();
+        let (edited, outcome) = apply(&engine, &state, op.clone());
+        let c = outcome.composite;
+        eprintln!("{name}: {c:?}");
+        assert_eq!(edited.volume.n, 128);
+        let proposal = composite::exact_proposal(&input, std::slice::from_ref(&op), rep.truncation)
+            .expect("proposal");
+        let w = composite::zone_weight(&input, &proposal, std::slice::from_ref(&op), band);
+        let outside = w.iter().filter(|x| **x == 0.0).count();
+        assert!(outside > input.data.len() / 2, "{name}: the zone is local");
+        for (i, wi) in w.iter().enumerate() {
+            if *wi == 0.0 {
+                assert_eq!(
+                    edited.volume.data[i].to_bits(),
+                    input.data[i].to_bits(),
+                    "{name}: cell {i} outside the zone changed"
+                );
+            }
+        }
+        assert!(
+            c.components <= c.proposal_components,
+            "{name}: {} components, the proposal has {}",
+            c.components,
+            c.proposal_components
+        );
+        if let Operation::Drag { target, .. } = op {
+            let at = edited.volume.sample(target);
+            assert!(
+                at <= input.voxel_size(),
+                "{name}: TSDF {at:.3} at the target, more than one cell"
+            );
+        }
     }
 }

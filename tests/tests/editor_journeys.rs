@@ -596,6 +596,39 @@ fn dropping_a_mesh_file_opens_and_encodes_it() {
         "{centre}"
     );
     assert!((hi - lo).x > 40.0, "{lo} {hi}");
+    // The document is the file's exact TSDF at the default 128^3, not the model's decode.
+    assert_eq!(harness.state().document().current().volume.n, 128);
+    // A latent saved from the editor remembers the frame: it reopens where it was, in the
+    // editor and in `cns-edit decode`.
+    let latent = dir.path().join("stool.cnslatent");
+    harness
+        .state_mut()
+        .save_as(&latent, false)
+        .expect("saves the latent");
+    let frame = harness.state().document().frame;
+    let saved = cns_edit_engine::edit::ShapeLatent::load(&latent).expect("loads");
+    assert_eq!(saved.frame, Some(frame));
+    let ctx = harness.ctx.clone();
+    harness.state_mut().open_path(&latent, &ctx);
+    wait_idle(&mut harness);
+    assert_eq!(history_labels(&harness), ["Open stool.cnslatent"]);
+    assert_eq!(harness.state().document().frame, frame);
+    let decoded = dir.path().join("stool_decoded.obj");
+    cns_edit_app::cli::run_args([
+        "cns-edit",
+        "decode",
+        latent.to_str().expect("utf8"),
+        "--out",
+        decoded.to_str().expect("utf8"),
+    ])
+    .expect("decodes");
+    let mesh = cns_edit_engine::geometry::import::load_mesh(&decoded).expect("reads");
+    let (dlo, dhi) = mesh.bounds().expect("bounds");
+    let dcentre = 0.5 * (dlo + dhi);
+    assert!(
+        (dcentre - centre).length() < 2.0 && ((dhi - dlo) - (hi - lo)).abs().max_element() < 2.0,
+        "decoded {dlo} .. {dhi}, saved {lo} .. {hi}"
+    );
 }
 
 /// The window's close button, as eframe reports it to the app.

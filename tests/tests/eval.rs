@@ -1,6 +1,7 @@
 //! End-to-end: `cns-edit eval` (issue 7) runs the first cases of the shipped suite on the
-//! shipped bench model with every method and writes the CSV, the markdown summary and one
-//! render per case; the warp baseline's CSG delete must empty its region.
+//! shipped bench model with every method (composite, model, wavelet, geometry) and writes the
+//! CSV, the markdown summary and one render per case; the geometric proposal's CSG delete must
+//! empty its region, and the composite must keep the input bit for bit outside its zone.
 //!
 //! Skipped with a message when `../shared/data` is absent (failure when `CNS_REQUIRE_DATA` is
 //! set). Only the first 5 shapes of the dataset are prepared (the suite's first cases use the
@@ -62,7 +63,7 @@ fn eval_runs_two_cases_with_every_method() {
 
     let csv = std::fs::read_to_string(out.join("results.csv")).expect("results.csv");
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines.len(), 1 + 2 * 3, "two cases x three methods:\n{csv}");
+    assert_eq!(lines.len(), 1 + 2 * 4, "two cases x four methods:\n{csv}");
     let header: Vec<&str> = lines[0].split(',').collect();
     let col = |name: &str| {
         header
@@ -73,8 +74,8 @@ fn eval_runs_two_cases_with_every_method() {
     // Case 1 of the suite deletes the left legs; the name holds no comma, so split is safe.
     let warp_delete: Vec<&str> = lines
         .iter()
-        .find(|l| l.starts_with("1,") && l.contains(",delete,warp,"))
-        .expect("the warp row of case 1")
+        .find(|l| l.starts_with("1,") && l.contains(",delete,geometry,"))
+        .expect("the geometry row of case 1")
         .split(',')
         .collect();
     let left: f64 = warp_delete[col("delete_left")]
@@ -90,10 +91,32 @@ fn eval_runs_two_cases_with_every_method() {
         let fields: Vec<&str> = line.split(',').collect();
         let iou: f64 = fields[col("keep_iou")].parse().expect("keep IoU");
         assert!((0.0..=1.0).contains(&iou), "{line}");
+        if line.contains(",composite,") || line.contains(",geometry,") {
+            assert_eq!(fields[col("outside_exact")], "true", "{line}");
+            let into: usize = fields[col("keep_iou_outside")]
+                .parse::<f64>()
+                .map(|v| usize::from(v == 1.0))
+                .expect("keep IoU outside");
+            assert_eq!(into, 1, "{line}");
+        }
+    }
+    // The composite never has more components than the proposal.
+    for case in ["1,", "2,"] {
+        let comps = |method: &str| -> usize {
+            let row = lines
+                .iter()
+                .find(|l| l.starts_with(case) && l.contains(&format!(",{method},")))
+                .expect("a row");
+            row.split(',')
+                .nth(col("components"))
+                .and_then(|s| s.parse().ok())
+                .expect("n")
+        };
+        assert!(comps("composite") <= comps("geometry"), "case {case}");
     }
     let ours_steps: Vec<usize> = lines
         .iter()
-        .filter(|l| l.contains(",ours,"))
+        .filter(|l| l.contains(",composite,"))
         .map(|l| {
             l.split(',')
                 .nth(col("steps"))
@@ -111,9 +134,10 @@ fn eval_runs_two_cases_with_every_method() {
     for needle in [
         "### delete (1 cases)",
         "### copy (1 cases)",
-        "| ours |",
+        "| composite |",
+        "| model |",
         "| wavelet |",
-        "| warp |",
+        "| geometry |",
         "partial run",
     ] {
         assert!(md.contains(needle), "summary lacks {needle:?}:\n{md}");
@@ -125,8 +149,8 @@ fn eval_runs_two_cases_with_every_method() {
     assert_eq!(renders.len(), 2, "{renders:?}");
     for png in &renders {
         let image = image::open(png).expect("a PNG");
-        // Input, ours, wavelet, warp side by side.
-        assert_eq!(image.width(), 4 * 64 + 3 * 2, "{}", png.display());
+        // Input, composite, model, wavelet, geometry side by side.
+        assert_eq!(image.width(), 5 * 64 + 4 * 2, "{}", png.display());
     }
 
     // A second run refuses to overwrite without --force.

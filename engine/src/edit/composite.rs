@@ -17,10 +17,16 @@
 //!   - [`CompositeForm::Replace`]: `P + w (M_after - P)`, the zone replaced by the model's
 //!     output (the alternative the issue asked to measure against).
 //!
-//! Outside the zone (`w = 0`) the result is the input's TSDF, bit for bit. The model's share
-//! `s` scales `w`; it is lowered (1, 1/2, 1/4, then 0: the proposal alone) until the composite
-//! has no more 6-connected solid components than the proposal and, for a drag, still holds
-//! the target within one cell, so the model can never tear the shape or undo the user's move.
+//! The change is capped at [`CompositeSettings::max_change_cells`] cells of the document's
+//! grid (a trust region: measured on the eval suite, the uncapped change undid much of what
+//! the user asked, e.g. copy IoU 0.62 against the proposal's 0.92), and the model's
+//! optimisation is held to [`CompositeSettings::max_model_steps`]. Outside the zone (`w = 0`)
+//! the result is the input's TSDF, bit for bit. The model's share `s` scales `w`; it is
+//! lowered (1, 1/2, 1/4, then 0: the proposal alone) until the composite has no more
+//! 6-connected solid components than the proposal, keeps an occupancy IoU of at least
+//! [`CompositeSettings::min_zone_iou`] with the proposal over the zone, and, for a drag,
+//! holds the target within one cell of where the proposal does: the model can never tear the
+//! shape or undo the user's move.
 //!
 //! [`CompositeMode`] picks the result: the composite, the proposal alone (`geometry`), or the
 //! model's whole-shape decode (`model`, the paper's way, resampled to R).
@@ -114,6 +120,30 @@ pub struct CompositeSettings {
     pub form: CompositeForm,
     /// Width (world units) of the seam band over which the model's weight falls to 0.
     pub seam_band: f32,
+    /// The most the model may move the proposal's TSDF, in cells of the document's grid
+    /// (a trust region: the model refines the edit, it does not redo it); infinite: no cap.
+    #[serde(default = "default_max_change")]
+    pub max_change_cells: f32,
+    /// The model's optimisation steps at most when its change is composited (the proposal
+    /// already does what was asked; the stop rules usually end earlier).
+    #[serde(default = "default_max_model_steps")]
+    pub max_model_steps: usize,
+    /// The least occupancy IoU the result must keep with the proposal over the zone (the
+    /// model may refine what the user asked for, not undo it: 0.9 is "within 10%").
+    #[serde(default = "default_min_zone_iou")]
+    pub min_zone_iou: f32,
+}
+
+fn default_min_zone_iou() -> f32 {
+    0.9
+}
+
+fn default_max_change() -> f32 {
+    1.0
+}
+
+fn default_max_model_steps() -> usize {
+    60
 }
 
 impl Default for CompositeSettings {
@@ -123,6 +153,9 @@ impl Default for CompositeSettings {
             form: CompositeForm::Residual,
             // Two cells of the model's 64^3 grid.
             seam_band: 0.0625,
+            max_change_cells: default_max_change(),
+            max_model_steps: default_max_model_steps(),
+            min_zone_iou: default_min_zone_iou(),
         }
     }
 }
@@ -214,6 +247,16 @@ pub fn drags_reached(volume: &Volume, ops: &[Operation]) -> bool {
     })
 }
 
+/// True when `result` holds every drag's target within one cell of where `proposal` does.
+fn drags_held(result: &Volume, proposal: &Volume, ops: &[Operation]) -> bool {
+    ops.iter().all(|op| match op {
+        Operation::Drag { target, .. } => {
+            result.sample(*target) <= proposal.sample(*target).max(0.0) + result.voxel_size()
+        }
+        _ => true,
+    })
+}
+
 /// One edit's composite, set up once (zone weights, the operator on the model's
 /// reconstruction) and then applied to the model's output: each preview's and the final one.
 pub struct Compositor<'a> {
@@ -297,12 +340,14 @@ impl<'a> Compositor<'a> {
     fn build(&self, change: &[f32], share: f32) -> (Volume, f32) {
         let mut out = self.input.clone();
         let mut total = 0.0f64;
+        let cap = self.settings.max_change_cells.max(0.0) * self.input.voxel_size();
         for (idx, &w) in self.weight.iter().enumerate() {
             if w == 0.0 {
                 continue;
             }
             let p = self.proposal.data[idx];
-            let v = (p + share * w * change[idx]).clamp(-self.truncation, self.truncation);
+            let moved = (share * w * change[idx]).clamp(-cap, cap);
+            let v = (p + moved).clamp(-self.truncation, self.truncation);
             total += f64::from((v - p).abs());
             out.data[idx] = v;
         }
@@ -312,6 +357,25 @@ impl<'a> Compositor<'a> {
             0.0
         };
         (out, mean)
+    }
+
+    /// Occupancy IoU of `result` with the proposal over the zone (`w > 0`; 1 when neither
+    /// is occupied there): how much of the edit the user asked for the result keeps.
+    fn zone_iou(&self, result: &Volume) -> f32 {
+        let (mut inter, mut union) = (0usize, 0usize);
+        for (idx, &w) in self.weight.iter().enumerate() {
+            if w == 0.0 {
+                continue;
+            }
+            let (a, b) = (result.data[idx] < 0.0, self.proposal.data[idx] < 0.0);
+            inter += usize::from(a && b);
+            union += usize::from(a || b);
+        }
+        if union == 0 {
+            1.0
+        } else {
+            inter as f32 / union as f32
+        }
     }
 
     /// A preview of the result for the model output `model_after` (no checks).
@@ -356,12 +420,15 @@ impl<'a> Compositor<'a> {
             }
             CompositeMode::Composite => {
                 let change = self.change(model_after);
-                let proposal_reaches = drags_reached(self.proposal, self.ops);
                 for share in [1.0f32, 0.5, 0.25] {
                     let (volume, mean) = self.build(&change, share);
                     let components = count_components(&volume, 0.0);
-                    let reaches = !proposal_reaches || drags_reached(&volume, self.ops);
-                    if components <= self.proposal_components && reaches {
+                    let reaches = drags_held(&volume, self.proposal, self.ops);
+                    let agreement = self.zone_iou(&volume);
+                    if components <= self.proposal_components
+                        && reaches
+                        && agreement >= self.settings.min_zone_iou
+                    {
                         return done(volume, share, self.zone_cells, mean);
                     }
                     tracing::info!(
@@ -369,6 +436,7 @@ impl<'a> Compositor<'a> {
                         components,
                         proposal = self.proposal_components,
                         reaches,
+                        agreement,
                         "the model's change is refused at this share"
                     );
                 }

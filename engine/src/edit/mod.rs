@@ -64,6 +64,10 @@ pub struct EditConfig {
     pub decode_steps: usize,
     /// A preview mesh every this many optimisation steps (0: none).
     pub preview_every: usize,
+    /// At least this many seconds between two of the model's previews (each costs a decode,
+    /// the composite and a mesh at the document's resolution); the first comes at once.
+    #[serde(default = "default_preview_interval")]
+    pub preview_interval: f32,
     /// Whether previews run the detail decoder (sharper, slower) or show the coarse level.
     pub preview_detail: bool,
     /// Drag: the point counts as arrived within this many F cells of the target.
@@ -87,11 +91,17 @@ impl Default for EditConfig {
             inversion_steps: 10,
             decode_steps: 10,
             preview_every: 1,
+            preview_interval: default_preview_interval(),
             preview_detail: true,
             drag_tolerance: 0.5,
             composite: CompositeSettings::default(),
         }
     }
+}
+
+/// Seconds between the model's previews by default: a few per second.
+fn default_preview_interval() -> f32 {
+    1.0
 }
 
 /// A shape as the document holds it: its exact TSDF (what the user sees, picks and exports)
@@ -396,7 +406,8 @@ impl EditEngine {
         let proposal = composite::exact_proposal(&shape.volume, ops, truncation)?;
         let max_steps = match settings.mode {
             CompositeMode::Geometry => 0,
-            _ => self.config.cns.max_steps,
+            CompositeMode::Composite => self.config.cns.max_steps.min(settings.max_model_steps),
+            CompositeMode::Model => self.config.cns.max_steps,
         };
         on_step(EditProgress {
             step: 0,
@@ -438,6 +449,7 @@ impl EditEngine {
         let t = shape.latent.t;
         let cns = CnsConfig {
             t,
+            max_steps,
             ..self.config.cns
         };
         let mut session = CnsSession::from_x_t(&self.model.unet, x_t, &z0, cns)?;
@@ -466,12 +478,18 @@ impl EditEngine {
             None => None,
         };
         let preview_every = self.config.preview_every;
+        let interval = Duration::from_secs_f32(self.config.preview_interval.max(0.0));
+        let mut last_preview: Option<Instant> = None;
         let optimized = session.optimize_with(
             &mut source,
             protect_targets.as_ref(),
             &mut |view: &StepView<'_>| {
                 let step = view.report.step;
-                let preview = if preview_every > 0 && (step - 1).is_multiple_of(preview_every) {
+                let due = preview_every > 0
+                    && (step - 1).is_multiple_of(preview_every)
+                    && last_preview.is_none_or(|at| at.elapsed() >= interval);
+                let preview = if due {
+                    last_preview = Some(Instant::now());
                     let model = self.preview(view, t)?;
                     let volume = compositor.preview(&model);
                     Some(Arc::new(marching_cubes::extract(&volume, 0.0)))

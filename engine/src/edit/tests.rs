@@ -22,6 +22,7 @@ fn quick() -> EditConfig {
         refine_steps: 2,
         decode_steps: 2,
         inversion_steps: 2,
+        preview_interval: 0.0,
         ..EditConfig::default()
     }
 }
@@ -90,6 +91,23 @@ fn load_edit_and_chain_with_the_tiny_model() {
         changed.len(),
         shape.latent.x_t.len()
     );
+    // Previews at most every `preview_interval`: with a long one, the proposal's and the
+    // first step's only.
+    let slow = engine(EditConfig {
+        preview_interval: 1000.0,
+        ..quick()
+    });
+    let mut previews = Vec::new();
+    let (_, outcome) = slow
+        .apply_detailed(&shape, &ops, None, &mut |p| {
+            if p.preview.is_some() {
+                previews.push(p.step);
+            }
+            Ok(())
+        })
+        .expect("edits");
+    assert!(outcome.steps >= 1);
+    assert_eq!(previews, vec![0, 1], "{} steps", outcome.steps);
     let mut paper = quick();
     paper.cns.variables = crate::cns::OptimizedVariables::Z;
     let (by_z, _) = engine(paper)

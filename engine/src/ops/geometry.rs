@@ -8,7 +8,7 @@
 //! - **the edited zone** ([`EditZone`]): the region and where it goes, and for a drag a capsule
 //!   of radius [`DRAG_ZONE_RADIUS`] around the handle-target segment;
 //! - **the proposal** ([`proposal`]): classical geometric edits of the TSDF itself: a smooth
-//!   space warp for drag and resize (the resize's warp is the scaling of [`source_point`]
+//!   space warp for drag (its falloff widened until it tears nothing apart) and resize (the resize's warp is the scaling of [`source_point`]
 //!   inside the region's slab, fading out over [`RESIZE_FALLOFF`] beside it), CSG subtraction
 //!   `max(d, -region)` for delete, CSG union of the moved part (`max(d, region)` carried
 //!   along) for copy and rotate, both for cut-paste.
@@ -19,10 +19,12 @@
 //! of any size.
 
 use glam::Vec3;
+use rayon::prelude::*;
 
 use super::warp::{self, DRAG_FALLOFF, falloff, invert_warp};
 use super::{Operation, Region, unrotate};
 use crate::geometry::Volume;
+use crate::geometry::components::count_components;
 use crate::geometry::primitives::cuboid_sdf;
 use crate::{Error, Result};
 
@@ -100,18 +102,54 @@ fn resize_displacement(
 }
 
 /// `volume` with each cell's value replaced by `f(cell centre, value)`.
-fn map_cells(volume: &Volume, f: impl Fn(Vec3, f32) -> f32) -> Volume {
+fn map_cells(volume: &Volume, f: impl Fn(Vec3, f32) -> f32 + Sync) -> Volume {
     let n = volume.n;
     let mut out = volume.clone();
-    for i in 0..n {
-        for j in 0..n {
-            for k in 0..n {
-                let p = volume.cell_center(i, j, k);
-                out.set(i, j, k, f(p, volume.get(i, j, k)));
+    out.data
+        .par_chunks_mut(n * n)
+        .enumerate()
+        .for_each(|(i, slab)| {
+            for j in 0..n {
+                for k in 0..n {
+                    let idx = j * n + k;
+                    slab[idx] = f(volume.cell_center(i, j, k), slab[idx]);
+                }
             }
-        }
-    }
+        });
     out
+}
+
+/// The backward warp of `src` by `disp`: the rest take `src` at the warp's inverse; a cell
+/// the warp does not move keeps its value (the inverse of an unmoved point is itself, so
+/// this only skips the iteration).
+fn warped(src: &Volume, disp: impl Fn(Vec3) -> Vec3 + Sync) -> Volume {
+    map_cells(src, |p, d| {
+        if disp(p) == Vec3::ZERO {
+            d
+        } else {
+            src.sample(invert_warp(p, &disp))
+        }
+    })
+}
+
+/// Falloff radii a drag's warp tries, as multiples of its smallest ([`DRAG_FALLOFF`]).
+const DRAG_RADIUS_STEPS: [f32; 4] = [1.0, 1.5, 2.0, 3.0];
+
+/// A drag's warp of `src` that does not tear it: the smallest falloff radius (of
+/// [`DRAG_RADIUS_STEPS`]) whose result has no more 6-connected solid components than `src`
+/// (a wider falloff stretches thin parts less); the widest when none holds.
+fn drag_without_tearing(src: &Volume, handle: Vec3, target: Vec3) -> Volume {
+    let before = count_components(src, 0.0);
+    let mut last = None;
+    for scale in DRAG_RADIUS_STEPS {
+        let disp = warp::drag_displacement(handle, target, DRAG_FALLOFF * scale);
+        let out = warped(src, disp);
+        if count_components(&out, 0.0) <= before {
+            return out;
+        }
+        last = Some(out);
+    }
+    last.unwrap_or_else(|| src.clone())
 }
 
 /// The operations applied to the TSDF geometrically, in order (see the module docs): the
@@ -158,12 +196,9 @@ pub fn proposal(tsdf: &Volume, ops: &[Operation], truncation: f32) -> Result<Vol
                 let bounds = region_bounds(region)
                     .ok_or_else(|| Error::Invalid("resize: the region is empty".into()))?;
                 let disp = resize_displacement(bounds, *anchor, *axis, *factor);
-                map_cells(&src, |p, _| src.sample(invert_warp(p, &disp)))
+                warped(&src, disp)
             }
-            Operation::Drag { handle, target } => {
-                let disp = warp::drag_displacement(*handle, *target, DRAG_FALLOFF);
-                map_cells(&src, |p, _| src.sample(invert_warp(p, &disp)))
-            }
+            Operation::Drag { handle, target } => drag_without_tearing(&src, *handle, *target),
         };
     }
     for v in &mut volume.data {

@@ -58,6 +58,11 @@ fn outside_the_zone_the_input_is_kept_bit_for_bit() {
             assert_eq!(out.volume.data[idx].to_bits(), input.data[idx].to_bits());
         }
     }
+    // The model moves the proposal by at most the trust region (one cell by default).
+    let cap = s.max_change_cells * input.voxel_size();
+    for (a, b) in out.volume.data.iter().zip(&p.data) {
+        assert!((a - b).abs() <= cap + 1e-6, "{a} vs {b}");
+    }
     // The delete region itself is emptied by the proposal.
     assert!(out.volume.sample(Vec3::new(0.55, -0.3, 0.0)) > 0.0 || out.report.model_share < 1.0);
 }
@@ -132,16 +137,13 @@ fn a_model_change_that_adds_a_piece_is_refused() {
             }
         }
     }
-    let out = composite(
-        &input,
-        &p,
-        &before,
-        &after,
-        &ops,
-        TRUNC,
-        &CompositeSettings::default(),
-    )
-    .expect("composite");
+    // Uncapped, so that the blob can form (the default trust region already keeps the
+    // change under a cell).
+    let uncapped = CompositeSettings {
+        max_change_cells: f32::INFINITY,
+        ..CompositeSettings::default()
+    };
+    let out = composite(&input, &p, &before, &after, &ops, TRUNC, &uncapped).expect("composite");
     assert_eq!(out.report.proposal_components, 1);
     assert!(out.report.components <= out.report.proposal_components);
     assert!(
