@@ -27,9 +27,12 @@ fn delete_leg() -> Vec<Operation> {
     }]
 }
 
+/// The composite in `form`, without the trust region and the zone check (the forms alone).
 fn settings(form: CompositeForm) -> CompositeSettings {
     CompositeSettings {
         form,
+        max_change_cells: f32::INFINITY,
+        min_zone_iou: 0.0,
         ..CompositeSettings::default()
     }
 }
@@ -137,10 +140,11 @@ fn a_model_change_that_adds_a_piece_is_refused() {
             }
         }
     }
-    // Uncapped, so that the blob can form (the default trust region already keeps the
-    // change under a cell).
+    // Uncapped and without the zone check, so that only the components check can refuse
+    // the blob (the default trust region already keeps the change under a cell).
     let uncapped = CompositeSettings {
         max_change_cells: f32::INFINITY,
+        min_zone_iou: 0.0,
         ..CompositeSettings::default()
     };
     let out = composite(&input, &p, &before, &after, &ops, TRUNC, &uncapped).expect("composite");
@@ -180,4 +184,35 @@ fn geometry_and_model_modes_give_the_proposal_and_the_decode() {
     assert!(check_resolution(32, "--res").is_err());
     assert!(check_resolution(300, "--res").is_err());
     assert!(check_resolution(128, "--res").is_ok());
+}
+
+#[test]
+fn a_model_change_that_undoes_the_edit_is_refused() {
+    let input = bench_like(64);
+    let ops = delete_leg();
+    let p = exact_proposal(&input, &ops, TRUNC).expect("proposal");
+    let before = bench_like(32);
+    // The model's "edit" puts the leg back: its change would undo the delete.
+    let after = before.clone();
+    let unchecked = CompositeSettings {
+        max_change_cells: f32::INFINITY,
+        min_zone_iou: 0.0,
+        ..CompositeSettings::default()
+    };
+    let undone = composite(&input, &p, &before, &after, &ops, TRUNC, &unchecked).expect("ok");
+    assert!(
+        undone.volume.sample(Vec3::new(0.55, -0.3, 0.0)) < 0.0,
+        "the leg is back"
+    );
+    // The zone check keeps the delete: the model's share falls until the zone agrees.
+    let checked = CompositeSettings {
+        max_change_cells: f32::INFINITY,
+        ..CompositeSettings::default()
+    };
+    let kept = composite(&input, &p, &before, &after, &ops, TRUNC, &checked).expect("ok");
+    assert!(kept.report.model_share < 1.0);
+    assert!(
+        kept.volume.sample(Vec3::new(0.55, -0.3, 0.0)) > 0.0,
+        "the leg stays deleted"
+    );
 }
