@@ -362,20 +362,7 @@ impl<'a> Compositor<'a> {
     /// Occupancy IoU of `result` with the proposal over the zone (`w > 0`; 1 when neither
     /// is occupied there): how much of the edit the user asked for the result keeps.
     fn zone_iou(&self, result: &Volume) -> f32 {
-        let (mut inter, mut union) = (0usize, 0usize);
-        for (idx, &w) in self.weight.iter().enumerate() {
-            if w == 0.0 {
-                continue;
-            }
-            let (a, b) = (result.data[idx] < 0.0, self.proposal.data[idx] < 0.0);
-            inter += usize::from(a && b);
-            union += usize::from(a || b);
-        }
-        if union == 0 {
-            1.0
-        } else {
-            inter as f32 / union as f32
-        }
+        result.occupancy_iou_where(self.proposal, 0.0, |idx| self.weight[idx] > 0.0) as f32
     }
 
     /// A preview of the result for the model output `model_after` (no checks).

@@ -410,25 +410,16 @@ pub fn joins(
     let w = crate::edit::composite::zone_weight(input, &proposal, ops, seam_band);
     let result = crate::edit::composite::resampled(result, input.n);
     let outside = |idx: usize| w[idx] == 0.0;
-    let (mut inter, mut union) = (0usize, 0usize);
-    let mut exact = true;
-    for (idx, (&a, &b)) in input.data.iter().zip(&result.data).enumerate() {
-        if !outside(idx) {
-            continue;
-        }
-        exact &= a.to_bits() == b.to_bits();
-        let (x, y) = (occupied(a), occupied(b));
-        inter += usize::from(x && y);
-        union += usize::from(x || y);
-    }
+    let exact = input
+        .data
+        .iter()
+        .zip(&result.data)
+        .enumerate()
+        .all(|(idx, (a, b))| !outside(idx) || a.to_bits() == b.to_bits());
     Ok(Joins {
         input_components: count_components(input, 0.0),
         components: count_components(&result, 0.0),
-        keep_iou_outside: if union == 0 {
-            1.0
-        } else {
-            inter as f64 / union as f64
-        },
+        keep_iou_outside: input.occupancy_iou_where(&result, SURFACE_TOLERANCE, outside),
         outside_exact: exact,
         seam_jump: normal_jump(&result, |idx| w[idx] > 0.0 && w[idx] < 1.0),
         input_jump: normal_jump(input, |_| true),

@@ -30,7 +30,6 @@ pub fn components(volume: &Volume, iso: f32) -> Components {
     let mut seen = vec![false; solid.len()];
     let mut sizes = Vec::new();
     let mut stack = Vec::new();
-    let plane = n * n;
     for start in 0..solid.len() {
         if !solid[start] || seen[start] {
             continue;
@@ -40,36 +39,41 @@ pub fn components(volume: &Volume, iso: f32) -> Components {
         let mut size = 0usize;
         while let Some(c) = stack.pop() {
             size += 1;
-            let (i, j, k) = (c / plane, (c / n) % n, c % n);
-            let mut visit = |next: usize| {
+            for_each_face_neighbour(c, n, |next| {
                 if solid[next] && !seen[next] {
                     seen[next] = true;
                     stack.push(next);
                 }
-            };
-            if i > 0 {
-                visit(c - plane);
-            }
-            if i + 1 < n {
-                visit(c + plane);
-            }
-            if j > 0 {
-                visit(c - n);
-            }
-            if j + 1 < n {
-                visit(c + n);
-            }
-            if k > 0 {
-                visit(c - 1);
-            }
-            if k + 1 < n {
-                visit(c + 1);
-            }
+            });
         }
         sizes.push(size);
     }
     sizes.sort_unstable_by(|a, b| b.cmp(a));
     Components { sizes }
+}
+
+/// Calls `f` with the index of each face neighbour of cell `c` of an x-major `n^3` grid.
+pub(crate) fn for_each_face_neighbour(c: usize, n: usize, mut f: impl FnMut(usize)) {
+    let plane = n * n;
+    let (i, j, k) = (c / plane, (c / n) % n, c % n);
+    if i > 0 {
+        f(c - plane);
+    }
+    if i + 1 < n {
+        f(c + plane);
+    }
+    if j > 0 {
+        f(c - n);
+    }
+    if j + 1 < n {
+        f(c + n);
+    }
+    if k > 0 {
+        f(c - 1);
+    }
+    if k + 1 < n {
+        f(c + 1);
+    }
 }
 
 /// The number of 6-connected components of the cells of `volume` below `iso`.

@@ -110,10 +110,24 @@ impl Volume {
 
     /// Intersection over union of the occupancies (`v < 0`) of two volumes of equal size.
     pub fn occupancy_iou(&self, other: &Volume) -> f64 {
-        assert_eq!(self.n, other.n, "occupancy_iou needs volumes of equal size");
+        self.occupancy_iou_where(other, 0.0, |_| true)
+    }
+
+    /// Intersection over union of the occupancies (`v < -tolerance`) of two volumes of equal
+    /// size over the cells whose index satisfies `keep` (1 when neither is occupied there).
+    pub fn occupancy_iou_where(
+        &self,
+        other: &Volume,
+        tolerance: f32,
+        keep: impl Fn(usize) -> bool,
+    ) -> f64 {
+        assert_eq!(self.n, other.n, "occupancy IoU needs volumes of equal size");
         let (mut inter, mut union) = (0usize, 0usize);
-        for (&a, &b) in self.data.iter().zip(&other.data) {
-            let (a, b) = (a < 0.0, b < 0.0);
+        for (idx, (&a, &b)) in self.data.iter().zip(&other.data).enumerate() {
+            if !keep(idx) {
+                continue;
+            }
+            let (a, b) = (a < -tolerance, b < -tolerance);
             inter += usize::from(a && b);
             union += usize::from(a || b);
         }

@@ -11,6 +11,7 @@
 use glam::{Vec3, Vec3A};
 use rayon::prelude::*;
 
+use super::components::for_each_face_neighbour;
 use super::mesh::TriMesh;
 
 /// Voxel states of a [`SolidGrid`].
@@ -189,35 +190,13 @@ fn flood_exterior(m: usize, state: &mut [u8]) {
             seed(state, &mut queue, a, b, m - 1);
         }
     }
-    let plane = m * m;
     while let Some(id) = queue.pop() {
-        let id = id as usize;
-        let (i, rem) = (id / plane, id % plane);
-        let (j, k) = (rem / m, rem % m);
-        let mut visit = |n: usize| {
+        for_each_face_neighbour(id as usize, m, |n| {
             if state[n] == EMPTY {
                 state[n] = EXTERIOR;
                 queue.push(n as u32);
             }
-        };
-        if i > 0 {
-            visit(id - plane);
-        }
-        if i + 1 < m {
-            visit(id + plane);
-        }
-        if j > 0 {
-            visit(id - m);
-        }
-        if j + 1 < m {
-            visit(id + m);
-        }
-        if k > 0 {
-            visit(id - 1);
-        }
-        if k + 1 < m {
-            visit(id + 1);
-        }
+        });
     }
 }
 
