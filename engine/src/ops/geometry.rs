@@ -25,6 +25,7 @@ use super::warp::{self, DRAG_FALLOFF, falloff, invert_warp};
 use super::{Operation, Region, unrotate};
 use crate::geometry::Volume;
 use crate::geometry::components::count_components;
+use crate::geometry::edt::squared_distance_to;
 use crate::geometry::primitives::cuboid_sdf;
 use crate::{Error, Result};
 
@@ -58,13 +59,50 @@ pub fn region_bounds(region: &Region) -> Option<(Vec3, Vec3)> {
     }
 }
 
-/// Signed distance to a region (negative inside): exact for boxes, a half-cell step for masks.
-pub fn region_sdf(region: &Region, p: Vec3) -> f32 {
-    match region {
-        Region::Box { min, max } => cuboid_sdf(p, *min, *max),
-        Region::Mask { n, .. } => {
-            let half = 1.0 / *n as f32;
-            if region.contains(p) { -half } else { half }
+/// A region's signed distance (negative inside), set up once per operation: exact for
+/// boxes; for a mask, the Euclidean distance transform of its cells (the boundary half a cell
+/// beyond the outermost cell centres), sampled trilinearly, so that a painted region cuts a
+/// smooth surface rather than a one-cell step.
+pub struct RegionSdf<'a> {
+    region: &'a Region,
+    field: Option<Volume>,
+}
+
+impl<'a> RegionSdf<'a> {
+    /// The distance field of `region`.
+    pub fn new(region: &'a Region) -> Self {
+        let field = match region {
+            Region::Box { .. } => None,
+            Region::Mask { n, cells } => {
+                let n = *n;
+                let h = 2.0 / n as f32;
+                let to_inside = squared_distance_to(cells, [n; 3], true);
+                let to_outside = squared_distance_to(cells, [n; 3], false);
+                let data = cells
+                    .iter()
+                    .zip(to_inside.iter().zip(&to_outside))
+                    .map(|(&inside, (&d_in, &d_out))| {
+                        let d = if inside {
+                            -(d_out.sqrt() - 0.5) * h
+                        } else {
+                            (d_in.sqrt() - 0.5) * h
+                        };
+                        // Infinite where the mask is all one value: any finite bound will do.
+                        d.clamp(-4.0, 4.0)
+                    })
+                    .collect();
+                Some(Volume { n, data })
+            }
+        };
+        Self { region, field }
+    }
+
+    /// The signed distance at `p`.
+    pub fn at(&self, p: Vec3) -> f32 {
+        match (self.region, &self.field) {
+            (Region::Box { min, max }, _) => cuboid_sdf(p, *min, *max),
+            (Region::Mask { .. }, Some(field)) => field.sample(p),
+            (Region::Mask { .. }, None) => 4.0,
         }
     }
 }
@@ -161,31 +199,26 @@ pub fn proposal(tsdf: &Volume, ops: &[Operation], truncation: f32) -> Result<Vol
     let mut volume = tsdf.clone();
     for op in ops {
         let src = volume.clone();
-        // The part of `src` in `region`, seen at `q`.
-        let part = |region: &Region, q: Vec3| src.sample(q).max(region_sdf(region, q));
+        let sdf = op.region().map(RegionSdf::new);
+        let region_sdf = |p: Vec3| sdf.as_ref().map_or(4.0, |s| s.at(p));
+        // The part of `src` in the region, seen at `q`.
+        let part = |q: Vec3| src.sample(q).max(region_sdf(q));
         volume = match op {
-            Operation::Delete { region } => map_cells(&src, |p, d| d.max(-region_sdf(region, p))),
-            Operation::Copy {
-                region,
-                displacement,
-            } => map_cells(&src, |p, d| d.min(part(region, p - *displacement))),
-            Operation::CutPaste {
-                region,
-                displacement,
-            } => map_cells(&src, |p, d| {
-                d.max(-region_sdf(region, p))
-                    .min(part(region, p - *displacement))
+            Operation::Delete { .. } => map_cells(&src, |p, d| d.max(-region_sdf(p))),
+            Operation::Copy { displacement, .. } => {
+                map_cells(&src, |p, d| d.min(part(p - *displacement)))
+            }
+            Operation::CutPaste { displacement, .. } => map_cells(&src, |p, d| {
+                d.max(-region_sdf(p)).min(part(p - *displacement))
             }),
             Operation::Rotate {
-                region,
                 pivot,
                 axis,
                 angle_degrees,
+                ..
             } => {
                 let back = unrotate(*pivot, *axis, *angle_degrees);
-                map_cells(&src, |p, d| {
-                    d.max(-region_sdf(region, p)).min(part(region, back(p)))
-                })
+                map_cells(&src, |p, d| d.max(-region_sdf(p)).min(part(back(p))))
             }
             Operation::Resize {
                 region,
@@ -272,5 +305,42 @@ impl<'a> EditZone<'a> {
             }
             other => other.region().is_some_and(|r| r.contains(p)) || in_target(other, p),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_mask_region_has_a_signed_distance_that_grows_away_from_its_cells() {
+        let n = 32;
+        let grid = Volume::filled(n, 0.0);
+        let cells: Vec<bool> = (0..n * n * n)
+            .map(|idx| {
+                let (i, j, k) = (idx / (n * n), (idx / n) % n, idx % n);
+                grid.cell_center(i, j, k).length() <= 0.3
+            })
+            .collect();
+        let region = Region::Mask { n, cells };
+        let sdf = RegionSdf::new(&region);
+        let h = 2.0 / n as f32;
+        assert!(
+            sdf.at(Vec3::ZERO) < -0.3 + 2.0 * h,
+            "{}",
+            sdf.at(Vec3::ZERO)
+        );
+        for p in [Vec3::new(0.3, 0.0, 0.0), Vec3::new(0.0, -0.3, 0.0)] {
+            assert!(sdf.at(p).abs() < 1.5 * h, "{p}: {}", sdf.at(p));
+        }
+        let far = sdf.at(Vec3::new(0.7, 0.0, 0.0));
+        assert!((far - 0.4).abs() < 1.5 * h, "{far}");
+        // A delete by that mask cuts a smooth ball out of a solid block: the cut surface lies
+        // at the mask's boundary, with distances that grow inside the hole.
+        let block = Volume::from_fn(n, |_, _, _| -0.1);
+        let out = proposal(&block, &[Operation::Delete { region }], 0.1).expect("delete");
+        assert!(out.sample(Vec3::ZERO) >= 0.1 - 1e-6);
+        assert!(out.sample(Vec3::new(0.2, 0.0, 0.0)) > 0.05);
+        assert!(out.sample(Vec3::new(0.5, 0.0, 0.0)) < 0.0);
     }
 }
