@@ -366,12 +366,6 @@ impl EditorApp {
         self.doc.current().volume.n
     }
 
-    fn mask_resolution(&self) -> usize {
-        self.engine
-            .as_ref()
-            .map_or(self.doc.current().volume.n, EngineLink::resolution)
-    }
-
     /// Puts the document's present state on the viewport and into the picker.
     /// Puts the document's present state on the viewport and into the picker. The scene's
     /// brick map and the picking BVH (tens of ms at 64^3) are built on a helper thread; the
@@ -561,7 +555,9 @@ impl EditorApp {
     }
 
     fn reset_tools(&mut self) {
-        self.tools.mask = tools::RegionMask::new(self.mask_resolution());
+        // The painted region lives on the document's grid, as at startup: the exact
+        // proposal cuts along it at that resolution.
+        self.tools.mask = tools::RegionMask::new(self.document_resolution());
         self.tools.drag = None;
         self.tools.pivot = None;
         self.gesture = None;
