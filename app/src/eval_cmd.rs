@@ -286,7 +286,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
                 // No source file to rebuild it from: the dataset's TSDF, resampled.
                 let tsdf =
                     representation::decode(split.coarse(index), Some(split.fine(index)), &rep)?;
-                Ok(composite::resampled(&tsdf, args.res))
+                Ok(tsdf.resampled(args.res))
             })?;
         let run = evaluator
             .run_case(i + 1, case, &input, &mut |stage, done, total| {

@@ -228,7 +228,7 @@ fn main() -> Result<()> {
          {:.3} (the document shows the input itself)",
         config.refine_steps,
         load_start.elapsed().as_secs_f32(),
-        composite::resampled(&shape.model_volume, res).occupancy_iou(&tsdf)
+        shape.model_volume.resampled(res).occupancy_iou(&tsdf)
     );
     let cell = engine.grid().feature_cell_size();
     println!(

@@ -225,28 +225,6 @@ pub fn zone_weight(
         .collect()
 }
 
-/// `volume` resampled (trilinear) onto an `n^3` grid; the same volume when it already is.
-pub fn resampled(volume: &Volume, n: usize) -> Volume {
-    if volume.n == n {
-        return volume.clone();
-    }
-    let grid = Volume::filled(n, 0.0);
-    Volume::from_fn(n, |i, j, k| volume.sample(grid.cell_center(i, j, k)))
-}
-
-/// The exact proposal of `ops` on the input's TSDF (see the module docs).
-pub fn exact_proposal(input: &Volume, ops: &[Operation], truncation: f32) -> Result<Volume> {
-    proposal(input, ops, truncation)
-}
-
-/// True when the solid of `volume` is within one of its cells of every drag's target.
-pub fn drags_reached(volume: &Volume, ops: &[Operation]) -> bool {
-    ops.iter().all(|op| match op {
-        Operation::Drag { target, .. } => volume.sample(*target) <= volume.voxel_size(),
-        _ => true,
-    })
-}
-
 /// True when `result` holds every drag's target within one cell of where `proposal` does.
 fn drags_held(result: &Volume, proposal: &Volume, ops: &[Operation]) -> bool {
     ops.iter().all(|op| match op {
@@ -369,7 +347,7 @@ impl<'a> Compositor<'a> {
     pub fn preview(&self, model_after: &Volume) -> Volume {
         match self.settings.mode {
             CompositeMode::Geometry => self.proposal.clone(),
-            CompositeMode::Model => resampled(model_after, self.input.n),
+            CompositeMode::Model => model_after.resampled(self.input.n),
             CompositeMode::Composite => self.build(&self.change(model_after), 1.0).0,
         }
     }
@@ -400,7 +378,7 @@ impl<'a> Compositor<'a> {
         match self.settings.mode {
             CompositeMode::Geometry => done(self.proposal.clone(), 0.0, 0, 0.0),
             CompositeMode::Model => {
-                let volume = resampled(model_after, self.input.n);
+                let volume = model_after.resampled(self.input.n);
                 let n = volume.data.len();
                 let mean = mean_abs_difference(&volume, self.proposal);
                 done(volume, 1.0, n, mean)

@@ -294,7 +294,7 @@ impl EditEngine {
             done += 1;
             on_step(done, total)
         };
-        let model_input = composite::resampled(&tsdf, self.layout.resolution);
+        let model_input = tsdf.resampled(self.layout.resolution);
         let x0 = self.model.coarse_of(&model_input, &self.device)?;
         let z0 = self.model.encode(&x0)?;
         let z = self.refine_z(&x0, &z0, &mut || tick(on_step))?;
@@ -403,7 +403,7 @@ impl EditEngine {
         }
         let truncation = self.model.config.representation.truncation;
         let settings = self.config.composite;
-        let proposal = composite::exact_proposal(&shape.volume, ops, truncation)?;
+        let proposal = crate::ops::geometry::proposal(&shape.volume, ops, truncation)?;
         let max_steps = match settings.mode {
             CompositeMode::Geometry => 0,
             CompositeMode::Composite => self.config.cns.max_steps.min(settings.max_model_steps),

@@ -189,7 +189,8 @@ fn edits_keep_the_input_outside_the_zone_in_every_mode_and_chain() {
         },
     }];
     let truncation = e.model().config.representation.truncation;
-    let proposal = composite::exact_proposal(&shape.volume, &ops, truncation).expect("proposal");
+    let proposal =
+        crate::ops::geometry::proposal(&shape.volume, &ops, truncation).expect("proposal");
     let band = e.config().composite.seam_band;
     let w = composite::zone_weight(&shape.volume, &proposal, &ops, band);
     let outside_kept = |v: &Volume| {
@@ -217,7 +218,7 @@ fn edits_keep_the_input_outside_the_zone_in_every_mode_and_chain() {
     let (chained, _) = e
         .apply_detailed(&edited, &ops2, None, &mut |_| Ok(()))
         .expect("chained edit");
-    let p2 = composite::exact_proposal(&edited.volume, &ops2, truncation).expect("proposal");
+    let p2 = crate::ops::geometry::proposal(&edited.volume, &ops2, truncation).expect("proposal");
     let w2 = composite::zone_weight(&edited.volume, &p2, &ops2, band);
     for (i, wi) in w2.iter().enumerate() {
         if *wi == 0.0 {
@@ -250,5 +251,5 @@ fn edits_keep_the_input_outside_the_zone_in_every_mode_and_chain() {
     let (whole, _) = engine(config)
         .apply_detailed(&shape, &ops, None, &mut |_| Ok(()))
         .expect("model edit");
-    assert_eq!(*whole.volume, composite::resampled(&whole.model_volume, 96));
+    assert_eq!(*whole.volume, whole.model_volume.resampled(96));
 }

@@ -397,18 +397,32 @@ pub fn normal_jump(volume: &Volume, keep: impl Fn(usize) -> bool) -> Option<f64>
     (count > 0).then(|| sum / count as f64)
 }
 
-/// [`Joins`] of `result` (at the input's resolution) for an edit `ops` of `input`, with the
-/// composite zone of `seam_band` around the proposal.
-pub fn joins(
-    input: &Volume,
-    result: &Volume,
-    ops: &[Operation],
-    truncation: f32,
-    seam_band: f32,
-) -> crate::Result<Joins> {
-    let proposal = crate::ops::geometry::proposal(input, ops, truncation)?;
-    let w = crate::edit::composite::zone_weight(input, &proposal, ops, seam_band);
-    let result = crate::edit::composite::resampled(result, input.n);
+/// What [`joins`] measures every method of one case against, computed once per case: the
+/// composite zone of the edit's proposal and the input's own components and roughness.
+pub struct CaseZone<'a> {
+    input: &'a Volume,
+    weight: Vec<f32>,
+    input_components: usize,
+    input_jump: Option<f64>,
+}
+
+impl<'a> CaseZone<'a> {
+    /// The zone of an edit `ops` of `input` whose proposal is `proposal`, with a seam band
+    /// of `seam_band`.
+    pub fn new(input: &'a Volume, proposal: &Volume, ops: &[Operation], seam_band: f32) -> Self {
+        Self {
+            input,
+            weight: crate::edit::composite::zone_weight(input, proposal, ops, seam_band),
+            input_components: count_components(input, 0.0),
+            input_jump: normal_jump(input, |_| true),
+        }
+    }
+}
+
+/// [`Joins`] of `result` (resampled to the input's resolution) in the case's `zone`.
+pub fn joins(zone: &CaseZone<'_>, result: &Volume) -> Joins {
+    let (input, w) = (zone.input, &zone.weight);
+    let result = result.resampled(input.n);
     let outside = |idx: usize| w[idx] == 0.0;
     let exact = input
         .data
@@ -416,14 +430,14 @@ pub fn joins(
         .zip(&result.data)
         .enumerate()
         .all(|(idx, (a, b))| !outside(idx) || a.to_bits() == b.to_bits());
-    Ok(Joins {
-        input_components: count_components(input, 0.0),
+    Joins {
+        input_components: zone.input_components,
         components: count_components(&result, 0.0),
         keep_iou_outside: input.occupancy_iou_where(&result, SURFACE_TOLERANCE, outside),
         outside_exact: exact,
         seam_jump: normal_jump(&result, |idx| w[idx] > 0.0 && w[idx] < 1.0),
-        input_jump: normal_jump(input, |_| true),
-    })
+        input_jump: zone.input_jump,
+    }
 }
 
 /// Plausibility of a set of edited shapes against real shapes (both as surface samples).

@@ -26,7 +26,7 @@ use candle_core::{DType, Device};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
-use crate::edit::{EditEngine, ShapeState, composite};
+use crate::edit::{EditEngine, ShapeState};
 use crate::geometry::Volume;
 use crate::model::ShapeModel;
 use crate::model::weights::{WEIGHTS_FILE, load_config};
@@ -252,14 +252,12 @@ impl<'a> Evaluator<'a> {
                 None
             };
             let encode_secs = start.elapsed().as_secs_f64();
-            let model_recon = state
-                .as_ref()
-                .map(|s| composite::resampled(&s.model_volume, input.n));
+            let model_recon = state.as_ref().map(|s| s.model_volume.resampled(input.n));
             let wavelet_recon = if self.methods.contains(&Method::Wavelet) {
                 let model = self.engine.model();
-                let at_model = composite::resampled(input, self.engine.resolution());
+                let at_model = input.resampled(self.engine.resolution());
                 let recon = model.decode(&model.coarse_of(&at_model, &self.device)?)?;
-                Some(composite::resampled(&recon, input.n))
+                Some(recon.resampled(input.n))
             } else {
                 None
             };
@@ -318,7 +316,13 @@ impl<'a> Evaluator<'a> {
             )?;
             model_edit = Some((edited, outcome, start.elapsed().as_secs_f64()));
         }
+        // The proposal is the geometry method's result and defines the zone every method is
+        // measured in: made once per case.
+        let proposal_start = Instant::now();
+        let proposal = crate::ops::geometry::proposal(input, &case.operations, truncation)?;
+        let proposal_secs = proposal_start.elapsed().as_secs_f64();
         let seam_band = engine.config().composite.seam_band;
+        let zone = metrics::CaseZone::new(input, &proposal, &case.operations, seam_band);
         let mut runs = Vec::with_capacity(methods.len());
         for method in methods {
             let start = Instant::now();
@@ -339,7 +343,7 @@ impl<'a> Evaluator<'a> {
                             Error::Invalid("the shape was not encoded for model".into())
                         })?;
                         (
-                            composite::resampled(&edited.model_volume, input.n),
+                            edited.model_volume.resampled(input.n),
                             recon,
                             Some(outcome.steps),
                             Some(*secs),
@@ -352,21 +356,16 @@ impl<'a> Evaluator<'a> {
                         let recon = prepared.wavelet_recon.as_ref().ok_or_else(|| {
                             Error::Invalid("the shape was not prepared for wavelet".into())
                         })?;
-                        let at_model = composite::resampled(input, engine.resolution());
+                        let at_model = input.resampled(engine.resolution());
                         let volume = baselines::wavelet_edit(
                             engine.model(),
                             &at_model,
                             &case.operations,
                             &device,
                         )?;
-                        (composite::resampled(&volume, input.n), recon, None, None)
+                        (volume.resampled(input.n), recon, None, None)
                     }
-                    (Method::Geometry, _) => (
-                        crate::ops::geometry::proposal(input, &case.operations, truncation)?,
-                        input,
-                        None,
-                        None,
-                    ),
+                    (Method::Geometry, _) => (proposal.clone(), input, None, Some(proposal_secs)),
                 };
             let secs = secs.unwrap_or_else(|| start.elapsed().as_secs_f64());
             let ops = &case.operations;
@@ -381,7 +380,7 @@ impl<'a> Evaluator<'a> {
                 secs,
                 setup_secs: if method.uses_model() { setup_secs } else { 0.0 },
                 steps,
-                joins: metrics::joins(input, &volume, ops, truncation, seam_band)?,
+                joins: metrics::joins(&zone, &volume),
                 composite: report,
                 volume,
             });

@@ -103,6 +103,15 @@ impl Volume {
         c0 * (1.0 - f.z) + c1 * f.z
     }
 
+    /// The volume resampled (trilinear) onto an `n^3` grid; a copy when it already is one.
+    pub fn resampled(&self, n: usize) -> Volume {
+        if self.n == n {
+            return self.clone();
+        }
+        let grid = Volume::filled(n, 0.0);
+        Volume::from_fn(n, |i, j, k| self.sample(grid.cell_center(i, j, k)))
+    }
+
     /// Fraction of cells with a negative value (inside the shape).
     pub fn inside_fraction(&self) -> f64 {
         self.data.iter().filter(|&&v| v < 0.0).count() as f64 / self.data.len() as f64

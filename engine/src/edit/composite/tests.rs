@@ -28,6 +28,14 @@ fn delete_leg() -> Vec<Operation> {
 }
 
 /// The composite in `form`, without the trust region and the zone check (the forms alone).
+/// The bench at 64^3, the delete of a leg, and the delete's exact proposal.
+fn leg_delete() -> (Volume, Vec<Operation>, Volume) {
+    let input = bench_like(64);
+    let ops = delete_leg();
+    let p = proposal(&input, &ops, TRUNC).expect("proposal");
+    (input, ops, p)
+}
+
 fn settings(form: CompositeForm) -> CompositeSettings {
     CompositeSettings {
         form,
@@ -39,9 +47,7 @@ fn settings(form: CompositeForm) -> CompositeSettings {
 
 #[test]
 fn outside_the_zone_the_input_is_kept_bit_for_bit() {
-    let input = bench_like(64);
-    let ops = delete_leg();
-    let p = exact_proposal(&input, &ops, TRUNC).expect("proposal");
+    let (input, ops, p) = leg_delete();
     let before = bench_like(32);
     // A model whose output is wrong everywhere: it must still not leak out of the zone.
     let mut after = bench_like(32);
@@ -72,9 +78,7 @@ fn outside_the_zone_the_input_is_kept_bit_for_bit() {
 
 #[test]
 fn the_residual_cancels_the_models_reconstruction_error() {
-    let input = bench_like(64);
-    let ops = delete_leg();
-    let p = exact_proposal(&input, &ops, TRUNC).expect("proposal");
+    let (input, ops, p) = leg_delete();
     // The model reconstructs the bench too thick (a bias of a third of a 32^3 cell) and its
     // edit is exactly the operator on that reconstruction: it adds nothing.
     let before = {
@@ -84,7 +88,7 @@ fn the_residual_cancels_the_models_reconstruction_error() {
             .for_each(|x| *x = (*x - 0.02).clamp(-TRUNC, TRUNC));
         v
     };
-    let after = exact_proposal(&before, &ops, TRUNC).expect("model edit");
+    let after = proposal(&before, &ops, TRUNC).expect("model edit");
     let residual = composite(
         &input,
         &p,
@@ -123,12 +127,10 @@ fn the_residual_cancels_the_models_reconstruction_error() {
 
 #[test]
 fn a_model_change_that_adds_a_piece_is_refused() {
-    let input = bench_like(64);
-    let ops = delete_leg();
-    let p = exact_proposal(&input, &ops, TRUNC).expect("proposal");
+    let (input, ops, p) = leg_delete();
     let before = bench_like(32);
     // The model's edit leaves a floating blob where the leg was.
-    let mut after = exact_proposal(&before, &ops, TRUNC).expect("model edit");
+    let mut after = proposal(&before, &ops, TRUNC).expect("model edit");
     let grid = Volume::filled(32, 0.0);
     for i in 0..32 {
         for j in 0..32 {
@@ -158,11 +160,9 @@ fn a_model_change_that_adds_a_piece_is_refused() {
 
 #[test]
 fn geometry_and_model_modes_give_the_proposal_and_the_decode() {
-    let input = bench_like(64);
-    let ops = delete_leg();
-    let p = exact_proposal(&input, &ops, TRUNC).expect("proposal");
+    let (input, ops, p) = leg_delete();
     let before = bench_like(32);
-    let after = exact_proposal(&before, &ops, TRUNC).expect("model edit");
+    let after = proposal(&before, &ops, TRUNC).expect("model edit");
     let geometry = CompositeSettings {
         mode: CompositeMode::Geometry,
         ..CompositeSettings::default()
@@ -175,7 +175,7 @@ fn geometry_and_model_modes_give_the_proposal_and_the_decode() {
     };
     let out = composite(&input, &p, &before, &after, &ops, TRUNC, &model).expect("model");
     assert_eq!(out.volume.n, 64);
-    assert_eq!(out.volume, resampled(&after, 64));
+    assert_eq!(out.volume, after.resampled(64));
     assert!(CompositeMode::parse("paper").is_err());
     assert_eq!(
         CompositeMode::parse("geometry").expect("parse"),
@@ -188,9 +188,7 @@ fn geometry_and_model_modes_give_the_proposal_and_the_decode() {
 
 #[test]
 fn a_model_change_that_undoes_the_edit_is_refused() {
-    let input = bench_like(64);
-    let ops = delete_leg();
-    let p = exact_proposal(&input, &ops, TRUNC).expect("proposal");
+    let (input, ops, p) = leg_delete();
     let before = bench_like(32);
     // The model's "edit" puts the leg back: its change would undo the delete.
     let after = before.clone();
