@@ -493,17 +493,7 @@ fn cli_runs_every_operator_and_chains_latents() {
     // No silent overwrite.
     let spec = dir.path().join("drag.json");
     let out = dir.path().join("drag.glb");
-    let err = cns_edit_app::cli::run_args([
-        "cns-edit",
-        "edit",
-        "--input",
-        current.to_str().expect("utf8"),
-        "--spec",
-        spec.to_str().expect("utf8"),
-        "--out",
-        out.to_str().expect("utf8"),
-    ])
-    .expect_err("exists");
+    let err = cli_edit(&current, &spec, &out, &[]).expect_err("exists");
     assert!(format!("{err:#}").contains("exists"), "{err:#}");
 }
 
@@ -514,9 +504,7 @@ fn cli_rejects_bad_specs_before_any_work() {
         return;
     }
     let dir = tempfile::tempdir().expect("tempdir");
-    let input = dir.path().join("bench.obj");
-    cns_edit_engine::geometry::export::save_mesh(&primitives::demo_bench(), &input, false)
-        .expect("writes the demo bench");
+    let input = demo_bench_obj(dir.path());
     let cases = [
         (
             r#"{"op": "delete", "region": {"kind": "box", "min": [0.3, 0.3, 0.3], "max": [0.31, 0.31, 0.31]}}"#,
@@ -548,17 +536,7 @@ fn cli_rejects_bad_specs_before_any_work() {
         std::fs::write(&spec, json).expect("writes");
         let out = dir.path().join("bad.glb");
         let start = std::time::Instant::now();
-        let err = cns_edit_app::cli::run_args([
-            "cns-edit",
-            "edit",
-            "--input",
-            input.to_str().expect("utf8"),
-            "--spec",
-            spec.to_str().expect("utf8"),
-            "--out",
-            out.to_str().expect("utf8"),
-        ])
-        .expect_err("bad spec");
+        let err = cli_edit(&input, &spec, &out, &[]).expect_err("bad spec");
         let msg = format!("{err:#}");
         assert!(msg.contains(expected), "{json}: {msg}");
         assert!(!out.exists());
@@ -578,9 +556,7 @@ fn cli_rejects_a_document_resolution_out_of_range() {
         return;
     }
     let dir = tempfile::tempdir().expect("tempdir");
-    let input = dir.path().join("bench.obj");
-    cns_edit_engine::geometry::export::save_mesh(&primitives::demo_bench(), &input, false)
-        .expect("writes the demo bench");
+    let input = demo_bench_obj(dir.path());
     let spec = dir.path().join("delete.json");
     std::fs::write(
         &spec,
@@ -589,19 +565,7 @@ fn cli_rejects_a_document_resolution_out_of_range() {
     .expect("writes");
     for res in ["32", "300"] {
         let out = dir.path().join("out.glb");
-        let err = cns_edit_app::cli::run_args([
-            "cns-edit",
-            "edit",
-            "--input",
-            input.to_str().expect("utf8"),
-            "--spec",
-            spec.to_str().expect("utf8"),
-            "--out",
-            out.to_str().expect("utf8"),
-            "--res",
-            res,
-        ])
-        .expect_err("bad resolution");
+        let err = cli_edit(&input, &spec, &out, &["--res", res]).expect_err("bad resolution");
         let msg = format!("{err:#}");
         assert!(msg.contains("--res") && msg.contains("64-256"), "{msg}");
         assert!(!out.exists());
@@ -666,8 +630,12 @@ fn composite_keeps_the_input_outside_the_zone_for_every_operator() {
         let c = outcome.composite;
         eprintln!("{name}: {c:?}");
         assert_eq!(edited.volume.n, 128);
-        let proposal = composite::exact_proposal(&input, std::slice::from_ref(&op), rep.truncation)
-            .expect("proposal");
+        let proposal = cns_edit_engine::ops::geometry::proposal(
+            &input,
+            std::slice::from_ref(&op),
+            rep.truncation,
+        )
+        .expect("proposal");
         let w = composite::zone_weight(&input, &proposal, std::slice::from_ref(&op), band);
         let outside = w.iter().filter(|x| **x == 0.0).count();
         assert!(outside > input.data.len() / 2, "{name}: the zone is local");
@@ -694,4 +662,33 @@ fn composite_keeps_the_input_outside_the_zone_for_every_operator() {
             );
         }
     }
+}
+
+/// Runs `cns-edit edit --input INPUT --spec SPEC --out OUT EXTRA...`.
+fn cli_edit(
+    input: &std::path::Path,
+    spec: &std::path::Path,
+    out: &std::path::Path,
+    extra: &[&str],
+) -> anyhow::Result<()> {
+    let mut args = vec![
+        "cns-edit".to_string(),
+        "edit".into(),
+        "--input".into(),
+        input.to_string_lossy().into_owned(),
+        "--spec".into(),
+        spec.to_string_lossy().into_owned(),
+        "--out".into(),
+        out.to_string_lossy().into_owned(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    cns_edit_app::cli::run_args(args)
+}
+
+/// The demo bench written as `bench.obj` in `dir`.
+fn demo_bench_obj(dir: &std::path::Path) -> PathBuf {
+    let input = dir.join("bench.obj");
+    cns_edit_engine::geometry::export::save_mesh(&primitives::demo_bench(), &input, false)
+        .expect("writes the demo bench");
+    input
 }
