@@ -1,6 +1,8 @@
 //! Helpers shared by the end-to-end tests: where the shared data and tools are, and how a
 //! test that cannot find them reports that it was skipped (or fails, in CI).
 
+pub mod editor;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

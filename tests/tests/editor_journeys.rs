@@ -33,113 +33,20 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use cns_edit_app::editor::{EditorApp, EditorInit};
-use cns_edit_app::engine_link::{self, LoadedModel};
+use cns_edit_app::editor::EditorApp;
+use cns_edit_app::engine_link::LoadedModel;
 use cns_edit_app::tools::{self, Gizmo, Tool};
-use cns_edit_app::viewport::adapter;
-use cns_edit_engine::cns::CnsConfig;
 use cns_edit_engine::edit::EditConfig;
 use cns_edit_engine::geometry::{Volume, bvh::MeshBvh};
 use cns_edit_engine::ops::Operation;
+use cns_edit_tests::editor::{
+    DroppedPath, JOB_TIMEOUT, drag, fast_config, harness, has_gpu, history_labels, median, model,
+    notification_texts, screen, wait_idle,
+};
 use eframe::egui;
 use egui_kittest::kittest::{NodeT, Queryable};
 use egui_kittest::{Harness, SnapshotOptions};
 use glam::{Quat, Vec3};
-
-/// Longest an encode or edit may take here (2 CPU cores, debug build of the app).
-const JOB_TIMEOUT: Duration = Duration::from_secs(900);
-
-fn has_gpu(test: &str) -> bool {
-    match adapter::headless_gpu(true) {
-        Ok(Some(_)) => true,
-        Ok(None) | Err(_) => {
-            if std::env::var_os("CNS_REQUIRE_GPU").is_some() {
-                panic!("{test}: no wgpu adapter and CNS_REQUIRE_GPU is set");
-            }
-            println!("skipped {test}: no wgpu adapter");
-            false
-        }
-    }
-}
-
-/// Few steps: the mechanics, not the quality.
-fn fast_config() -> EditConfig {
-    EditConfig {
-        cns: CnsConfig {
-            max_steps: 8,
-            ..CnsConfig::default()
-        },
-        refine_steps: 2,
-        decode_steps: 4,
-        ..EditConfig::default()
-    }
-}
-
-fn model(test: &str, config: EditConfig) -> Option<LoadedModel> {
-    let dir = engine_link::default_model_dir();
-    if !dir.join("config.json").is_file() {
-        if std::env::var_os("CNS_REQUIRE_MODEL").is_some() {
-            panic!(
-                "{test}: no model in {} and CNS_REQUIRE_MODEL is set",
-                dir.display()
-            );
-        }
-        println!("skipped {test}: no trained model in {}", dir.display());
-        return None;
-    }
-    Some(LoadedModel::load_with(&dir, config).expect("the model loads"))
-}
-
-fn harness(model: Option<LoadedModel>) -> Harness<'static, EditorApp> {
-    let init = EditorInit::new(model).expect("default shape");
-    let mut harness = Harness::builder()
-        .with_size(egui::vec2(1280.0, 800.0))
-        .wgpu()
-        .build_eframe(move |cc| EditorApp::new(cc, init));
-    harness.run_steps(3);
-    harness
-}
-
-/// Steps the UI until no job runs and the viewport shows the present state; returns the UI
-/// time of each frame (ms).
-fn wait_idle(harness: &mut Harness<'static, EditorApp>) -> Vec<f32> {
-    let start = Instant::now();
-    let mut frames = Vec::new();
-    loop {
-        harness.step();
-        frames.push(harness.state().ui_milliseconds());
-        if !harness.state().is_busy() && harness.state().is_shown() {
-            return frames;
-        }
-        assert!(
-            start.elapsed() < JOB_TIMEOUT,
-            "the job did not finish in time"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-fn screen(harness: &Harness<'static, EditorApp>, p: Vec3) -> egui::Pos2 {
-    harness
-        .state()
-        .screen_position(p)
-        .expect("the point is in front of the camera")
-}
-
-/// Presses at `from`, moves through `steps` points to `to`, releases.
-fn drag(harness: &mut Harness<'static, EditorApp>, from: egui::Pos2, to: egui::Pos2, steps: usize) {
-    harness.hover_at(from);
-    harness.step();
-    harness.drag_at(from);
-    harness.step();
-    for s in 1..=steps {
-        let t = s as f32 / steps as f32;
-        harness.hover_at(from + (to - from) * t);
-        harness.step();
-    }
-    harness.drop_at(to);
-    harness.step();
-}
 
 /// Paints a stroke along the seat's top (x from -0.3 to 0.3 at z = -0.12) with the brush.
 fn paint_seat(harness: &mut Harness<'static, EditorApp>, radius: f32) {
@@ -279,33 +186,6 @@ fn journey_c_save_as_glb_validates() {
     if let Some((ok, report)) = cns_edit_tests::validate_gltf(&path) {
         assert!(ok, "glTF validator: {report}");
     }
-}
-
-fn median(values: &[f32]) -> f32 {
-    let mut v = values.to_vec();
-    v.sort_by(f32::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(0.0)
-}
-
-fn history_labels(harness: &Harness<'static, EditorApp>) -> Vec<String> {
-    harness
-        .state()
-        .document()
-        .history
-        .entries()
-        .iter()
-        .map(|e| e.label.clone())
-        .collect()
-}
-
-fn notification_texts(harness: &Harness<'static, EditorApp>) -> Vec<String> {
-    harness
-        .state()
-        .notifications()
-        .items()
-        .iter()
-        .map(|n| n.text.clone())
-        .collect()
 }
 
 /// Journey (a) up to Done; returns the region's inside cells before and after.
@@ -539,20 +419,6 @@ fn save_docs_screenshot(harness: &mut Harness<'static, EditorApp>, name: &str) {
     let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs");
     std::fs::create_dir_all(&docs).expect("docs dir");
     image.save(docs.join(name)).expect("writes the screenshot");
-}
-
-/// A file dropped on the window, as eframe's integration hands it over.
-#[derive(Debug)]
-struct DroppedPath(std::path::PathBuf);
-
-impl egui::DroppedFile for DroppedPath {
-    fn path(&self) -> &Path {
-        &self.0
-    }
-
-    fn bytes(&self) -> Result<Vec<u8>, String> {
-        std::fs::read(&self.0).map_err(|e| e.to_string())
-    }
 }
 
 #[test]

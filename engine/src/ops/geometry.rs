@@ -11,7 +11,10 @@
 //!   space warp for drag (its falloff widened until it tears nothing apart) and resize (the resize's warp is the scaling of [`source_point`]
 //!   inside the region's slab, fading out over [`RESIZE_FALLOFF`] beside it), CSG subtraction
 //!   `max(d, -region)` for delete, CSG union of the moved part (`max(d, region)` carried
-//!   along) for copy and rotate, both for cut-paste.
+//!   along) for copy and rotate, both for cut-paste. Every moved part is sampled between
+//!   the grid's cells, which can cut a part thinner than a cell into slivers: the thin
+//!   parts a warp or a move tore are joined again along the forward map
+//!   ([`super::reconnect`]).
 //!
 //! Warps are applied backwards: the value at `p` is the input's at `f^-1(p)`, the inverse
 //! found by fixed-point iteration (the falloffs keep `f - id` a contraction). Operations of
@@ -21,6 +24,7 @@
 use glam::Vec3;
 use rayon::prelude::*;
 
+use super::reconnect::reconnect;
 use super::warp::{self, DRAG_FALLOFF, falloff, invert_warp};
 use super::{Operation, Region, unrotate};
 use crate::geometry::Volume;
@@ -159,24 +163,55 @@ fn map_cells(volume: &Volume, f: impl Fn(Vec3, f32) -> f32 + Sync) -> Volume {
 
 /// The backward warp of `src` by `disp`: the rest take `src` at the warp's inverse; a cell
 /// the warp does not move keeps its value (the inverse of an unmoved point is itself, so
-/// this only skips the iteration).
+/// this only skips the iteration). Thin parts the sampling tore are joined again
+/// ([`reconnect`]).
 fn warped(src: &Volume, disp: impl Fn(Vec3) -> Vec3 + Sync) -> Volume {
-    map_cells(src, |p, d| {
+    let mut out = map_cells(src, |p, d| {
         if disp(p) == Vec3::ZERO {
             d
         } else {
             src.sample(invert_warp(p, &disp))
         }
-    })
+    });
+    reconnect(src, &mut out, disp);
+    out
+}
+
+/// `p` moved onto the surface of `src` when it lies just outside it (within the truncation
+/// band, where the TSDF has a gradient): a few Newton steps along the gradient. Points on
+/// or inside the solid, and points too far out to see the surface, stay where they are.
+fn onto_surface(src: &Volume, p: Vec3) -> Vec3 {
+    let h = src.voxel_size();
+    let gradient = |q: Vec3| {
+        let d = |e: Vec3| (src.sample(q + e) - src.sample(q - e)) / (2.0 * h);
+        Vec3::new(d(Vec3::X * h), d(Vec3::Y * h), d(Vec3::Z * h))
+    };
+    let mut q = p;
+    for _ in 0..4 {
+        let v = src.sample(q);
+        let g = gradient(q);
+        if v <= 0.0 || g.length_squared() < 1e-6 {
+            break;
+        }
+        q -= g * (v / g.length_squared());
+    }
+    // A step no longer than the distance the TSDF gives (plus a cell) is a step to the surface.
+    if src.sample(q) < src.sample(p) && q.distance(p) <= src.sample(p) + h {
+        q
+    } else {
+        p
+    }
 }
 
 /// Falloff radii a drag's warp tries, as multiples of its smallest ([`DRAG_FALLOFF`]).
 const DRAG_RADIUS_STEPS: [f32; 4] = [1.0, 1.5, 2.0, 3.0];
 
-/// A drag's warp of `src` that does not tear it: the smallest falloff radius (of
+/// A drag's warp of `src` that does not tear it, its handle first moved onto the surface
+/// ([`onto_surface`]: a handle picked a little off the shape grabs the surface under it): the smallest falloff radius (of
 /// [`DRAG_RADIUS_STEPS`]) whose result has no more 6-connected solid components than `src`
 /// (a wider falloff stretches thin parts less); the widest when none holds.
 fn drag_without_tearing(src: &Volume, handle: Vec3, target: Vec3) -> Volume {
+    let handle = onto_surface(src, handle);
     let before = count_components(src, 0.0);
     let mut last = None;
     for scale in DRAG_RADIUS_STEPS {
@@ -203,14 +238,22 @@ pub fn proposal(tsdf: &Volume, ops: &[Operation], truncation: f32) -> Result<Vol
         let region_sdf = |p: Vec3| sdf.as_ref().map_or(4.0, |s| s.at(p));
         // The part of `src` in the region, seen at `q`.
         let part = |q: Vec3| src.sample(q).max(region_sdf(q));
+        // The part alone, where it is (for joining the moved copy's thin parts again).
+        let part_here = || map_cells(&src, |p, d| d.max(region_sdf(p)));
         volume = match op {
             Operation::Delete { .. } => map_cells(&src, |p, d| d.max(-region_sdf(p))),
             Operation::Copy { displacement, .. } => {
-                map_cells(&src, |p, d| d.min(part(p - *displacement)))
+                let mut out = map_cells(&src, |p, d| d.min(part(p - *displacement)));
+                reconnect(&part_here(), &mut out, |_| *displacement);
+                out
             }
-            Operation::CutPaste { displacement, .. } => map_cells(&src, |p, d| {
-                d.max(-region_sdf(p)).min(part(p - *displacement))
-            }),
+            Operation::CutPaste { displacement, .. } => {
+                let mut out = map_cells(&src, |p, d| {
+                    d.max(-region_sdf(p)).min(part(p - *displacement))
+                });
+                reconnect(&part_here(), &mut out, |_| *displacement);
+                out
+            }
             Operation::Rotate {
                 pivot,
                 axis,
@@ -218,7 +261,10 @@ pub fn proposal(tsdf: &Volume, ops: &[Operation], truncation: f32) -> Result<Vol
                 ..
             } => {
                 let back = unrotate(*pivot, *axis, *angle_degrees);
-                map_cells(&src, |p, d| d.max(-region_sdf(p)).min(part(back(p))))
+                let turn = unrotate(*pivot, *axis, -*angle_degrees);
+                let mut out = map_cells(&src, |p, d| d.max(-region_sdf(p)).min(part(back(p))));
+                reconnect(&part_here(), &mut out, |p| turn(p) - p);
+                out
             }
             Operation::Resize {
                 region,

@@ -17,6 +17,7 @@
 
 pub mod drag;
 pub mod geometry;
+pub mod reconnect;
 pub mod warp;
 
 use candle_core::Tensor;
