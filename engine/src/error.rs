@@ -41,6 +41,15 @@ pub enum Error {
     /// An argument or input value is out of its valid range.
     #[error("invalid input: {0}")]
     Invalid(String),
+    /// A tensor computation of the model failed: a numerical or internal failure of the
+    /// networks (candle's error, with what the engine was doing), not bad input.
+    #[error("{context}: the model's computation failed: {source}")]
+    Model {
+        /// What the engine was doing.
+        context: String,
+        /// candle's error.
+        source: Box<candle_core::Error>,
+    },
     /// The work was cancelled before it finished.
     #[error("cancelled")]
     Cancelled,
@@ -55,11 +64,37 @@ impl Error {
         }
     }
 
+    /// candle's error `e` met while doing `context`, as an [`Error::Model`].
+    pub fn from_candle(context: impl Into<String>, e: candle_core::Error) -> Self {
+        Self::Model {
+            context: context.into(),
+            source: Box::new(e),
+        }
+    }
+
     /// Shorthand for an [`Error::Io`] about `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Self::Io {
             path: path.into(),
             source,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn candle_errors_are_model_failures_with_their_context() {
+        let shape = candle_core::Error::Msg("shape mismatch in matmul".into());
+        let e = Error::from_candle("decoding", shape);
+        assert!(matches!(e, Error::Model { .. }), "{e:?}");
+        let text = e.to_string();
+        assert_eq!(
+            text,
+            "decoding: the model's computation failed: shape mismatch in matmul"
+        );
+        assert!(std::error::Error::source(&e).is_some());
     }
 }

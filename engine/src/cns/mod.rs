@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::diffusion::{NoiseSchedule, SeededRng, randn_like};
 use crate::model::{FeatureCut, UNet};
-use crate::train::optim::{AdamW, AdamWConfig};
+use crate::nn::optim::{AdamW, AdamWConfig};
 use crate::{Error, Result};
 pub use sample::sample_trilinear;
 
@@ -184,7 +184,7 @@ impl<'m> CnsSession<'m> {
         z0: &Tensor,
         config: CnsConfig,
     ) -> Result<Self> {
-        let c = |e: candle_core::Error| Error::Invalid(format!("edit setup: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("edit setup", e);
         let mut rng = SeededRng::new(config.seed);
         let noise = randn_like(x0, &mut rng).map_err(c)?;
         let x_t = schedule.q_sample(x0, &[config.t], &noise).map_err(c)?;
@@ -193,7 +193,7 @@ impl<'m> CnsSession<'m> {
 
     /// A session over an already computed x_t (e.g. from DDIM inversion).
     pub fn from_x_t(unet: &'m UNet, x_t: Tensor, z0: &Tensor, config: CnsConfig) -> Result<Self> {
-        let c = |e: candle_core::Error| Error::Invalid(format!("edit setup: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("edit setup", e);
         let device: &Device = x_t.device();
         let t = Tensor::new(&[config.t as f32], device).map_err(c)?;
         let j = unet.config().feature_block;
@@ -224,7 +224,7 @@ impl<'m> CnsSession<'m> {
             self.x_t_start = None;
             return Ok(());
         }
-        let c = |e: candle_core::Error| Error::Invalid(format!("x_t start: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("x_t start", e);
         let (_, channels, s, _, _) = self.x_t.dims5().map_err(c)?;
         let (_, _, m, _, _) = self.f0.dims5().map_err(c)?;
         let ratio = m as f32 / s as f32;
@@ -286,7 +286,7 @@ impl<'m> CnsSession<'m> {
             self.x_t_mask = None;
             return Ok(());
         }
-        let c = |e: candle_core::Error| Error::Invalid(format!("x_t support: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("x_t support", e);
         let (_, _, s, _, _) = self.x_t.dims5().map_err(c)?;
         let (_, _, m, _, _) = self.f0.dims5().map_err(c)?;
         // x_t cell centre -> F-cell coordinates (both cell-centred over the same cube).
@@ -322,7 +322,7 @@ impl<'m> CnsSession<'m> {
 
     /// F0 sampled at `points` (`[C, points]`), e.g. a copy's source values.
     pub fn f0_at(&self, points: &[Vec3]) -> Result<Tensor> {
-        sample_trilinear(&self.f0, points).map_err(|e| Error::Invalid(format!("sampling F0: {e}")))
+        sample_trilinear(&self.f0, points).map_err(|e| Error::from_candle("sampling F0", e))
     }
 
     /// Optimises z from z0 until F[Gamma] matches V. `on_step` sees each step's loss and can
@@ -350,7 +350,7 @@ impl<'m> CnsSession<'m> {
         protect: Option<&FeatureTargets>,
         on_step: &mut dyn FnMut(&StepView<'_>) -> Result<()>,
     ) -> Result<Optimized> {
-        let c = |e: candle_core::Error| Error::Invalid(format!("edit optimisation: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("edit optimisation", e);
         let z = Var::from_tensor(&self.z0).map_err(c)?;
         let adam_config = |lr| AdamWConfig {
             lr,

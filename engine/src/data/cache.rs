@@ -23,8 +23,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::representation::Normalization;
+use super::representation::RepresentationConfig;
 use super::split::{Split, fnv1a64};
-use crate::model::weights::RepresentationConfig;
 use crate::{Error, Result};
 
 /// Version of the cache file format (and of what goes into it: bump it when the TSDF or

@@ -24,9 +24,35 @@ use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::Volume;
-use crate::model::weights::RepresentationConfig;
-use crate::wavelet::{self, Array3, WaveletCoeffs, dwt_coeff_len};
+use crate::wavelet::{self, Array3, Mode, Wavelet, WaveletCoeffs, dwt_coeff_len};
 use crate::{Error, Result};
+
+/// How shapes are represented for the model (DESIGN §3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RepresentationConfig {
+    /// TSDF resolution the model works at.
+    pub resolution: usize,
+    /// TSDF truncation distance.
+    pub truncation: f32,
+    /// Wavelet of the decomposition.
+    pub wavelet: Wavelet,
+    /// Boundary mode of the decomposition.
+    pub mode: Mode,
+    /// Decomposition levels.
+    pub levels: usize,
+}
+
+impl Default for RepresentationConfig {
+    fn default() -> Self {
+        Self {
+            resolution: 64,
+            truncation: 0.1,
+            wavelet: Wavelet::Bior68,
+            mode: Mode::Periodization,
+            levels: 2,
+        }
+    }
+}
 
 /// Channels of the coarse volume: the approximation and the seven coarsest detail bands.
 pub const COARSE_CHANNELS: usize = 8;

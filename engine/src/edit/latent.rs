@@ -244,7 +244,7 @@ impl ShapeLatent {
     /// `(z [1, z_dim], x_t [1, c, s, s, s])` on `device`.
     pub fn to_tensors(&self, device: &Device) -> Result<(Tensor, Tensor)> {
         self.validate()?;
-        let c = |e: candle_core::Error| Error::Invalid(format!("latent tensors: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("latent tensors", e);
         let z = Tensor::from_vec(self.z.clone(), (1, self.z.len()), device).map_err(c)?;
         let x_t = Tensor::from_vec(self.x_t.clone(), self.x_t_dims.to_vec(), device).map_err(c)?;
         Ok((z, x_t))
@@ -252,7 +252,7 @@ impl ShapeLatent {
 
     /// A latent from tensors `z` (`[1, z_dim]`) and `x_t` (`[1, c, s, s, s]`).
     pub fn from_tensors(z: &Tensor, x_t: &Tensor, t: usize, seed: u64) -> Result<Self> {
-        let c = |e: candle_core::Error| Error::Invalid(format!("latent tensors: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("latent tensors", e);
         let (b, ch, s0, s1, s2) = x_t.dims5().map_err(c)?;
         let latent = Self {
             z: z.flatten_all()

@@ -179,7 +179,7 @@ pub struct EditEngine {
 }
 
 fn cerr(context: &'static str) -> impl Fn(candle_core::Error) -> Error {
-    move |e| Error::Invalid(format!("{context}: {e}"))
+    move |e| Error::from_candle(context, e)
 }
 
 impl EditEngine {

@@ -156,7 +156,7 @@ pub fn wavelet_edit(
     ops: &[Operation],
     device: &candle_core::Device,
 ) -> Result<Volume> {
-    let c = |e: candle_core::Error| Error::Invalid(format!("wavelet baseline: {e}"));
+    let c = |e: candle_core::Error| Error::from_candle("wavelet baseline", e);
     let to_coarse = |volume: &Volume| -> Result<CoarseVolume> {
         let x0 = model.coarse_of(volume, device)?;
         let (_, channels, size, _, _) = x0.dims5().map_err(c)?;

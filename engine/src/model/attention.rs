@@ -10,6 +10,8 @@ use candle_nn::VarBuilder;
 use super::resblock::{norm, zero_conv3d};
 use crate::nn::{Conv3d, Conv3dConfig, GroupNorm};
 
+use crate::nn::profile::{self, OpKind};
+
 /// Attention over the `d * h * w` cells of `[batch, c, d, h, w]`.
 #[derive(Clone, Debug)]
 pub struct AttentionBlock {
@@ -56,6 +58,8 @@ impl Module for AttentionBlock {
             .qkv
             .forward(&self.norm.forward(x)?)?
             .reshape((b, 3, self.heads, dh, n))?;
+        // The attention proper (its norm and 1x1 convolutions are timed as such).
+        let timer = profile::timer(OpKind::AttentionForward);
         // [b, heads, n, dh] queries and values, [b, heads, dh, n] keys.
         let q = qkv.i((.., 0))?.transpose(2, 3)?.contiguous()?;
         let k = qkv.i((.., 1))?.contiguous()?;
@@ -66,6 +70,7 @@ impl Module for AttentionBlock {
             .transpose(2, 3)?
             .contiguous()?
             .reshape((b, c, d, h, w))?;
+        drop(timer);
         x + self.proj.forward(&out)?
     }
 }

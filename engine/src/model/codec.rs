@@ -12,7 +12,7 @@ use crate::geometry::Volume;
 use crate::{Error, Result};
 
 fn cerr(e: candle_core::Error) -> Error {
-    Error::Invalid(format!("shape model: {e}"))
+    Error::from_candle("shape model", e)
 }
 
 impl ShapeModel {

@@ -6,11 +6,11 @@ use candle_core::{Tensor, Var};
 
 use super::weights::ShapeModel;
 use crate::diffusion::{NoiseSchedule, SeededRng, randn, randn_like};
-use crate::train::optim::{AdamW, AdamWConfig};
+use crate::nn::optim::{AdamW, AdamWConfig};
 use crate::{Error, Result};
 
 fn cerr(e: candle_core::Error) -> Error {
-    Error::Invalid(format!("shape model: {e}"))
+    Error::from_candle("shape model", e)
 }
 
 /// Settings of the z refinement (DESIGN §3: a few hundred Adam steps at lr 5e-2 on a GPU;

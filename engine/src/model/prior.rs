@@ -107,14 +107,13 @@ impl LatentPrior {
                 out.push(v as f32);
             }
         }
-        Tensor::from_vec(out, (count, d), device)
-            .map_err(|e| Error::Invalid(format!("code prior: {e}")))
+        Tensor::from_vec(out, (count, d), device).map_err(|e| Error::from_candle("code prior", e))
     }
 
     /// Writes `dir/prior.safetensors`.
     pub fn save(&self, dir: &Path) -> Result<()> {
         let d = self.dim();
-        let c = |e: candle_core::Error| Error::Invalid(format!("code prior: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("code prior", e);
         let tensors: HashMap<String, Tensor> = [
             (
                 "mean".to_owned(),

@@ -16,7 +16,6 @@ use super::config::{DetailConfig, EncoderConfig, UNetConfig};
 use super::{DetailDecoder, Encoder, UNet};
 use crate::data::representation::Normalization;
 use crate::diffusion::ScheduleConfig;
-use crate::wavelet::{Mode, Wavelet};
 use crate::{Error, Result};
 
 /// Version of the model file format this build reads and writes.
@@ -28,32 +27,7 @@ pub const CONFIG_FILE: &str = "config.json";
 /// File name of the weights inside a model folder.
 pub const WEIGHTS_FILE: &str = "model.safetensors";
 
-/// How shapes are represented for the model (DESIGN §3).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct RepresentationConfig {
-    /// TSDF resolution the model works at.
-    pub resolution: usize,
-    /// TSDF truncation distance.
-    pub truncation: f32,
-    /// Wavelet of the decomposition.
-    pub wavelet: Wavelet,
-    /// Boundary mode of the decomposition.
-    pub mode: Mode,
-    /// Decomposition levels.
-    pub levels: usize,
-}
-
-impl Default for RepresentationConfig {
-    fn default() -> Self {
-        Self {
-            resolution: 64,
-            truncation: 0.1,
-            wavelet: Wavelet::Bior68,
-            mode: Mode::Periodization,
-            levels: 2,
-        }
-    }
-}
+pub use crate::data::representation::RepresentationConfig;
 
 /// Everything that describes a model folder, stored as its `config.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -39,6 +39,7 @@ use candle_core::{CpuStorage, CustomOp2, DType, Layout, Module, Result, Shape, T
 use candle_nn::{Init, VarBuilder};
 
 use super::im2col::{ConvGeom, out_len};
+use super::profile::{self, OpKind};
 
 mod cpu;
 mod direct;
@@ -331,6 +332,7 @@ impl CustomOp2 for Conv3dOp {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
+        let _timer = profile::timer(OpKind::ConvForward);
         let g = geometry(l1.dims(), l2.dims(), cfg_of(&self.g))?;
         if !l2.is_contiguous() {
             bail!("conv3d: weight must be contiguous");
@@ -386,6 +388,7 @@ impl CustomOp2 for BackwardWeight {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
+        let _timer = profile::timer(OpKind::ConvWeightGrad);
         let g = &self.0.g;
         check_dims("input", l1.dims(), &[g.b, g.c, g.d, g.h, g.w])?;
         check_dims("output gradient", l2.dims(), &[g.b, g.o, g.od, g.oh, g.ow])?;
@@ -415,6 +418,7 @@ impl CustomOp2 for BackwardInput {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
+        let _timer = profile::timer(OpKind::ConvInputGrad);
         let g = &self.0.g;
         check_dims("output gradient", l1.dims(), &[g.b, g.o, g.od, g.oh, g.ow])?;
         check_dims("weight", l2.dims(), &[g.o, g.c, g.kd, g.kh, g.kw])?;

@@ -17,6 +17,8 @@ use candle_core::{
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
+use super::profile::{self, OpKind};
+
 /// Groups and epsilon of a [`GroupNorm`].
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GroupNormConfig {
@@ -334,6 +336,7 @@ impl CustomOp3 for GroupNormOp {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
+        let _timer = profile::timer(OpKind::GroupNormForward);
         let d = check(l1, l2, self.groups)?;
         let y = match s1.dtype() {
             DType::F32 => CpuStorage::F32(forward::<f32>(
@@ -390,6 +393,7 @@ impl CustomOp3 for GroupNormBackward {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
+        let _timer = profile::timer(OpKind::GroupNormBackward);
         let d = check(l1, l2, self.0.groups)?;
         if l3.dims() != l1.dims() {
             bail!(

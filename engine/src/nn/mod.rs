@@ -9,6 +9,9 @@
 //! - [`GroupNorm`] / [`group_norm`]: group norm over 5D volumes, fused on the CPU (candle-nn's
 //!   composed version elsewhere).
 //! - [`upsample_nearest2x`] and [`avg_pool2x`]: resampling by 2 along each axis.
+//! - [`optim`]: AdamW over named `Var`s with resumable state (training, the z refinement and
+//!   the coupled optimisation all use it).
+//! - [`profile`]: the kernels' time by kind of op, for the model benchmark.
 //!
 //! Everything works on f32 (and f64, used by the finite-difference tests) on the CPU; on other
 //! devices the same functions fall back to compositions of candle ops (slower for `conv3d`).
@@ -16,6 +19,8 @@
 mod conv3d;
 mod group_norm;
 mod im2col;
+pub mod optim;
+pub mod profile;
 mod resample;
 
 pub use conv3d::{CHUNK_ELEMS, Conv3d, Conv3dConfig, conv3d, conv3d_composed};

@@ -13,6 +13,8 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor, WithDType, bail};
 use rayon::prelude::*;
 
+use super::profile::{self, OpKind};
+
 /// Nearest-neighbour upsampling by 2: `[b, c, d, h, w] -> [b, c, 2d, 2h, 2w]`.
 pub fn upsample_nearest2x(x: &Tensor) -> Result<Tensor> {
     let (b, c, d, h, w) = dims5(x, "upsample_nearest2x")?;
@@ -141,6 +143,7 @@ impl CustomOp1 for Upsample2x {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let _timer = profile::timer(OpKind::Resample);
         let (start, p) = planes(l, self.name())?;
         let y = dispatch!(self.name(), s, upsample(start, p, self.scale));
         let dims = l.dims();
@@ -162,6 +165,7 @@ impl CustomOp1 for AvgPool2x {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let _timer = profile::timer(OpKind::Resample);
         SumPool2x { scale: 0.125 }.cpu_fwd(s, l)
     }
 
@@ -183,6 +187,7 @@ impl CustomOp1 for SumPool2x {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let _timer = profile::timer(OpKind::Resample);
         let (start, p) = planes(l, self.name())?;
         if p[1] % 2 != 0 || p[2] % 2 != 0 || p[3] % 2 != 0 {
             bail!(

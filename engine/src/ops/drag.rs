@@ -67,7 +67,7 @@ impl DragState {
 
     /// A drag from `handle` to `target` (F-cell coordinates) on a volume whose F0 is `f0`.
     pub fn new(handle: Vec3, target: Vec3, f0: &Tensor, tolerance: f32) -> Result<Self> {
-        let c = |e: candle_core::Error| Error::Invalid(format!("drag setup: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("drag setup", e);
         let (_, _, nx, ny, nz) = f0.dims5().map_err(c)?;
         let handle_feature = sample_trilinear(f0, &[handle]).map_err(c)?;
         Ok(Self {
@@ -96,7 +96,7 @@ impl DragState {
             self.started = true;
             return Ok(());
         }
-        let c = |e: candle_core::Error| Error::Invalid(format!("drag tracking: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("drag tracking", e);
         let candidates: Vec<Vec3> = ball_offsets(R2)
             .into_iter()
             .map(|o| (self.point + o).clamp(Vec3::ZERO, self.max))
@@ -126,7 +126,7 @@ impl DragState {
     /// Motion supervision targets from the current F: the patch around P_k, moved one step
     /// toward the target, should carry the patch's current values.
     pub fn supervision(&self, features: &Tensor) -> Result<FeatureTargets> {
-        let c = |e: candle_core::Error| Error::Invalid(format!("drag supervision: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("drag supervision", e);
         let to_target = self.target - self.point;
         let distance = to_target.length();
         let u = if distance > 1e-6 {

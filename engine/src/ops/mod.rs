@@ -453,7 +453,7 @@ impl EditTargets {
             0 => None,
             1 => fixed.pop(),
             _ => {
-                let c = |e: candle_core::Error| invalid(format!("joining targets: {e}"));
+                let c = |e: candle_core::Error| Error::from_candle("joining targets", e);
                 let values: Vec<&Tensor> = fixed.iter().map(|f| &f.values).collect();
                 let values = Tensor::cat(&values, 1).map_err(c)?;
                 let points = fixed
@@ -518,7 +518,7 @@ impl TargetSource for EditTargets {
         let fixed_done = match &self.fixed {
             None => true,
             Some(f) => {
-                let c = |e: candle_core::Error| invalid(format!("edit loss: {e}"));
+                let c = |e: candle_core::Error| Error::from_candle("edit loss", e);
                 let loss = (sample_trilinear(features, &f.points).map_err(c)? - &f.values)
                     .and_then(|d| d.abs())
                     .and_then(|d| d.mean_all())
@@ -531,7 +531,7 @@ impl TargetSource for EditTargets {
         if fixed_done && self.drags.iter().all(DragState::arrived) {
             return Ok(None);
         }
-        let c = |e: candle_core::Error| invalid(format!("joining targets: {e}"));
+        let c = |e: candle_core::Error| Error::from_candle("joining targets", e);
         let mut points = Vec::new();
         let mut values = Vec::new();
         if let Some(f) = &self.fixed {

@@ -49,7 +49,7 @@ impl TrainingSet for SplitTrainingSet<'_> {
                     &self.representation,
                 )?);
             }
-            let cerr = |e: candle_core::Error| Error::Invalid(format!("training batch: {e}"));
+            let cerr = |e: candle_core::Error| Error::from_candle("training batch", e);
             let input = Tensor::from_vec(input, (indices.len(), 1, 2 * s, 2 * s, 2 * s), device)
                 .map_err(cerr)?;
             let target = self.split.fine_batch(indices, device)?;

@@ -9,7 +9,6 @@
 
 pub mod bench_set;
 pub mod ema;
-pub mod optim;
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -22,9 +21,9 @@ use crate::diffusion::{
     NoiseSchedule, RandomSource, SeededRng, TimestepSampler, TimestepSampling, randn_like,
 };
 use crate::model::weights::{self, ModelConfig, ShapeModel};
+use crate::nn::optim::{AdamW, AdamWConfig};
 use crate::{Error, Result};
 use ema::Ema;
-use optim::{AdamW, AdamWConfig};
 
 /// File names inside a checkpoint folder.
 pub const CHECKPOINT_TENSORS: &str = "checkpoint.safetensors";
@@ -144,7 +143,7 @@ struct CheckpointState {
 }
 
 fn cerr(e: candle_core::Error) -> Error {
-    Error::Invalid(format!("training: {e}"))
+    Error::from_candle("training", e)
 }
 
 /// A training run in memory.

@@ -54,6 +54,15 @@ pub(crate) use kernels::Isa;
 pub(crate) use kernels::with_isa;
 use kernels::{Forward, LANES, WeightGrad, record, selected};
 
+/// The signature of the forward kernels (`forward_tile` of `avx512.rs` and `avx2.rs`).
+type ForwardFn = unsafe fn(*const f32, usize, &[usize], usize, *const f32, *mut f32);
+
+/// The signature of the weight-gradient kernels (`weight_tile`).
+type WeightFn = unsafe fn(*const f32, &[usize], usize, usize, *const f32, *mut f32);
+
+/// The signature of the pointwise kernels (`pointwise_tile`).
+type PointwiseFn = unsafe fn(*const f32, usize, usize, *const f32, usize, *mut f32);
+
 /// Most input and output channels of the direct path (3 registers of output channels).
 pub(crate) const MAX_CHANNELS: usize = 48;
 

@@ -32,7 +32,7 @@ use core::arch::x86_64::{
 };
 
 use super::LANES;
-use super::kernels::{ForwardFn, PointwiseFn, WeightFn};
+use super::{ForwardFn, PointwiseFn, WeightFn};
 
 /// Lanes of one ymm register of f32 (half a 16-lane block).
 #[cfg(target_arch = "x86_64")]

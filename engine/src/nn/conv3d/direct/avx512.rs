@@ -33,7 +33,7 @@ use core::arch::x86_64::{
 
 // Lanes of one zmm register of f32: one block of the packed layouts.
 use super::LANES;
-use super::kernels::{ForwardFn, PointwiseFn, WeightFn};
+use super::{ForwardFn, PointwiseFn, WeightFn};
 
 /// Whether this CPU runs the kernels.
 pub(super) fn available() -> bool {

@@ -20,7 +20,7 @@
 
 use std::sync::OnceLock;
 
-use super::{avx2, avx512};
+use super::{ForwardFn, PointwiseFn, WeightFn, avx2, avx512};
 
 /// Output channels per block of the packed layouts: one zmm register, two ymm.
 pub(super) const LANES: usize = 16;
@@ -107,15 +107,6 @@ pub(crate) fn with_isa<R>(isa: Option<Isa>, f: impl FnOnce() -> R) -> (R, [usize
     FORCED.with(|c| c.set(saved.0));
     (out, passes)
 }
-
-/// The signature of the forward kernels (`forward_tile` of `avx512.rs` and `avx2.rs`).
-pub(super) type ForwardFn = unsafe fn(*const f32, usize, &[usize], usize, *const f32, *mut f32);
-
-/// The signature of the weight-gradient kernels (`weight_tile`).
-pub(super) type WeightFn = unsafe fn(*const f32, &[usize], usize, usize, *const f32, *mut f32);
-
-/// The signature of the pointwise kernels (`pointwise_tile`).
-pub(super) type PointwiseFn = unsafe fn(*const f32, usize, usize, *const f32, usize, *mut f32);
 
 /// A forward kernel of one set for voxel stride `xs`, `nb` blocks of 16 output channels and
 /// tiles of `r` rows of `v` voxels.
