@@ -16,12 +16,12 @@ use cns_edit_engine::model::weights::ShapeModel;
 use cns_edit_engine::ops::Operation;
 use cns_edit_engine::worker::{Event, JobId, Worker};
 
-/// Environment variable naming the model folder (default: [`default_model_dir`]).
-pub const MODEL_DIR_ENV: &str = "CNS_EDIT_MODEL";
+pub use crate::assets::MODEL_DIR_ENV;
 
-/// The model the editor uses: `CNS_EDIT_MODEL` when set, else the shipped bench model.
+/// The model the editor uses: `CNS_EDIT_MODEL` when set, else the shipped bench model (the
+/// commands' rule, [`crate::assets::model_dir_for`], without a `--model`).
 pub fn default_model_dir() -> PathBuf {
-    std::env::var_os(MODEL_DIR_ENV).map_or_else(|| crate::assets::model_dir("bench"), PathBuf::from)
+    crate::assets::model_dir_for(None, "bench")
 }
 
 /// The shipped default latent of a model folder: the code of its category's demo shape

@@ -23,7 +23,8 @@ use cns_edit_app::viewport::{
     OffscreenTarget, OrbitCamera, SdfRenderer, SdfScene, ViewSettings, ViewUniforms,
     adapter::{self, HeadlessGpu},
     cpu_reference,
-    renderer::{VolumeSampling, wait_idle},
+    offscreen::wait_idle,
+    renderer::VolumeSampling,
 };
 use cns_edit_engine::geometry::{
     Volume,

@@ -16,6 +16,8 @@
 pub mod adapter;
 pub mod camera;
 pub mod cpu_reference;
+pub mod gpu_resources;
+pub mod offscreen;
 pub mod overlay;
 pub mod preview;
 pub mod renderer;
@@ -25,9 +27,10 @@ pub mod uniforms;
 pub mod widget;
 
 pub use camera::OrbitCamera;
+pub use offscreen::OffscreenTarget;
 pub use overlay::{Marker, RegionOverlay};
 pub use preview::PreviewMesh;
-pub use renderer::{OffscreenTarget, SdfRenderer, ViewportCallback};
+pub use renderer::{SdfRenderer, ViewportCallback};
 pub use scene::SdfScene;
 pub use uniforms::{ViewSettings, ViewUniforms};
 pub use widget::Viewport;

@@ -25,7 +25,7 @@ use cns_edit_engine::model::generate::RefineConfig;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use crate::train_cmd::load_dataset;
+use crate::cli::dataset::load_dataset;
 
 /// Arguments of `cns-edit eval-recon`.
 #[derive(Debug, Args)]
@@ -210,12 +210,7 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
     if args.steps == 0 {
         bail!("--steps must be at least 1");
     }
-    let dir = args
-        .model
-        .clone()
-        .unwrap_or_else(|| crate::assets::model_dir("bench"));
-    let model = ShapeModel::load(&dir, &Device::Cpu)
-        .with_context(|| format!("loading the model in {}", dir.display()))?;
+    let (dir, model) = crate::assets::load_model(args.model.as_deref(), "bench")?;
     let dataset = load_dataset(
         &args.data,
         &model.config.category,

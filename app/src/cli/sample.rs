@@ -14,7 +14,7 @@ use cns_edit_engine::model::ShapeModel;
 use cns_edit_engine::model::prior::{LatentPrior, PRIOR_FILE};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::render_cmd::{render_grid, save_png};
+use crate::cli::render::{render_grid, save_png};
 
 /// Arguments of `cns-edit sample`.
 #[derive(Debug, Args)]
@@ -69,12 +69,7 @@ pub fn sample(args: &SampleArgs) -> Result<()> {
     if args.count == 0 || args.steps == 0 {
         bail!("--count and --steps must be at least 1");
     }
-    let dir = args
-        .model
-        .clone()
-        .unwrap_or_else(|| crate::assets::model_dir("bench"));
-    let model = ShapeModel::load(&dir, &Device::Cpu)
-        .with_context(|| format!("loading the model in {}", dir.display()))?;
+    let (dir, model) = crate::assets::load_model(args.model.as_deref(), "bench")?;
     let prior = LatentPrior::load(&dir).with_context(|| {
         format!(
             "the model in {} has no code prior ({PRIOR_FILE}); write one with `cns-edit export-model`",

@@ -10,7 +10,6 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::cns::{CnsConfig, OptimizedVariables};
 use cns_edit_engine::edit::composite::{self, CompositeMode};
 use cns_edit_engine::edit::spec::{self, EditSpec};
@@ -18,7 +17,6 @@ use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLaten
 use cns_edit_engine::geometry::frame::CanonicalFrame;
 use cns_edit_engine::geometry::tsdf::TsdfParams;
 use cns_edit_engine::geometry::{TriMesh, export, import, pipeline};
-use cns_edit_engine::model::ShapeModel;
 
 use crate::progress::Progress;
 
@@ -157,16 +155,7 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     }
     composite::check_resolution(args.res, "--res")?;
     let spec: EditSpec = spec::load(&args.spec)?;
-    let model_dir = args
-        .model
-        .clone()
-        .unwrap_or_else(|| crate::assets::model_dir("bench"));
-    let model = ShapeModel::load(&model_dir, &Device::Cpu).with_context(|| {
-        format!(
-            "loading the model from {} (pass --model DIR)",
-            model_dir.display()
-        )
-    })?;
+    let (_, model) = crate::assets::load_model(args.model.as_deref(), "bench")?;
     let mut config = EditConfig::default();
     if let Some(steps) = args.max_steps {
         config.cns.max_steps = steps;

@@ -9,6 +9,16 @@ use cns_edit_engine::geometry::{export, import, pipeline, tsdf::TsdfParams};
 
 use crate::progress::Progress;
 
+pub mod dataset;
+pub mod edit;
+pub mod eval;
+pub mod eval_recon;
+pub mod export_model;
+pub mod latent;
+pub mod render;
+pub mod sample;
+pub mod train;
+
 /// CNS-Edit: edit 3D shapes in a learned shape space.
 ///
 /// Without a subcommand, opens the editor window. Subcommands run headless.
@@ -32,23 +42,23 @@ pub enum Command {
     /// Print statistics of a mesh or voxel file.
     Info(InfoArgs),
     /// Train the shape model (encoder + diffusion U-Net + detail decoder) on a category.
-    Train(crate::train_cmd::TrainArgs),
+    Train(crate::cli::train::TrainArgs),
     /// Apply an edit spec (JSON) to a mesh, voxel file or saved latent.
-    Edit(crate::edit_cmd::EditArgs),
+    Edit(crate::cli::edit::EditArgs),
     /// Encode a mesh or voxel file into a latent (.cnslatent) of the model.
-    Encode(crate::latent_cmd::EncodeArgs),
+    Encode(crate::cli::latent::EncodeArgs),
     /// Decode a latent (.cnslatent) into a mesh.
-    Decode(crate::latent_cmd::DecodeArgs),
+    Decode(crate::cli::latent::DecodeArgs),
     /// Turn a training run's checkpoint into a model folder (weights, config, code prior).
-    ExportModel(crate::export_cmd::ExportArgs),
+    ExportModel(crate::cli::export_model::ExportArgs),
     /// Reconstruct the validation split and report IoU, Chamfer distance and time per shape.
-    EvalRecon(crate::eval_recon_cmd::EvalReconArgs),
+    EvalRecon(crate::cli::eval_recon::EvalReconArgs),
     /// Run an edit benchmark suite with our method and the baselines: CSV, markdown, renders.
-    Eval(crate::eval_cmd::EvalArgs),
+    Eval(crate::cli::eval::EvalArgs),
     /// Draw new shapes from a model's prior: meshes and a PNG grid.
-    Sample(crate::sample_cmd::SampleArgs),
+    Sample(crate::cli::sample::SampleArgs),
     /// Render shapes into a PNG grid on the CPU (headless).
-    Render(crate::render_cmd::RenderArgs),
+    Render(crate::cli::render::RenderArgs),
 }
 
 /// Arguments of `cns-edit convert`.
@@ -81,15 +91,15 @@ pub fn run(command: Command) -> Result<()> {
     match command {
         Command::Convert(args) => convert(&args),
         Command::Info(args) => info(&args),
-        Command::Train(args) => crate::train_cmd::train(&args),
-        Command::Edit(args) => crate::edit_cmd::edit(&args),
-        Command::Encode(args) => crate::latent_cmd::encode(&args),
-        Command::Decode(args) => crate::latent_cmd::decode(&args),
-        Command::ExportModel(args) => crate::export_cmd::export_model(&args),
-        Command::EvalRecon(args) => crate::eval_recon_cmd::eval_recon(&args),
-        Command::Eval(args) => crate::eval_cmd::eval(&args),
-        Command::Sample(args) => crate::sample_cmd::sample(&args),
-        Command::Render(args) => crate::render_cmd::render(&args),
+        Command::Train(args) => crate::cli::train::train(&args),
+        Command::Edit(args) => crate::cli::edit::edit(&args),
+        Command::Encode(args) => crate::cli::latent::encode(&args),
+        Command::Decode(args) => crate::cli::latent::decode(&args),
+        Command::ExportModel(args) => crate::cli::export_model::export_model(&args),
+        Command::EvalRecon(args) => crate::cli::eval_recon::eval_recon(&args),
+        Command::Eval(args) => crate::cli::eval::eval(&args),
+        Command::Sample(args) => crate::cli::sample::sample(&args),
+        Command::Render(args) => crate::cli::render::render(&args),
     }
 }
 

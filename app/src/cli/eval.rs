@@ -30,9 +30,9 @@ use cns_edit_engine::geometry::tsdf::{self, TsdfParams};
 use image::{Rgba, RgbaImage};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::edit_cmd::OptimizeArg;
-use crate::render_cmd::save_png;
-use crate::train_cmd::load_dataset;
+use crate::cli::dataset::load_dataset;
+use crate::cli::edit::OptimizeArg;
+use crate::cli::render::save_png;
 use crate::viewport::{OrbitCamera, SdfScene, ViewSettings, ViewUniforms, cpu_reference};
 
 /// How the model's output enters the composite (`--composite-form`).
@@ -187,15 +187,13 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
             );
         }
     }
-    let model_dir = args
-        .model
-        .clone()
-        .unwrap_or_else(|| crate::assets::model_dir(&suite.category));
+    let model_dir = crate::assets::model_dir_for(args.model.as_deref(), &suite.category);
     let model =
         eval::load_model(&model_dir, args.feature_block, &Device::Cpu).with_context(|| {
             format!(
-                "loading the model from {} (pass --model DIR)",
-                model_dir.display()
+                "loading the model from {} (pass --model DIR or set {})",
+                model_dir.display(),
+                crate::assets::MODEL_DIR_ENV
             )
         })?;
     if model.config.category != suite.category {

@@ -10,17 +10,13 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use cns_edit_engine::candle_core::Device;
-use cns_edit_engine::data::{BenchDataset, DatasetOptions};
+use cns_edit_engine::data::BenchDataset;
 use cns_edit_engine::model::weights::{ModelConfig, RepresentationConfig};
 use cns_edit_engine::train::bench_set::SplitTrainingSet;
 use cns_edit_engine::train::{CHECKPOINT_STATE, TrainConfig, TrainNetworks, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
 
-/// The shape categories there is training data for.
-pub const CATEGORIES: [&str; 2] = ["bench", "chair"];
-
-/// Folder of a run's checkpoint inside `--out`.
-pub const CHECKPOINT_DIR: &str = "checkpoint";
+use super::dataset::{CATEGORIES, CHECKPOINT_DIR, load_dataset};
 
 /// Arguments of `cns-edit train`.
 #[derive(Debug, Args)]
@@ -115,14 +111,6 @@ pub fn model_config(category: &str, width: Option<usize>) -> ModelConfig {
     cfg
 }
 
-fn default_cache() -> PathBuf {
-    std::env::var_os("XDG_CACHE_HOME")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
-        .unwrap_or_else(|| PathBuf::from(".cache"))
-        .join("cns-edit")
-}
-
 /// Runs `cns-edit train`.
 pub fn train(args: &TrainArgs) -> Result<()> {
     if !CATEGORIES.contains(&args.category.as_str()) {
@@ -165,7 +153,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             detail_batch: args.detail_batch,
             networks: args.only.into(),
             warmup_steps: args.warmup,
-            adamw: cns_edit_engine::train::optim::AdamWConfig {
+            adamw: cns_edit_engine::nn::optim::AdamWConfig {
                 lr: args.lr,
                 ..Default::default()
             },
@@ -274,7 +262,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     trainer.save_checkpoint(&checkpoint_dir, started.elapsed().as_secs_f64())?;
     let model_dir = args.out.join("model");
     trainer.export(&model_dir, cns_edit_engine::candle_core::DType::F16, true)?;
-    crate::export_cmd::write_prior(&model_dir, &dataset)?;
+    crate::cli::export_model::write_prior(&model_dir, &dataset)?;
     println!(
         "step {}: checkpoint in {}, model in {}",
         trainer.step(),
@@ -319,56 +307,4 @@ fn prepare_dataset(
         representation,
         args.max_shapes,
     )
-}
-
-/// Prepares the dataset of a category in `data` (`shapenet-bench/` binvox solids or
-/// `modelnet10-chair/chair.npy.gz`), or loads it from the cache folder (by default
-/// `~/.cache/cns-edit`), with a progress bar.
-pub fn load_dataset(
-    data: &Path,
-    category: &str,
-    cache: Option<&Path>,
-    representation: &RepresentationConfig,
-    max_shapes: Option<usize>,
-) -> Result<BenchDataset> {
-    let source = match category {
-        "bench" => data.join("shapenet-bench"),
-        "chair" => data.join("modelnet10-chair").join("chair.npy.gz"),
-        other => bail!("unknown category {other:?}: choose one of {CATEGORIES:?}"),
-    };
-    if !source.exists() {
-        bail!(
-            "{}: the data folder has no {category} data ({} is missing)",
-            data.display(),
-            source.display()
-        );
-    }
-    let cache = cache.map_or_else(default_cache, Path::to_path_buf);
-    let options = DatasetOptions {
-        max_shapes,
-        ..DatasetOptions::for_category(category)
-    };
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "dataset [{bar:30}] {pos}/{len} shapes ({elapsed}, eta {eta})",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
-    let progress = |done: usize, total: usize| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    };
-    let dataset = if category == "chair" {
-        BenchDataset::prepare_chairs(&source, &cache, representation, &options, &progress)
-    } else {
-        BenchDataset::prepare_with(&source, &cache, representation, &options, &progress)
-    }
-    .with_context(|| format!("preparing the dataset from {}", source.display()))?;
-    bar.finish_and_clear();
-    if dataset.from_cache() {
-        tracing::info!(folder = %dataset.cache_folder().display(), "dataset loaded from cache");
-    }
-    Ok(dataset)
 }

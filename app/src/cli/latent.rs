@@ -6,12 +6,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLatent};
 use cns_edit_engine::geometry::{export, marching_cubes};
-use cns_edit_engine::model::ShapeModel;
 
-use crate::edit_cmd::{frame_name, in_frame, is_latent, load_input};
+use crate::cli::edit::{frame_name, in_frame, is_latent, load_input};
 
 /// Arguments of `cns-edit encode`.
 #[derive(Debug, Args)]
@@ -66,15 +64,7 @@ pub struct DecodeArgs {
 }
 
 fn engine(model: Option<&PathBuf>, refine_steps: Option<usize>) -> Result<EditEngine> {
-    let dir = model
-        .cloned()
-        .unwrap_or_else(|| crate::assets::model_dir("bench"));
-    let model = ShapeModel::load(&dir, &Device::Cpu).with_context(|| {
-        format!(
-            "loading the model from {} (pass --model DIR)",
-            dir.display()
-        )
-    })?;
+    let (_, model) = crate::assets::load_model(model.map(PathBuf::as_path), "bench")?;
     let mut config = EditConfig::default();
     if let Some(steps) = refine_steps {
         config.refine_steps = steps;

@@ -14,7 +14,7 @@ use cns_edit_engine::model::weights::{WEIGHTS_FILE, load_config, save};
 use cns_edit_engine::train::{CHECKPOINT_STATE, Trainer, WeightSource};
 use indicatif::ProgressBar;
 
-use crate::train_cmd::{CHECKPOINT_DIR, load_dataset};
+use crate::cli::dataset::{CHECKPOINT_DIR, load_dataset};
 
 /// Which weights to export.
 #[derive(Clone, Copy, Debug, ValueEnum)]

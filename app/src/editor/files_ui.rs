@@ -1,0 +1,213 @@
+//! The editor's file flows: open (dialog, path or dropped file; meshes, voxels, latents and
+//! sessions), save as (mesh, latent or session, never overwriting without asking), and the
+//! prompt before closing with unsaved changes.
+
+use super::*;
+
+impl EditorApp {
+    /// Opens a mesh or voxel file (no dialog): read and converted on a background thread,
+    /// then encoded by the engine.
+    pub fn open_path(&mut self, path: &Path, ctx: &egui::Context) {
+        if self.is_busy() {
+            self.notifications.push(
+                Level::Warning,
+                "Busy: cancel the running job before opening a file.",
+            );
+            return;
+        }
+        if session::is_session_path(path) {
+            match session::load_session(path) {
+                Ok(doc) => {
+                    self.doc = doc;
+                    self.reset_tools();
+                    self.show_current(true);
+                    self.notifications
+                        .info(format!("Opened the session {}", path.display()));
+                }
+                Err(e) => self.notifications.error(format!("Open failed: {e:#}")),
+            }
+            return;
+        }
+        if files::is_latent_file(path) {
+            let Some(engine) = &mut self.engine else {
+                self.notifications
+                    .push(Level::Warning, "Opening a latent needs the trained model.");
+                return;
+            };
+            let submitted = ShapeLatent::load_shape(path)
+                .map_err(anyhow::Error::from)
+                .and_then(|(latent, exact)| {
+                    engine.decode(path.to_path_buf(), latent, exact.map(Arc::new))
+                });
+            if let Err(e) = submitted {
+                self.notifications.error(format!("Open failed: {e:#}"));
+            }
+            return;
+        }
+        let ctx = ctx.clone();
+        let n = self.document_resolution();
+        match LoadTask::spawn(path.to_path_buf(), n, move || ctx.request_repaint()) {
+            Ok(task) => {
+                self.load = Some(task);
+                self.load_progress = Some(("reading".into(), 0.0));
+            }
+            Err(e) => self.notifications.error(format!("{e:#}")),
+        }
+    }
+
+    /// Writes the present mesh to `path` (GLB/glTF/OBJ/STL by extension, in the opened
+    /// file's frame) without a dialog; an existing file is replaced only with `overwrite`.
+    pub fn save_as(&mut self, path: &Path, overwrite: bool) -> Result<()> {
+        if session::is_session_path(path) {
+            session::save_session(&self.doc, path, overwrite)?;
+            self.doc.mark_saved();
+            self.notifications
+                .info(format!("Saved the session {}", path.display()));
+            return Ok(());
+        }
+        if files::is_latent_file(path) {
+            let Some(shape) = &self.doc.current().shape else {
+                return Err(anyhow!(
+                    "the shape is not encoded yet: there is no latent to save"
+                ));
+            };
+            // The latent carries the document's frame and its exact shape, so it reopens as
+            // the user saw it, where it was.
+            let latent = ShapeLatent {
+                frame: Some(self.doc.frame),
+                ..shape.latent.clone()
+            };
+            latent.save_shape(Some(&shape.volume), path, overwrite)?;
+            self.notifications.info(format!("Saved {}", path.display()));
+            return Ok(());
+        }
+        files::save_mesh(&self.doc.current().mesh, &self.doc.frame, path, overwrite)?;
+        self.doc.mark_saved();
+        self.notifications.info(format!("Saved {}", path.display()));
+        Ok(())
+    }
+
+    pub(super) fn save_as_dialog(&mut self) {
+        let name = format!("{}.glb", self.doc.export_stem());
+        let Some(path) = files::save_dialog(&name) else {
+            return;
+        };
+        if path.exists()
+            && !files::confirm(
+                "Replace the file?",
+                &format!("{} exists. Replace it?", path.display()),
+            )
+        {
+            return;
+        }
+        if let Err(e) = self.save_as(&path, true) {
+            self.notifications.error(format!("Save failed: {e:#}"));
+        }
+    }
+
+    pub(super) fn reset_tools(&mut self) {
+        // The painted region lives on the document's grid, as at startup: the exact
+        // proposal cuts along it at that resolution.
+        self.tools.mask = tools::RegionMask::new(self.document_resolution());
+        self.tools.drag = None;
+        self.tools.pivot = None;
+        self.gesture = None;
+    }
+
+    pub(super) fn session_dialogs(&mut self, ui: &mut egui::Ui) {
+        let ctx = ui.ctx().clone();
+        if ui.button("Open Session…").clicked()
+            && let Some(dir) = rfd::FileDialog::new()
+                .set_title("Open a session folder (.cnssession)")
+                .pick_folder()
+        {
+            self.open_path(&dir, &ctx);
+        }
+        if ui.button("Save Session…").clicked()
+            && let Some(dir) = rfd::FileDialog::new()
+                .set_title("Save the session (latents and history)")
+                .set_file_name(format!(
+                    "{}.{}",
+                    self.doc.export_stem(),
+                    session::SESSION_EXTENSION
+                ))
+                .save_file()
+        {
+            let dir = if session::is_session_path(&dir) {
+                dir
+            } else {
+                dir.with_extension(session::SESSION_EXTENSION)
+            };
+            let replace = dir.exists()
+                && files::confirm(
+                    "Replace the session?",
+                    &format!("{} exists. Replace it?", dir.display()),
+                );
+            if dir.exists() && !replace {
+                return;
+            }
+            if let Err(e) = self.save_as(&dir, replace) {
+                self.notifications.error(format!("Save failed: {e:#}"));
+            }
+        }
+    }
+
+    pub(super) fn open_dialog(&mut self, ctx: &egui::Context) {
+        if let Some(path) = files::open_dialog() {
+            self.open_path(&path, ctx);
+        }
+    }
+
+    pub(super) fn dropped_files(&mut self, ctx: &egui::Context) {
+        let dropped: Vec<PathBuf> = ctx.input(|i| {
+            i.raw
+                .dropped_files
+                .iter()
+                .map(|f| f.path().to_path_buf())
+                .filter(|p| !p.as_os_str().is_empty())
+                .collect()
+        });
+        if let Some(path) = dropped.into_iter().next() {
+            if files::is_shape_file(&path) || files::is_latent_file(&path) {
+                self.open_path(&path, ctx);
+            } else {
+                self.notifications
+                    .error(format!("{}: not a mesh or voxel file", path.display()));
+            }
+        }
+    }
+
+    pub(super) fn quit_prompt_ui(&mut self, ctx: &egui::Context) {
+        if ctx.input(|i| i.viewport().close_requested())
+            && !self.quit_confirmed
+            && self.doc.is_dirty()
+        {
+            ctx.send_viewport_cmd(egui::ViewportCommand::CancelClose);
+            self.quit_prompt = true;
+        }
+        if !self.quit_prompt {
+            return;
+        }
+        egui::Window::new("Unsaved changes")
+            .collapsible(false)
+            .resizable(false)
+            .anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO)
+            .show(ctx, |ui| {
+                ui.label("The shape has changes that were not saved.");
+                ui.horizontal(|ui| {
+                    if ui.button("Save As…").clicked() {
+                        self.quit_prompt = false;
+                        self.save_as_dialog();
+                    }
+                    if ui.button("Quit without saving").clicked() {
+                        self.quit_prompt = false;
+                        self.quit_confirmed = true;
+                        ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+                    }
+                    if ui.button("Keep editing").clicked() {
+                        self.quit_prompt = false;
+                    }
+                });
+            });
+    }
+}

@@ -1,0 +1,484 @@
+//! The desktop editor window (eframe): the shape in the wgpu SDF viewport
+//! ([`crate::viewport`]), the tools panel ([`crate::tools`]), the history panel, a status bar
+//! and toasts. Apply sends the edit to the engine thread ([`crate::engine_link`]); the UI only
+//! polls it, so frames keep coming while the model runs. The region operations' viewport
+//! gizmos ([`tools::Gizmo`]: the copy arrow's tip, the resize handle, the rotate ring's handle)
+//! are grabbed and dragged whatever the tool; they edit the panel's values, not the history.
+//!
+//! This module holds the app's state, its start-up and the frame loop; the rest is split by
+//! job: [`commands`] (every menu command and shortcut, one list), [`panels`] (the menu bar,
+//! tools, history, job and status panels), [`gestures`] (pointer work in the viewport),
+//! [`overlays`] (the markers drawn for the tool state, a pure function), [`jobs`] (Apply,
+//! undo, cancel and the engine's results), [`files_ui`] (open, save, sessions, drops and the
+//! unsaved-changes prompt).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Result, anyhow};
+use cns_edit_engine::edit::ShapeLatent;
+use cns_edit_engine::edit::composite::{self, CompositeMode};
+use cns_edit_engine::geometry::{
+    CanonicalFrame, Volume, primitives,
+    tsdf::{self, TsdfParams},
+};
+use eframe::egui;
+use glam::{Vec2, Vec3};
+
+use crate::document::{DocState, Document};
+use crate::engine_link::{self, EngineLink, JobKind, JobResult, LoadedModel};
+use crate::files::{self, LoadPoll, LoadTask};
+use crate::notifications::{Level, Notifications};
+use crate::picking::{Pick, Picker};
+use crate::session;
+use crate::tools::{self, Axis, DragPoints, Gizmo, RegionOp, Tool, ToolState};
+use crate::viewport::{
+    Marker, PreviewMesh, RegionOverlay, SdfRenderer, SdfScene, Viewport, adapter,
+};
+
+mod commands;
+mod files_ui;
+mod gestures;
+mod jobs;
+mod overlays;
+mod panels;
+
+pub use commands::Command;
+use gestures::{GIZMO_GRAB_PX, Gesture};
+
+/// Resolution of the document's exact TSDF (shown, picked, exported; the model sees it
+/// resampled to its own), unless `cns-edit --res` says otherwise.
+pub const DEFAULT_RESOLUTION: usize = composite::DEFAULT_RESOLUTION;
+
+/// Opens the editor window with the document at `resolution`^3 and blocks until it is closed.
+pub fn run(resolution: usize) -> Result<()> {
+    composite::check_resolution(resolution, "--res")?;
+    let model_dir = engine_link::default_model_dir();
+    let model = match LoadedModel::load(&model_dir) {
+        Ok(model) => Some(model),
+        Err(e) => {
+            tracing::warn!("editing unavailable: {e:#}");
+            None
+        }
+    };
+    let init = EditorInit::with_resolution(model, resolution)?;
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_title("cns-edit")
+            .with_inner_size([1280.0, 800.0])
+            .with_drag_and_drop(true),
+        renderer: eframe::Renderer::Wgpu,
+        wgpu_options: adapter::wgpu_configuration(),
+        ..Default::default()
+    };
+    eframe::run_native(
+        "cns-edit",
+        options,
+        Box::new(move |cc| Ok(Box::new(EditorApp::new(cc, init)))),
+    )
+    .map_err(|e| anyhow!("could not open the editor window: {e}"))
+}
+
+/// The procedural demo shape of a model category (`primitives::demo_shape`) as an `n`^3 TSDF.
+pub fn default_shape_of(category: &str, n: usize) -> Result<Volume> {
+    Ok(tsdf::tsdf_from_mesh(
+        &primitives::demo_shape(category),
+        &TsdfParams::with_resolution(n),
+    )?)
+}
+
+/// What the editor starts with.
+pub struct EditorInit {
+    /// The shape shown first: the model category's demo shape.
+    pub volume: Volume,
+    /// That category (`"bench"` without a model).
+    pub category: String,
+    /// The trained model, or `None` (the editor is then a viewer; Apply explains why).
+    pub model: Option<LoadedModel>,
+    /// Why there is no model, for the notice.
+    pub model_missing: Option<String>,
+}
+
+impl EditorInit {
+    /// The default shape at [`DEFAULT_RESOLUTION`].
+    pub fn new(model: Option<LoadedModel>) -> Result<Self> {
+        Self::with_resolution(model, DEFAULT_RESOLUTION)
+    }
+
+    /// The default shape at `n`^3 (the document's resolution).
+    pub fn with_resolution(model: Option<LoadedModel>, n: usize) -> Result<Self> {
+        let category = model
+            .as_ref()
+            .map_or_else(|| "bench".to_string(), |m| m.category().to_string());
+        let model_missing = model.is_none().then(|| {
+            format!(
+                "No trained model at {} (set {}): editing is unavailable.",
+                engine_link::default_model_dir().display(),
+                engine_link::MODEL_DIR_ENV
+            )
+        });
+        Ok(Self {
+            volume: default_shape_of(&category, n)?,
+            category,
+            model,
+            model_missing,
+        })
+    }
+}
+
+/// The editor's state.
+pub struct EditorApp {
+    viewport: Viewport,
+    /// Why the viewport cannot draw, if it cannot.
+    viewport_error: Option<String>,
+    /// A notice about the adapter (CPU fallback), shown in the status bar.
+    adapter_notice: Option<String>,
+    doc: Document,
+    tools: ToolState,
+    picker: Option<Picker>,
+    /// The document state on the viewport and in the picker.
+    shown_state: Option<u64>,
+    /// A scene being prepared for the state with this id.
+    pending_scene: Option<(u64, std::sync::mpsc::Receiver<PreparedScene>)>,
+    /// Frame the camera when the pending scene arrives.
+    frame_on_show: bool,
+    /// To wake the UI from helper threads.
+    egui_ctx: egui::Context,
+    shown_region: Option<u64>,
+    hover: Option<Pick>,
+    gesture: Option<Gesture>,
+    notifications: Notifications,
+    engine: Option<EngineLink>,
+    engine_notice: Option<String>,
+    /// The state id the running encode is for.
+    encoding_for: Option<u64>,
+    load: Option<LoadTask>,
+    load_progress: Option<(String, f32)>,
+    quit_prompt: bool,
+    quit_confirmed: bool,
+    ui_ms: f32,
+    viewport_rect: Option<egui::Rect>,
+    /// The engine preview on the viewport (to tell a new one).
+    shown_preview: Option<Arc<cns_edit_engine::geometry::TriMesh>>,
+    previews_shown: usize,
+    /// What an edit's result is made of (the Result setting beside Apply).
+    edit_mode: CompositeMode,
+}
+impl EditorApp {
+    /// An editor showing `init.volume`, rendering through eframe's wgpu state in `cc`; with a
+    /// model, the engine thread starts and encodes the shape.
+    pub fn new(cc: &eframe::CreationContext<'_>, init: EditorInit) -> Self {
+        let (encode_srgb, viewport_error, adapter_notice) = match &cc.wgpu_render_state {
+            Some(render_state) => {
+                let notice = adapter::adapter_notice(&render_state.adapter.get_info());
+                match SdfRenderer::register(render_state) {
+                    Ok(()) => (!render_state.target_format.is_srgb(), None, notice),
+                    Err(e) => {
+                        tracing::error!("viewport renderer: {e:#}");
+                        (
+                            true,
+                            Some(format!("The 3D viewport failed to start: {e:#}")),
+                            notice,
+                        )
+                    }
+                }
+            }
+            None => (
+                true,
+                Some("The 3D viewport needs the wgpu renderer.".to_owned()),
+                None,
+            ),
+        };
+        let mut viewport = Viewport::new(encode_srgb);
+        if adapter_notice.is_some() {
+            // CPU rasteriser: half resolution per axis while the camera moves.
+            viewport.settings.moving_render_scale = 0.5;
+        }
+        let mut notifications = Notifications::default();
+        if let Some(notice) = &adapter_notice {
+            notifications.push(Level::Warning, notice.clone());
+        }
+        let volume = Arc::new(init.volume);
+        let state = DocState::from_volume(volume.clone());
+        let mask_n = volume.n;
+        let default_label = format!("Default {}", init.category);
+        let doc = Document::new(default_label.clone(), state, None, CanonicalFrame::IDENTITY);
+        let ctx = cc.egui_ctx.clone();
+        let default_latent = init
+            .model
+            .as_ref()
+            .map(|m| engine_link::default_latent_path(&m.dir, m.category()));
+        let mut engine_notice = init.model_missing;
+        let engine = init.model.and_then(|model| {
+            match EngineLink::start(model, move || ctx.request_repaint()) {
+                Ok(link) => Some(link),
+                Err(e) => {
+                    engine_notice = Some(format!("The engine did not start: {e:#}"));
+                    None
+                }
+            }
+        });
+        let mut app = Self {
+            viewport,
+            viewport_error,
+            adapter_notice,
+            doc,
+            tools: ToolState::new(mask_n),
+            picker: None,
+            shown_state: None,
+            pending_scene: None,
+            frame_on_show: false,
+            egui_ctx: cc.egui_ctx.clone(),
+            shown_region: None,
+            hover: None,
+            gesture: None,
+            notifications,
+            engine,
+            engine_notice,
+            encoding_for: None,
+            load: None,
+            load_progress: None,
+            quit_prompt: false,
+            quit_confirmed: false,
+            ui_ms: 0.0,
+            viewport_rect: None,
+            shown_preview: None,
+            previews_shown: 0,
+            edit_mode: CompositeMode::default(),
+        };
+        let first = app.doc.current();
+        let prepared = prepare_scene(first.volume.clone(), &first.mesh);
+        app.frame_on_show = true;
+        app.install_scene(first.id, prepared);
+        app.load_default_shape(&default_label, default_latent.as_deref());
+        app
+    }
+
+    /// Puts the default shape (the model category's demo shape) into the latent space, as
+    /// history entry `label`: decodes the model's shipped default latent when it has one, else
+    /// encodes the procedural shape on screen.
+    fn load_default_shape(&mut self, label: &str, latent_path: Option<&std::path::Path>) {
+        let latent = latent_path
+            .filter(|p| p.is_file())
+            .and_then(|p| match ShapeLatent::load(p) {
+                Ok(latent) => Some(latent),
+                Err(e) => {
+                    tracing::warn!("default latent unusable, encoding instead: {e}");
+                    None
+                }
+            });
+        let exact = self.doc.current().volume.clone();
+        if let (Some(latent), Some(engine)) = (latent, &mut self.engine) {
+            match engine.decode_as(label.to_owned(), latent, exact) {
+                Ok(_) => {
+                    self.encoding_for = Some(self.doc.current().id);
+                    return;
+                }
+                Err(e) => tracing::warn!("decoding the default latent did not start: {e:#}"),
+            }
+        }
+        self.encode_current(label);
+    }
+
+    /// The document.
+    pub fn document(&self) -> &Document {
+        &self.doc
+    }
+
+    /// The tool settings (region, drag points, parameters).
+    pub fn tools(&self) -> &ToolState {
+        &self.tools
+    }
+
+    /// The tool settings, mutable (tests set parameters the panel also edits).
+    pub fn tools_mut(&mut self) -> &mut ToolState {
+        &mut self.tools
+    }
+
+    /// The viewport (camera, settings).
+    pub fn viewport_mut(&mut self) -> &mut Viewport {
+        &mut self.viewport
+    }
+
+    /// The notifications on show.
+    pub fn notifications(&self) -> &Notifications {
+        &self.notifications
+    }
+
+    /// Whether a file is loading or the engine is running a job.
+    pub fn is_busy(&self) -> bool {
+        self.load.is_some() || self.engine.as_ref().is_some_and(EngineLink::is_busy)
+    }
+
+    /// Whether edits can run (a model is loaded and the shape is encoded).
+    pub fn can_edit(&self) -> bool {
+        self.engine.is_some() && self.doc.current().shape.is_some()
+    }
+
+    /// The surface point under the pointer, as of the last frame.
+    pub fn hover(&self) -> Option<Pick> {
+        self.hover
+    }
+
+    /// Where the viewport was drawn in the last frame (points).
+    pub fn viewport_rect(&self) -> Option<egui::Rect> {
+        self.viewport_rect
+    }
+
+    /// Screen position (points) of world point `p` in the last frame's viewport, or `None`
+    /// before the first frame or behind the camera.
+    pub fn screen_position(&self, p: Vec3) -> Option<egui::Pos2> {
+        let rect = self.viewport_rect?;
+        let aspect = rect.width() / rect.height().max(1.0);
+        crate::viewport::overlay::project(self.viewport.camera.clip_from_world(aspect), rect, p)
+    }
+
+    /// Milliseconds the last frame's UI code took (the engine runs elsewhere).
+    pub fn ui_milliseconds(&self) -> f32 {
+        self.ui_ms
+    }
+
+    /// The resolution new documents get: the present one's.
+    fn document_resolution(&self) -> usize {
+        self.doc.current().volume.n
+    }
+
+    /// Puts the document's present state on the viewport and into the picker.
+    /// Puts the document's present state on the viewport and into the picker. The scene's
+    /// brick map and the picking BVH (tens of ms at 64^3) are built on a helper thread; the
+    /// viewport shows the previous state until they arrive ([`Self::poll_scene`]).
+    fn show_current(&mut self, frame: bool) {
+        let state = self.doc.current();
+        self.frame_on_show |= frame;
+        if self.shown_state == Some(state.id)
+            || self
+                .pending_scene
+                .as_ref()
+                .is_some_and(|(id, _)| *id == state.id)
+        {
+            return;
+        }
+        let (id, volume, mesh) = (state.id, state.volume.clone(), state.mesh.clone());
+        let (tx, rx) = std::sync::mpsc::channel();
+        let wake = self.egui_ctx.clone();
+        let spawned = std::thread::Builder::new()
+            .name("cns-scene-prep".into())
+            .spawn(move || {
+                // The receiver is gone when a newer state was asked for meanwhile.
+                let _ = tx.send(prepare_scene(volume, &mesh));
+                wake.request_repaint();
+            });
+        match spawned {
+            Ok(_) => self.pending_scene = Some((id, rx)),
+            Err(e) => {
+                tracing::warn!("scene preparation thread: {e}; preparing on the UI thread");
+                let prepared = prepare_scene(state.volume.clone(), &state.mesh);
+                self.install_scene(id, prepared);
+            }
+        }
+    }
+
+    /// Installs a scene prepared by [`Self::show_current`] once it is ready.
+    fn poll_scene(&mut self) {
+        let Some((id, rx)) = &self.pending_scene else {
+            return;
+        };
+        let id = *id;
+        match rx.try_recv() {
+            Ok(prepared) => {
+                self.pending_scene = None;
+                if id == self.doc.current().id {
+                    self.install_scene(id, prepared);
+                } else {
+                    self.show_current(false);
+                }
+            }
+            Err(std::sync::mpsc::TryRecvError::Empty) => {}
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                self.pending_scene = None;
+                self.notifications
+                    .error("Preparing the shape for display failed.");
+            }
+        }
+    }
+
+    fn install_scene(&mut self, id: u64, (scene, picker): PreparedScene) {
+        let frame = std::mem::take(&mut self.frame_on_show);
+        self.viewport.set_scene(scene, frame);
+        self.picker = Some(picker);
+        self.shown_state = Some(id);
+        self.hover = None;
+    }
+
+    /// Whether the viewport shows the document's present state.
+    pub fn is_shown(&self) -> bool {
+        self.shown_state == Some(self.doc.current().id)
+    }
+
+    fn encode_current(&mut self, label: &str) {
+        let Some(engine) = &mut self.engine else {
+            return;
+        };
+        let state = self.doc.current();
+        if state.shape.is_some() {
+            return;
+        }
+        match engine.encode(label.to_owned(), state.volume.clone()) {
+            Ok(_) => self.encoding_for = Some(state.id),
+            Err(e) => self
+                .notifications
+                .error(format!("Encoding failed to start: {e:#}")),
+        }
+    }
+}
+
+/// What the viewport needs of a state: the scene (brick map, bounds) and the picking BVH.
+type PreparedScene = (Arc<SdfScene>, Picker);
+
+/// Builds the [`PreparedScene`] of a state.
+fn prepare_scene(volume: Arc<Volume>, mesh: &cns_edit_engine::geometry::TriMesh) -> PreparedScene {
+    let scene = Arc::new(SdfScene::new(volume, TsdfParams::default().truncation));
+    (scene, Picker::new(mesh))
+}
+
+/// The Result setting's name of `mode`.
+impl eframe::App for EditorApp {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        let started = Instant::now();
+        let ctx = ui.ctx().clone();
+        self.poll_background(&ctx);
+        self.poll_scene();
+        self.update_preview();
+        self.dropped_files(&ctx);
+        self.shortcuts(&ctx);
+        egui::Panel::top("menu").show(ui, |ui| self.menu_ui(ui));
+        egui::Panel::bottom("status").show(ui, |ui| self.status_ui(ui));
+        egui::Panel::left("tools")
+            .resizable(false)
+            .exact_size(260.0)
+            .show(ui, |ui| self.tools_ui(ui));
+        egui::Panel::right("history")
+            .resizable(false)
+            .exact_size(200.0)
+            .show(ui, |ui| self.history_ui(ui));
+        let mut viewport_rect = None;
+        egui::CentralPanel::default()
+            .frame(egui::Frame::NONE)
+            .show(ui, |ui| match &self.viewport_error {
+                Some(error) => {
+                    ui.centered_and_justified(|ui| ui.label(error));
+                }
+                None => {
+                    let response = self.viewport.viewport_ui(ui);
+                    self.viewport_tools(ui, &response);
+                    viewport_rect = Some(response.rect);
+                }
+            });
+        self.viewport_rect = viewport_rect;
+        let rect = viewport_rect.unwrap_or_else(|| ctx.content_rect());
+        self.notifications.notifications_ui(&ctx, rect);
+        self.quit_prompt_ui(&ctx);
+        self.ui_ms = started.elapsed().as_secs_f32() * 1e3;
+    }
+}
