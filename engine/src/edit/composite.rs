@@ -25,8 +25,8 @@
 //! lowered (1, 1/2, 1/4, then 0: the proposal alone) until the composite has no more
 //! 6-connected solid components than the proposal, keeps an occupancy IoU of at least
 //! [`CompositeSettings::min_zone_iou`] with the proposal over the zone, and, for a drag,
-//! holds the target within one cell of where the proposal does: the model can never tear the
-//! shape or undo the user's move.
+//! keeps a solid cell centre within one cell of the target (as the proposal does): the model
+//! can never tear the shape or undo the user's move.
 //!
 //! [`CompositeMode`] picks the result: the composite, the proposal alone (`geometry`), or the
 //! model's whole-shape decode (`model`, the paper's way, resampled to R).
@@ -225,11 +225,37 @@ pub fn zone_weight(
         .collect()
 }
 
-/// True when `result` holds every drag's target within one cell of where `proposal` does.
+/// Distance from `p` to the nearest centre of a solid cell (`value < 0`) of `volume` within
+/// `reach` cells of it (`f32::INFINITY` when there is none that close).
+fn nearest_solid(volume: &Volume, p: Vec3, reach: i32) -> f32 {
+    let n = volume.n as i32;
+    let g = volume.grid_from_world(p).round().as_ivec3();
+    let mut best = f32::INFINITY;
+    for di in -reach..=reach {
+        for dj in -reach..=reach {
+            for dk in -reach..=reach {
+                let c = g + glam::IVec3::new(di, dj, dk);
+                if c.min_element() < 0 || c.max_element() >= n {
+                    continue;
+                }
+                let (i, j, k) = (c.x as usize, c.y as usize, c.z as usize);
+                if volume.get(i, j, k) < 0.0 {
+                    best = best.min(volume.cell_center(i, j, k).distance(p));
+                }
+            }
+        }
+    }
+    best
+}
+
+/// True when `result` reaches every drag's target: a solid cell centre within one cell of
+/// it, or no farther than the proposal's nearest (when the proposal does not reach it).
 fn drags_held(result: &Volume, proposal: &Volume, ops: &[Operation]) -> bool {
+    let h = result.voxel_size();
     ops.iter().all(|op| match op {
         Operation::Drag { target, .. } => {
-            result.sample(*target) <= proposal.sample(*target).max(0.0) + result.voxel_size()
+            let wanted = nearest_solid(proposal, *target, 3).max(h);
+            nearest_solid(result, *target, 3) <= wanted
         }
         _ => true,
     })
