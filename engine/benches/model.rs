@@ -337,7 +337,7 @@ fn edit_profile(model_dir: &Path) -> Result<StepProfile> {
     let model = ShapeModel::load(model_dir, &Device::Cpu).map_err(wrap)?;
     let cfg = model.config.clone();
     let config = EditConfig {
-        preview_interval: f32::INFINITY,
+        preview_every: 0,
         ..EditConfig::default()
     };
     let volume = tsdf::tsdf_from_mesh(
@@ -477,7 +477,7 @@ fn print_breakdown(name: &str, ours: &StepProfile, twin: Option<(f64, &Vec<(Stri
     let other = (ours.secs - timed).max(0.0);
     println!(
         "{:<32} {:>10.1} {:>6.1}%",
-        "other (element-wise, SiLU, matmul, copies, optimiser)",
+        "other (candle: element-wise, cat, copies, optimiser)",
         other * 1e3,
         100.0 * other / ours.secs
     );

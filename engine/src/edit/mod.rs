@@ -478,7 +478,9 @@ impl EditEngine {
             None => None,
         };
         let preview_every = self.config.preview_every;
-        let interval = Duration::from_secs_f32(self.config.preview_interval.max(0.0));
+        // Infinite (or too long): no preview after the first; negative or NaN: every step.
+        let interval = Duration::try_from_secs_f32(self.config.preview_interval.max(0.0))
+            .unwrap_or(Duration::MAX);
         let mut last_preview: Option<Instant> = None;
         let optimized = session.optimize_with(
             &mut source,

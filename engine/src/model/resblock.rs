@@ -5,7 +5,7 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder};
 
-use crate::nn::{Conv3d, Conv3dConfig, GroupNorm};
+use crate::nn::{Conv3d, Conv3dConfig, GroupNorm, silu};
 
 /// The conditioning of one U-Net pass: timestep embedding `[batch, e]` and z `[batch, z]`.
 #[derive(Clone, Copy, Debug)]
@@ -102,11 +102,11 @@ impl ResBlock {
 
     /// Applies the block; `cond` is required exactly when the block was built conditioned.
     pub fn forward(&self, x: &Tensor, cond: Option<Cond<'_>>) -> Result<Tensor> {
-        let h = self.conv1.forward(&self.norm1.forward(x)?.silu()?)?;
+        let h = self.conv1.forward(&silu(&self.norm1.forward(x)?)?)?;
         let mut h = self.norm2.forward(&h)?;
         match (&self.emb, &self.z, cond) {
             (Some(emb_layer), Some(z_layer), Some(c)) => {
-                let ss = emb_layer.forward(&c.emb.silu()?)?;
+                let ss = emb_layer.forward(&silu(c.emb)?)?;
                 let channels = ss.dim(1)? / 2;
                 let scale = per_channel(&ss.narrow(1, 0, channels)?)?;
                 let shift = per_channel(&ss.narrow(1, channels, channels)?)?;
@@ -117,7 +117,7 @@ impl ResBlock {
             (None, None, None) => {}
             _ => candle_core::bail!("residual block conditioning does not match how it was built"),
         }
-        let h = self.conv2.forward(&h.silu()?)?;
+        let h = self.conv2.forward(&silu(&h)?)?;
         let skip = match &self.skip {
             Some(conv) => conv.forward(x)?,
             None => x.clone(),

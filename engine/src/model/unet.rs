@@ -11,7 +11,7 @@ use super::attention::AttentionBlock;
 use super::config::UNetConfig;
 use super::embedding::timestep_embedding;
 use super::resblock::{Cond, ResBlock, norm, zero_conv3d};
-use crate::nn::{Conv3d, Conv3dConfig, GroupNorm, upsample_nearest2x};
+use crate::nn::{Conv3d, Conv3dConfig, GroupNorm, silu, upsample_nearest2x};
 
 #[derive(Clone, Debug)]
 enum Layer {
@@ -204,7 +204,7 @@ impl UNet {
     /// The timestep embedding MLP applied to `t` (`[batch]`).
     fn embed(&self, t: &Tensor) -> Result<Tensor> {
         let e = timestep_embedding(t, self.cfg.model_channels, 10000.0)?;
-        self.time_out.forward(&self.time_in.forward(&e)?.silu()?)
+        self.time_out.forward(&silu(&self.time_in.forward(&e)?)?)
     }
 
     /// Predicted noise for `x_t` (`[batch, in, n, n, n]`), timesteps `t` (`[batch]`, float)
@@ -262,7 +262,7 @@ impl UNet {
                 .ok_or_else(|| candle_core::Error::Msg("U-Net ran out of skips".into()))?;
             h = block.forward(&Tensor::cat(&[&h, &skip], 1)?, cond)?;
         }
-        self.out_conv.forward(&self.out_norm.forward(&h)?.silu()?)
+        self.out_conv.forward(&silu(&self.out_norm.forward(&h)?)?)
     }
 }
 

@@ -182,7 +182,7 @@ impl Module for Conv3d {
                         bias.dims()
                     );
                 }
-                ys.broadcast_add(&bias.reshape((1, out, 1, 1, 1))?)
+                super::add_channel_bias(&ys, bias)
             }
         }
     }

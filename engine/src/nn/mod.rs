@@ -9,6 +9,9 @@
 //! - [`GroupNorm`] / [`group_norm`]: group norm over 5D volumes, fused on the CPU (candle-nn's
 //!   composed version elsewhere).
 //! - [`upsample_nearest2x`] and [`avg_pool2x`]: resampling by 2 along each axis.
+//! - [`add_channel_bias`]: a per-channel bias in one parallel pass, its gradient one
+//!   parallel sum per channel (the convolutions' bias).
+//! - [`silu`]: SiLU fused and multi-threaded, forward and backward (candle's elsewhere).
 //! - [`optim`]: AdamW over named `Var`s with resumable state (training, the z refinement and
 //!   the coupled optimisation all use it).
 //! - [`profile`]: the kernels' time by kind of op, for the model benchmark.
@@ -16,6 +19,8 @@
 //! Everything works on f32 (and f64, used by the finite-difference tests) on the CPU; on other
 //! devices the same functions fall back to compositions of candle ops (slower for `conv3d`).
 
+mod activation;
+mod bias;
 mod conv3d;
 mod group_norm;
 mod im2col;
@@ -23,6 +28,8 @@ pub mod optim;
 pub mod profile;
 mod resample;
 
+pub use activation::silu;
+pub use bias::add_channel_bias;
 pub use conv3d::{CHUNK_ELEMS, Conv3d, Conv3dConfig, conv3d, conv3d_composed};
 pub use group_norm::{GroupNorm, GroupNormConfig, group_norm};
 pub use resample::{avg_pool2x, upsample_nearest2x};

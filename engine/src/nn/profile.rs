@@ -1,8 +1,9 @@
 //! Where a pass's time goes, by kind of op: the engine's own CPU kernels (conv3d forward and
-//! its two gradients, group norm forward and backward, the 2x resampling) and the model's
-//! attention blocks time themselves into process-wide counters while profiling is on
-//! ([`enable`]); everything else candle runs (element-wise ops, SiLU, matmuls outside
-//! attention, copies, reductions, the optimiser) is what the caller's wall time leaves. Off by
+//! its two gradients, group norm forward and backward, the 2x resampling, SiLU, the
+//! convolutions' bias) and the model's attention blocks time themselves into process-wide
+//! counters while profiling is on ([`enable`]); everything else candle runs (element-wise
+//! ops, matmuls outside attention, concatenations, copies, reductions, gradient sums, the
+//! optimiser) is what the caller's wall time leaves. Off by
 //! default: then a timed op costs one relaxed atomic load. The model benchmark prints the
 //! table for a training step and an edit step.
 //!
@@ -26,6 +27,10 @@ pub enum OpKind {
     GroupNormBackward,
     /// Nearest 2x upsampling and 2x average/sum pooling, forward and backward.
     Resample,
+    /// SiLU, forward and backward ([`crate::nn::silu`]).
+    Silu,
+    /// The convolutions' per-channel bias, forward and gradient ([`crate::nn::add_channel_bias`]).
+    Bias,
     /// The attention proper of a self-attention block's forward (the q-k and weights-v
     /// matmuls, the softmax, the layout copies; its norm and 1x1 convolutions count as such,
     /// its backward runs as candle ops and counts as "other").
@@ -34,13 +39,15 @@ pub enum OpKind {
 
 impl OpKind {
     /// Every kind, in report order.
-    pub const ALL: [OpKind; 7] = [
+    pub const ALL: [OpKind; 9] = [
         Self::ConvForward,
         Self::ConvInputGrad,
         Self::ConvWeightGrad,
         Self::GroupNormForward,
         Self::GroupNormBackward,
         Self::Resample,
+        Self::Silu,
+        Self::Bias,
         Self::AttentionForward,
     ];
 
@@ -53,6 +60,8 @@ impl OpKind {
             Self::GroupNormForward => "group norm forward",
             Self::GroupNormBackward => "group norm backward",
             Self::Resample => "resample (up/pool)",
+            Self::Silu => "SiLU forward + backward",
+            Self::Bias => "conv bias forward + grad",
             Self::AttentionForward => "attention forward",
         }
     }
@@ -63,8 +72,8 @@ impl OpKind {
 }
 
 static ENABLED: AtomicBool = AtomicBool::new(false);
-static NANOS: [AtomicU64; 7] = [const { AtomicU64::new(0) }; 7];
-static CALLS: [AtomicU64; 7] = [const { AtomicU64::new(0) }; 7];
+static NANOS: [AtomicU64; 9] = [const { AtomicU64::new(0) }; 9];
+static CALLS: [AtomicU64; 9] = [const { AtomicU64::new(0) }; 9];
 
 /// Turns the counters on or off (they keep their values).
 pub fn enable(on: bool) {

@@ -165,7 +165,7 @@ impl CustomOp1 for AvgPool2x {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let _timer = profile::timer(OpKind::Resample);
+        // Timed as the sum pool it runs.
         SumPool2x { scale: 0.125 }.cpu_fwd(s, l)
     }
 
