@@ -15,7 +15,6 @@ use cns_edit_engine::edit::composite::{self, CompositeMode};
 use cns_edit_engine::edit::spec::{self, EditSpec};
 use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLatent, ShapeState};
 use cns_edit_engine::geometry::frame::CanonicalFrame;
-use cns_edit_engine::geometry::tsdf::TsdfParams;
 use cns_edit_engine::geometry::{TriMesh, export, import, pipeline};
 
 use crate::progress::Progress;
@@ -298,10 +297,7 @@ pub fn load_input(engine: &EditEngine, input: &Path, res: usize) -> Result<Shape
     }
     composite::check_resolution(res, "--res")?;
     let shape = import::load_shape(input)?;
-    let params = TsdfParams {
-        truncation: engine.model().config.representation.truncation,
-        ..TsdfParams::with_resolution(res)
-    };
+    let params = engine.model().config.representation.tsdf_params(res);
     let progress = Progress::new("load");
     let tsdf = pipeline::shape_tsdf(&shape, &params, &|stage, f| progress.set(stage, f * 0.5))
         .with_context(|| format!("{}: building the TSDF failed", input.display()))?;

@@ -18,7 +18,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use cns_edit_engine::candle_core::Device;
-use cns_edit_engine::data::representation;
+use cns_edit_engine::data::representation::{self, RepresentationConfig};
 use cns_edit_engine::edit::composite::{self, CompositeForm};
 use cns_edit_engine::edit::{EditConfig, EditEngine, XtMethod};
 use cns_edit_engine::eval::metrics::{self, Plausibility};
@@ -26,7 +26,7 @@ use cns_edit_engine::eval::{self, CaseRun, EvalSettings, Evaluator, Method, repo
 use cns_edit_engine::geometry::Volume;
 use cns_edit_engine::geometry::atomic::write_atomic;
 use cns_edit_engine::geometry::binvox::read_binvox;
-use cns_edit_engine::geometry::tsdf::{self, TsdfParams};
+use cns_edit_engine::geometry::tsdf;
 use image::{Rgba, RgbaImage};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -278,7 +278,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let mut runs: Vec<CaseRun> = Vec::with_capacity(count);
     for (i, case) in cases.iter().enumerate() {
         let index = index_of[case.id.as_str()];
-        let input = exact_input(args, &suite.category, &case.id, rep.truncation)
+        let input = exact_input(args, &suite.category, &case.id, &rep)
             .transpose()
             .unwrap_or_else(|| {
                 // No source file to rebuild it from: the dataset's TSDF, resampled.
@@ -360,7 +360,7 @@ fn exact_input(
     args: &EvalArgs,
     category: &str,
     id: &str,
-    truncation: f32,
+    rep: &RepresentationConfig,
 ) -> Result<Option<Volume>> {
     if category != "bench" {
         return Ok(None);
@@ -372,10 +372,7 @@ fn exact_input(
     let grid = read_binvox(&path)?;
     let frame = tsdf::voxel_frame(&grid)
         .with_context(|| format!("{}: no occupied voxel", path.display()))?;
-    let params = TsdfParams {
-        truncation,
-        ..TsdfParams::with_resolution(args.res)
-    };
+    let params = rep.tsdf_params(args.res);
     let volume = tsdf::tsdf_from_voxels(&grid, &frame, &params)
         .with_context(|| format!("{}: building the TSDF", path.display()))?;
     Ok(Some(volume))

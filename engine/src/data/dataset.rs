@@ -309,13 +309,9 @@ impl TsdfSource for ChairGrids {
     }
 }
 
-/// The TSDF parameters of a representation.
+/// The TSDF parameters of a representation at its own resolution.
 pub fn tsdf_params(cfg: &RepresentationConfig) -> TsdfParams {
-    TsdfParams {
-        resolution: cfg.resolution,
-        truncation: cfg.truncation,
-        solid_resolution: None,
-    }
+    cfg.tsdf_params(cfg.resolution)
 }
 
 /// The `*.binvox` files of `dir`, sorted by id (file stem).

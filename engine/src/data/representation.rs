@@ -42,6 +42,17 @@ pub struct RepresentationConfig {
     pub levels: usize,
 }
 
+impl RepresentationConfig {
+    /// The TSDF parameters of this representation at `resolution` (its own, or a document's
+    /// exact resolution R): its truncation, the default solid voxelisation.
+    pub fn tsdf_params(&self, resolution: usize) -> crate::geometry::tsdf::TsdfParams {
+        crate::geometry::tsdf::TsdfParams {
+            truncation: self.truncation,
+            ..crate::geometry::tsdf::TsdfParams::with_resolution(resolution)
+        }
+    }
+}
+
 impl Default for RepresentationConfig {
     fn default() -> Self {
         Self {
@@ -298,17 +309,7 @@ pub fn occupancy_iou(a: &Volume, b: &Volume, tolerance: f32) -> f64 {
     if a.n != b.n || a.data.len() != b.data.len() {
         return 0.0;
     }
-    let (mut inter, mut union) = (0usize, 0usize);
-    for (&x, &y) in a.data.iter().zip(&b.data) {
-        let (x, y) = (x < -tolerance, y < -tolerance);
-        inter += usize::from(x && y);
-        union += usize::from(x || y);
-    }
-    if union == 0 {
-        1.0
-    } else {
-        inter as f64 / union as f64
-    }
+    a.occupancy_iou_where(b, tolerance, |_| true)
 }
 
 /// Per-channel mean and standard deviation: `normalized = (raw - mean) / std`.

@@ -38,32 +38,15 @@ pub fn iou_where(a: &Volume, b: &Volume, keep: impl FnMut(Vec3) -> bool) -> f64 
     iou_where_below(a, b, 0.0, keep)
 }
 
-/// [`iou_where`] with a cell counted as occupied when its value is below `-tolerance`.
+/// [`iou_where`] with a cell counted as occupied when its value is below `-tolerance`
+/// ([`Volume::occupancy_iou_where`] over the cells whose centres `keep` holds).
 pub fn iou_where_below(
     a: &Volume,
     b: &Volume,
     tolerance: f32,
     mut keep: impl FnMut(Vec3) -> bool,
 ) -> f64 {
-    let n = a.n.min(b.n);
-    let (mut inter, mut union) = (0usize, 0usize);
-    for i in 0..n {
-        for j in 0..n {
-            for k in 0..n {
-                if !keep(a.cell_center(i, j, k)) {
-                    continue;
-                }
-                let (x, y) = (a.get(i, j, k) < -tolerance, b.get(i, j, k) < -tolerance);
-                inter += usize::from(x && y);
-                union += usize::from(x || y);
-            }
-        }
-    }
-    if union == 0 {
-        1.0
-    } else {
-        inter as f64 / union as f64
-    }
+    a.occupancy_iou_where(b, tolerance, |idx| keep(a.center_of_index(idx)))
 }
 
 /// Occupancy IoU of `a` and `b` outside `region`.

@@ -61,6 +61,13 @@ impl Volume {
         self.data[idx] = v;
     }
 
+    /// World position of the centre of the cell at flat index `idx` (x-major, as `data`).
+    #[inline]
+    pub fn center_of_index(&self, idx: usize) -> Vec3 {
+        let n = self.n;
+        self.cell_center(idx / (n * n), (idx / n) % n, idx % n)
+    }
+
     /// World position of the centre of cell `(i, j, k)`.
     #[inline]
     pub fn cell_center(&self, i: usize, j: usize, k: usize) -> Vec3 {
@@ -123,12 +130,13 @@ impl Volume {
     }
 
     /// Intersection over union of the occupancies (`v < -tolerance`) of two volumes of equal
-    /// size over the cells whose index satisfies `keep` (1 when neither is occupied there).
+    /// size over the cells whose index satisfies `keep` (1 when neither is occupied there):
+    /// the one occupancy IoU every measure of the engine uses.
     pub fn occupancy_iou_where(
         &self,
         other: &Volume,
         tolerance: f32,
-        keep: impl Fn(usize) -> bool,
+        mut keep: impl FnMut(usize) -> bool,
     ) -> f64 {
         assert_eq!(self.n, other.n, "occupancy IoU needs volumes of equal size");
         let (mut inter, mut union) = (0usize, 0usize);
