@@ -21,9 +21,50 @@ pub fn silu(x: &Tensor) -> Result<Tensor> {
     x.contiguous()?.apply_op1(Silu)
 }
 
-/// The sigmoid of `x`.
-fn sigmoid<T: num_traits::Float>(x: T) -> T {
-    T::one() / (T::one() + (-x).exp())
+/// The element types the fused kernels run on, with their sigmoid.
+trait Sigmoid: num_traits::Float + Send + Sync {
+    /// `1 / (1 + exp(-x))`.
+    fn sigmoid(self) -> Self;
+}
+
+impl Sigmoid for f64 {
+    fn sigmoid(self) -> Self {
+        1.0 / (1.0 + (-self).exp())
+    }
+}
+
+impl Sigmoid for f32 {
+    /// With [`exp_f32`], which the compiler vectorises (libm's `expf` is a call per element).
+    #[inline(always)]
+    fn sigmoid(self) -> Self {
+        1.0 / (1.0 + exp_f32(-self))
+    }
+}
+
+/// `e^x` for f32 to within 2 ulp on the range where it is finite: `2^k e^f` with `k` the
+/// nearest integer to `x log2(e)`, `f = x - k ln2` (`|f| <= ln2 / 2`, ln2 split in two parts
+/// so the reduction is exact) by its degree-7 Taylor polynomial, and `2^k` written into the
+/// exponent bits; `x` is clamped to where the result stays a normal f32 (`e^-87.3` to
+/// `e^88`). Branch-free, so a loop over it vectorises.
+#[inline(always)]
+fn exp_f32(x: f32) -> f32 {
+    // ln2 = LN2_HI + LN2_LO, LN2_HI with few enough bits that k * LN2_HI is exact.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-87.3, 88.0);
+    // Round to nearest by the 1.5 * 2^23 trick (plain adds: `floor` is a libm call on the
+    // default x86-64 target, which has no SSE4.1 rounding instruction).
+    const ROUND: f32 = 12_582_912.0;
+    let k = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let f = (x - k * LN2_HI) - k * LN2_LO;
+    // e^f (Horner; the terms are f^i / i!).
+    let p = 1.0
+        + f * (1.0
+            + f * (0.5
+                + f * (1.0 / 6.0
+                    + f * (1.0 / 24.0
+                        + f * (1.0 / 120.0 + f * (1.0 / 720.0 + f * (1.0 / 5040.0)))))));
+    f32::from_bits((((k as i32) + 127) as u32) << 23) * p
 }
 
 fn contiguous<'a, T>(s: &'a [T], l: &Layout, what: &str) -> Result<&'a [T]> {
@@ -43,16 +84,12 @@ impl CustomOp1 for Silu {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let _timer = profile::timer(OpKind::Silu);
-        fn run<T: num_traits::Float + Send + Sync>(x: &[T]) -> Vec<T> {
-            let mut y = vec![T::zero(); x.len()];
-            y.par_chunks_mut(CHUNK)
-                .zip(x.par_chunks(CHUNK))
-                .for_each(|(y, x)| {
-                    for (y, &x) in y.iter_mut().zip(x) {
-                        *y = x * sigmoid(x);
-                    }
-                });
-            y
+        fn run<T: Sigmoid>(x: &[T]) -> Vec<T> {
+            // Collected in place (no zero-filled buffer first).
+            x.par_iter()
+                .with_min_len(CHUNK)
+                .map(|&x| x * x.sigmoid())
+                .collect()
         }
         let y = match s {
             CpuStorage::F32(x) => CpuStorage::F32(run(contiguous(x, l, "input")?)),
@@ -93,17 +130,15 @@ impl CustomOp2 for SiluBackward {
                 l1.dims()
             );
         }
-        fn run<T: num_traits::Float + Send + Sync>(x: &[T], dy: &[T]) -> Vec<T> {
-            let mut dx = vec![T::zero(); x.len()];
-            dx.par_chunks_mut(CHUNK)
-                .zip(x.par_chunks(CHUNK).zip(dy.par_chunks(CHUNK)))
-                .for_each(|(dx, (x, dy))| {
-                    for ((dx, &x), &dy) in dx.iter_mut().zip(x).zip(dy) {
-                        let s = sigmoid(x);
-                        *dx = dy * s * (T::one() + x * (T::one() - s));
-                    }
-                });
-            dx
+        fn run<T: Sigmoid>(x: &[T], dy: &[T]) -> Vec<T> {
+            x.par_iter()
+                .zip(dy.par_iter())
+                .with_min_len(CHUNK)
+                .map(|(&x, &dy)| {
+                    let s = x.sigmoid();
+                    dy * s * (T::one() + x * (T::one() - s))
+                })
+                .collect()
         }
         let dx = match (s1, s2) {
             (CpuStorage::F32(x), CpuStorage::F32(dy)) => CpuStorage::F32(run(
@@ -183,5 +218,45 @@ mod tests {
                 .dtype(),
             DType::F32
         );
+    }
+
+    #[test]
+    fn the_f32_exp_is_within_two_ulp_where_it_is_finite() {
+        let mut worst = 0f64;
+        let mut x = -87.0f32;
+        while x < 88.0 {
+            let (ours, exact) = (f64::from(exp_f32(x)), f64::from(x).exp());
+            worst = worst.max((ours - exact).abs() / exact);
+            x += 0.0137;
+        }
+        assert!(
+            worst < 2.0 * f64::from(f32::EPSILON),
+            "relative error {worst}"
+        );
+        assert_eq!(exp_f32(0.0), 1.0);
+        assert!(exp_f32(-1000.0) > 0.0 && exp_f32(-1000.0) < 1e-37);
+        assert!(exp_f32(1000.0).is_finite());
+        // The f32 SiLU and its gradient against f64.
+        let dev = Device::Cpu;
+        let xs: Vec<f32> = (0..2000).map(|i| (i as f32 - 1000.0) * 0.013).collect();
+        let t = Var::from_vec(xs.clone(), xs.len(), &dev).expect("t");
+        let y: Vec<f32> = silu(t.as_tensor()).expect("silu").to_vec1().expect("y");
+        let g = silu(t.as_tensor())
+            .expect("silu")
+            .sum_all()
+            .expect("sum")
+            .backward()
+            .expect("g");
+        let g: Vec<f32> = g.get(t.as_tensor()).expect("grad").to_vec1().expect("g");
+        for ((&x, &y), &g) in xs.iter().zip(&y).zip(&g) {
+            let x = f64::from(x);
+            let s = 1.0 / (1.0 + (-x).exp());
+            assert!(
+                (f64::from(y) - x * s).abs() <= 1e-6 * (1.0 + (x * s).abs()),
+                "at {x}"
+            );
+            let dg = s * (1.0 + x * (1.0 - s));
+            assert!((f64::from(g) - dg).abs() <= 1e-6, "gradient at {x}");
+        }
     }
 }
