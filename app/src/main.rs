@@ -5,6 +5,9 @@ use cns_edit_app::cli::Cli;
 use tracing_subscriber::EnvFilter;
 
 fn main() -> std::process::ExitCode {
+    // A closed stdout (`cns-edit info big.obj | head -1`) ends the program as it ends `cat`,
+    // by SIGPIPE, instead of a panic in `println!` (Rust ignores SIGPIPE by default).
+    sigpipe::reset();
     tracing_subscriber::fmt()
         .with_env_filter(
             EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("warn")),
