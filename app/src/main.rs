@@ -5,9 +5,6 @@ use cns_edit_app::cli::Cli;
 use tracing_subscriber::EnvFilter;
 
 fn main() -> std::process::ExitCode {
-    // A closed stdout (`cns-edit info big.obj | head -1`) ends the program as it ends `cat`,
-    // by SIGPIPE, instead of a panic in `println!` (Rust ignores SIGPIPE by default).
-    sigpipe::reset();
     tracing_subscriber::fmt()
         .with_env_filter(
             EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("warn")),
@@ -16,7 +13,13 @@ fn main() -> std::process::ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
-        Some(command) => cns_edit_app::cli::run(command),
+        Some(command) => {
+            // A closed stdout (`cns-edit info big.obj | head -1`) ends a command as it ends
+            // `cat`, by SIGPIPE, instead of a panic in `println!` (Rust ignores SIGPIPE). The
+            // editor keeps ignoring it: a closed log pipe must not take the window down.
+            sigpipe::reset();
+            cns_edit_app::cli::run(command)
+        }
         None => cns_edit_app::editor::run(cli.res),
     };
     match result {
