@@ -3,7 +3,10 @@
 //! with its operator in `op` (see [`Operation`]), coordinates in the canonical frame.
 //!
 //! Parsing names what is wrong: the operation's position, the field, and for an unknown
-//! operator the ones that exist.
+//! operator the ones that exist. It is strict: a field the spec does not know (a misspelt
+//! `"protcet"`, an operation's `"regoin"`) is an error naming it and the nearest known one,
+//! never silently ignored; `protect` is read in the single-operation form too; an edit has
+//! at most [`MAX_OPERATIONS`] operations.
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -21,8 +24,57 @@ pub struct EditSpec {
     pub protect: Option<Region>,
 }
 
+/// The most operations one edit may have (each costs the optimisation's targets and memory;
+/// thousands would run for minutes and gigabytes before failing).
+pub const MAX_OPERATIONS: usize = 64;
+
 fn invalid(msg: String) -> Error {
     Error::Invalid(msg)
+}
+
+/// An error for the fields of `given` that `known` lacks (at `at`), naming the nearest known
+/// field; `Ok` when there is none.
+fn check_fields<'a>(
+    at: &str,
+    given: impl IntoIterator<Item = &'a String>,
+    known: &[&str],
+) -> Result<()> {
+    for field in given {
+        if known.contains(&field.as_str()) {
+            continue;
+        }
+        let nearest = known
+            .iter()
+            .min_by_key(|k| strsim::levenshtein(field, k))
+            .map_or(String::new(), |k| format!(" (did you mean `{k}`?)"));
+        return Err(invalid(format!(
+            "{at}: unknown field `{field}`{nearest}; known fields: {}",
+            known.join(", ")
+        )));
+    }
+    Ok(())
+}
+
+/// Parses a region (at `at`), refusing fields a region of its kind does not have.
+fn parse_region(value: Value, at: &str) -> Result<Region> {
+    let given: Vec<String> = match &value {
+        Value::Object(map) => map.keys().cloned().collect(),
+        _ => Vec::new(),
+    };
+    let region: Region =
+        serde_json::from_value(value).map_err(|e| invalid(format!("{at}: {e}")))?;
+    let known = known_fields(&serde_json::to_value(&region).unwrap_or(Value::Null));
+    let known: Vec<&str> = known.iter().map(String::as_str).collect();
+    check_fields(at, &given, &known)?;
+    Ok(region)
+}
+
+/// The field names of a serialised operation or region (its every field: none is skipped).
+fn known_fields(value: &Value) -> Vec<String> {
+    match value {
+        Value::Object(map) => map.keys().cloned().collect(),
+        _ => Vec::new(),
+    }
 }
 
 /// Parses one operation from JSON, naming the bad field.
@@ -48,23 +100,32 @@ fn parse_operation(value: Value, index: usize) -> Result<Operation> {
             Operation::NAMES.join(", ")
         )));
     }
-    serde_json::from_value(value).map_err(|e| invalid(format!("{at} ({op}): {e}")))
+    let given: Vec<String> = map.keys().cloned().collect();
+    let region = map.get("region").cloned();
+    let operation: Operation =
+        serde_json::from_value(value).map_err(|e| invalid(format!("{at} ({op}): {e}")))?;
+    let known = known_fields(&serde_json::to_value(&operation).unwrap_or(Value::Null));
+    let known: Vec<&str> = known.iter().map(String::as_str).collect();
+    check_fields(&format!("{at} ({op})"), &given, &known)?;
+    if let Some(region) = region {
+        parse_region(region, &format!("{at} ({op}): field `region`"))?;
+    }
+    Ok(operation)
 }
 
 /// Parses a spec's JSON text.
 pub fn parse(text: &str) -> Result<EditSpec> {
     let value: Value =
         serde_json::from_str(text).map_err(|e| invalid(format!("edit spec is not JSON: {e}")))?;
+    let take_protect = |map: &mut serde_json::Map<String, Value>| match map.remove("protect") {
+        None | Some(Value::Null) => Ok(None),
+        Some(p) => parse_region(p, "field `protect`").map(Some),
+    };
     let (list, protect) = match value {
         Value::Array(items) => (items, None),
         Value::Object(mut map) if map.contains_key("operations") => {
-            let protect = match map.remove("protect") {
-                None | Some(Value::Null) => None,
-                Some(p) => Some(
-                    serde_json::from_value::<Region>(p)
-                        .map_err(|e| invalid(format!("field `protect`: {e}")))?,
-                ),
-            };
+            check_fields("edit spec", map.keys(), &["operations", "protect"])?;
+            let protect = take_protect(&mut map)?;
             match map.remove("operations") {
                 Some(Value::Array(items)) => (items, protect),
                 _ => {
@@ -74,7 +135,11 @@ pub fn parse(text: &str) -> Result<EditSpec> {
                 }
             }
         }
-        single @ Value::Object(_) => (vec![single], None),
+        Value::Object(mut map) => {
+            // One operation; `protect` may sit beside its fields.
+            let protect = take_protect(&mut map)?;
+            (vec![Value::Object(map)], protect)
+        }
         other => {
             return Err(invalid(format!(
                 "edit spec: expected an operation, a list of them or {{\"operations\": [..]}}, \
@@ -82,6 +147,13 @@ pub fn parse(text: &str) -> Result<EditSpec> {
             )));
         }
     };
+    if list.len() > MAX_OPERATIONS {
+        return Err(invalid(format!(
+            "edit spec: {} operations; an edit has at most {MAX_OPERATIONS} (split it into \
+             several edits)",
+            list.len()
+        )));
+    }
     if list.is_empty() {
         return Err(invalid("edit spec: no operations".into()));
     }
@@ -158,6 +230,61 @@ mod tests {
                 .expect_err("no op")
                 .to_string()
                 .contains("missing field `op`")
+        );
+    }
+
+    #[test]
+    fn unknown_fields_are_refused_with_the_nearest_known_one() {
+        let bx = r#"{"kind": "box", "min": [0, 0, 0], "max": [0.2, 0.2, 0.2]}"#;
+        let cases = [
+            (
+                format!(r#"{{"operations": [{{"op": "delete", "region": {bx}}}], "protcet": {bx}}}"#),
+                "unknown field `protcet` (did you mean `protect`?)",
+            ),
+            (
+                format!(r#"{{"op": "delete", "regoin": {bx}}}"#),
+                "missing field `region`",
+            ),
+            (
+                format!(r#"{{"op": "delete", "region": {bx}, "factr": 2}}"#),
+                "operation 1 (delete): unknown field `factr` (did you mean",
+            ),
+            (
+                r#"{"op": "delete", "region": {"kind": "box", "min": [0, 0, 0], "max": [1, 1, 1], "mx": 2}}"#.to_string(),
+                "field `region`: unknown field `mx` (did you mean `max`?)",
+            ),
+            (
+                format!(r#"{{"op": "delete", "region": {bx}, "protect": {{"kind": "box", "min": [0, 0, 0], "maks": [1, 1, 1]}}}}"#),
+                "field `protect`",
+            ),
+        ];
+        for (text, expected) in cases {
+            let msg = parse(&text).expect_err(&text).to_string();
+            assert!(msg.contains(expected), "{text}: {msg}");
+        }
+        // `protect` beside a single operation is read, not ignored.
+        let spec = parse(&format!(
+            r#"{{"op": "delete", "region": {bx}, "protect": {bx}}}"#
+        ))
+        .expect("single op with protect");
+        assert!(spec.protect.is_some());
+    }
+
+    #[test]
+    fn an_edit_has_at_most_max_operations() {
+        let op = r#"{"op": "drag", "handle": [0, 0, 0], "target": [0.1, 0, 0]}"#;
+        let list = |n: usize| format!("[{}]", vec![op; n].join(","));
+        assert_eq!(
+            parse(&list(MAX_OPERATIONS))
+                .expect("at the cap")
+                .operations
+                .len(),
+            MAX_OPERATIONS
+        );
+        let msg = parse(&list(10_000)).expect_err("far over").to_string();
+        assert!(
+            msg.contains("10000 operations") && msg.contains("at most 64"),
+            "{msg}"
         );
     }
 }
