@@ -224,6 +224,13 @@ pub fn validate(op: &Operation, grid: &EditGrid) -> Result<()> {
             if !angle_degrees.is_finite() || angle_degrees.abs() < 1e-3 {
                 return Err(invalid("field `angle_degrees`: the rotation angle is zero"));
             }
+            if angle_degrees.abs() >= 360.0 {
+                return Err(invalid(format!(
+                    "field `angle_degrees`: {angle_degrees} is a whole turn or more; give the \
+                     turn between -360 and 360 degrees (this one ends {:.3} degrees round)",
+                    f64::from(*angle_degrees).rem_euclid(360.0)
+                )));
+            }
             region
         }
         Operation::Drag { handle, target } => {

@@ -66,6 +66,25 @@ fn bad_specs_fail_before_any_work() {
         angle_degrees: 0.0,
     };
     assert!(validate(&rotate, &grid).is_err());
+    for (angle, ok) in [
+        (360.0, false),
+        (-720.0, false),
+        (1e9, false),
+        (359.0, true),
+        (-90.0, true),
+    ] {
+        let turn = Operation::Rotate {
+            region: left_box(),
+            pivot: Vec3::ZERO,
+            axis: Vec3::Y,
+            angle_degrees: angle,
+        };
+        let result = validate(&turn, &grid);
+        assert_eq!(result.is_ok(), ok, "{angle}: {result:?}");
+        if let Err(e) = result {
+            assert!(e.to_string().contains("whole turn"), "{e}");
+        }
+    }
     assert!(validate(&Operation::Delete { region: left_box() }, &grid).is_ok());
 }
 
