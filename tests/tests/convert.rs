@@ -35,6 +35,7 @@ fn convert(input: &Path, output: &Path) -> anyhow::Result<()> {
 }
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn every_shared_mesh_converts_or_fails_clearly() {
     let Some(data) = shared_data("every_shared_mesh_converts_or_fails_clearly") else {
         return;
@@ -94,6 +95,7 @@ fn every_shared_mesh_converts_or_fails_clearly() {
 }
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn bench_binvox_converts_to_a_closed_bench() {
     let Some(data) = shared_data("bench_binvox_converts_to_a_closed_bench") else {
         return;
@@ -144,6 +146,7 @@ fn existing_output_is_not_overwritten() {
 }
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn higher_resolutions_convert_to_closed_surfaces() {
     let Some(data) = shared_data("higher_resolutions_convert_to_closed_surfaces") else {
         return;

@@ -148,6 +148,7 @@ fn assert_exact_outside_zone(before: &Volume, after: &Volume, op: &Operation) ->
 }
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn slatted_bench_paint_delete_apply() {
     let test = "slatted_bench_paint_delete_apply";
     let Some((mut harness, _)) = open_bench(test) else {
@@ -181,6 +182,7 @@ fn slatted_bench_paint_delete_apply() {
 }
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn slatted_bench_drag_apply_and_save_glb() {
     let test = "slatted_bench_drag_apply_and_save_glb";
     let Some((mut harness, _)) = open_bench(test) else {

@@ -11,6 +11,7 @@
 use cns_edit_tests::{repo_root, shared_data};
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn eval_runs_two_cases_with_every_method() {
     let Some(data) = shared_data("eval_runs_two_cases_with_every_method") else {
         return;

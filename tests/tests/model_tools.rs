@@ -63,6 +63,7 @@ fn render_draws_a_grid_and_keeps_existing_files() {
 }
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn eval_recon_scores_the_shipped_model() {
     let Some(data) = shared_data("eval_recon_scores_the_shipped_model") else {
         return;
@@ -91,6 +92,7 @@ fn eval_recon_scores_the_shipped_model() {
 /// The shipped chair model: its default latent decodes to the demo chair it was encoded from,
 /// and `eval-recon` on validation chairs it never trained on reconstructs them.
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn the_shipped_chair_model_reconstructs_chairs() {
     let model_dir = repo_root().join("assets/models/chair");
     assert!(

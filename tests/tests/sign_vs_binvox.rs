@@ -6,6 +6,7 @@ use cns_edit_engine::geometry::{import, pipeline, tsdf, tsdf::TsdfParams};
 use cns_edit_tests::shared_data;
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn mesh_sign_agrees_with_binvox_solids() {
     let Some(data) = shared_data("mesh_sign_agrees_with_binvox_solids") else {
         return;

@@ -51,6 +51,7 @@ fn train_category(
 }
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn train_then_resume() {
     let Some(data) = shared_data("train_then_resume") else {
         return;
@@ -79,6 +80,7 @@ fn train_then_resume() {
 /// weights and a code prior (and refuses to replace a model folder without `--force`), and
 /// `sample` draws meshes and a PNG grid from it.
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn export_and_sample_a_tiny_run() {
     let Some(data) = shared_data("export_and_sample_a_tiny_run") else {
         return;
@@ -181,6 +183,7 @@ fn export_and_sample_a_tiny_run() {
 /// Chairs (ModelNet10 occupancy) train through the same command and make a model of their
 /// own category.
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn train_a_chair_model() {
     let Some(data) = shared_data("train_a_chair_model") else {
         return;
@@ -206,6 +209,7 @@ fn train_a_chair_model() {
 /// detail decoder alone; the exported model keeps the encoder and U-Net bit for bit (f16, as
 /// shipped) and changes the decoder. `--only detail` without a model to start from is refused.
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn fine_tune_the_detail_decoder_of_the_shipped_model() {
     let Some(data) = shared_data("fine_tune_the_detail_decoder_of_the_shipped_model") else {
         return;

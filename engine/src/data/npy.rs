@@ -595,6 +595,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
     fn chair_axes_and_up() {
         let Some(dir) = test_data_dir("modelnet10-chair") else {
             return;

@@ -688,6 +688,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
     fn coarse_only_iou_on_real_benches() {
         let Some(dir) = test_data_dir("shapenet-bench") else {
             return;

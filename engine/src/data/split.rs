@@ -134,6 +134,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
     fn bench_ids_split_at_the_default_fraction() {
         let Some(dir) = test_data_dir("shapenet-bench") else {
             return;

@@ -246,6 +246,7 @@ fn bad_sources_are_errors() {
 }
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn real_benches_prepare_small_subset() {
     let Some(dir) = test_data_dir("shapenet-bench") else {
         return;
@@ -284,6 +285,7 @@ fn categories_hold_out_their_own_fraction() {
 }
 
 #[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn chairs_prepare_small_subset() {
     let Some(dir) = test_data_dir("modelnet10-chair") else {
         return;
