@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::geometry::Volume;
 use crate::geometry::atomic::write_atomic;
 use crate::geometry::frame::CanonicalFrame;
+use crate::model::weights::ModelIdentity;
 use crate::{Error, Result};
 
 /// The file extension of saved latents (without the dot).
@@ -48,6 +49,8 @@ pub struct ShapeLatent {
     /// The frame of the file the shape came from (canonical -> its coordinates), when known:
     /// meshes made from this latent can be written back where the input was.
     pub frame: Option<CanonicalFrame>,
+    /// The model that made it, when known (latents written before this field have none).
+    pub model: Option<ModelIdentity>,
 }
 
 /// The on-disk form.
@@ -64,6 +67,8 @@ struct LatentFile {
     frame: Option<CanonicalFrame>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     exact: Option<ExactFile>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    model: Option<ModelIdentity>,
 }
 
 /// The on-disk form of the exact TSDF.
@@ -190,6 +195,7 @@ impl ShapeLatent {
             x_t: self.x_t.clone(),
             frame: self.frame,
             exact,
+            model: self.model.clone(),
         };
         let json = serde_json::to_vec(&file)
             .map_err(|e| Error::Invalid(format!("{}: latent: {e}", path.display())))?;
@@ -228,6 +234,7 @@ impl ShapeLatent {
             t: file.t,
             seed: file.seed,
             frame: file.frame,
+            model: file.model,
         };
         latent
             .validate()
@@ -266,6 +273,7 @@ impl ShapeLatent {
             t,
             seed,
             frame: None,
+            model: None,
         };
         latent.validate()?;
         Ok(latent)
@@ -287,6 +295,10 @@ mod tests {
                 center: glam::Vec3::new(1.0, -2.0, 0.5),
                 scale: 0.25,
             }),
+            model: Some(ModelIdentity {
+                category: "bench".into(),
+                config_crc32: "0123abcd".into(),
+            }),
         }
     }
 
@@ -307,9 +319,11 @@ mod tests {
         assert_eq!(x_t.dims(), &[1, 2, 3, 3, 3]);
         let back = ShapeLatent::from_tensors(&z, &x_t, 200, 42).expect("back");
         assert_eq!(back.frame, None, "tensors carry no frame");
+        assert_eq!(back.model, None, "nor a model");
         assert_eq!(
             ShapeLatent {
                 frame: latent.frame,
+                model: latent.model.clone(),
                 ..back
             },
             latent

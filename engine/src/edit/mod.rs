@@ -299,7 +299,10 @@ impl EditEngine {
         let z0 = self.model.encode(&x0)?;
         let z = self.refine_z(&x0, &z0, &mut || tick(on_step))?;
         let x_t = self.x_t_of(&x0, &z, &mut || tick(on_step))?;
-        let latent = ShapeLatent::from_tensors(&z, &x_t, self.config.cns.t, self.config.cns.seed)?;
+        let latent = ShapeLatent {
+            model: Some(self.model.config.identity()),
+            ..ShapeLatent::from_tensors(&z, &x_t, self.config.cns.t, self.config.cns.seed)?
+        };
         let model_volume =
             self.decode_volume(&x_t, &z, self.config.cns.t, &mut || tick(on_step))?;
         Ok(ShapeState::new(latent, tsdf, Arc::new(model_volume)))
@@ -330,8 +333,23 @@ impl EditEngine {
         Ok(ShapeState::new(latent.clone(), volume, model_volume))
     }
 
-    /// Checks a latent against the model and makes its tensors.
+    /// Checks a latent against the model (the model that made it, when it says, and the
+    /// shapes) and makes its tensors.
     fn latent_tensors(&self, latent: &ShapeLatent) -> Result<(Tensor, Tensor)> {
+        let ours = self.model.config.identity();
+        match &latent.model {
+            Some(theirs) if *theirs != ours => {
+                return Err(Error::Invalid(format!(
+                    "the latent was made by {theirs}, the loaded model is {ours}: open it with \
+                     the model that made it (--model DIR or CNS_EDIT_MODEL)"
+                )));
+            }
+            Some(_) => {}
+            None => tracing::warn!(
+                "the latent does not say which model made it (written before latents recorded \
+                 it); decoding it with {ours}"
+            ),
+        }
         let [c, s, _, _] = self.layout.coarse_shape();
         if latent.x_t_dims != [1, c, s, s, s] {
             return Err(Error::Invalid(format!(
@@ -523,6 +541,7 @@ impl EditEngine {
         tracing::info!(report = ?composited.report, "edit composited");
         let latent = ShapeLatent {
             frame: shape.latent.frame,
+            model: Some(self.model.config.identity()),
             ..ShapeLatent::from_tensors(&optimized.z, &optimized.x_t, t, shape.latent.seed)?
         };
         let drag_points = source

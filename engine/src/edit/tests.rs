@@ -253,3 +253,36 @@ fn edits_keep_the_input_outside_the_zone_in_every_mode_and_chain() {
         .expect("model edit");
     assert_eq!(*whole.volume, whole.model_volume.resampled(96));
 }
+
+#[test]
+fn a_latent_decodes_only_with_the_model_that_made_it() {
+    let engine = engine(quick());
+    let state = engine
+        .from_volume(&sphere(16), &mut |_, _| Ok(()))
+        .expect("encodes");
+    let ours = engine.model().config.identity();
+    assert_eq!(state.latent.model.as_ref(), Some(&ours));
+    assert!(engine.from_latent(&state.latent).is_ok());
+    // A latent written before latents named their model still opens.
+    let unnamed = ShapeLatent {
+        model: None,
+        ..state.latent.clone()
+    };
+    assert!(engine.from_latent(&unnamed).is_ok());
+    // Another model's latent is refused, naming both.
+    let other = ShapeLatent {
+        model: Some(crate::model::weights::ModelIdentity {
+            category: "chair".into(),
+            config_crc32: "deadbeef".into(),
+        }),
+        ..state.latent.clone()
+    };
+    let Err(err) = engine.from_latent(&other) else {
+        panic!("another model's latent decoded");
+    };
+    let msg = err.to_string();
+    assert!(
+        msg.contains("the chair model deadbeef") && msg.contains(&ours.config_crc32),
+        "{msg}"
+    );
+}

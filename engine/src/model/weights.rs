@@ -29,6 +29,34 @@ pub const WEIGHTS_FILE: &str = "model.safetensors";
 
 pub use crate::data::representation::RepresentationConfig;
 
+/// Which model made a latent: its category and a checksum of its whole configuration (the
+/// architecture, the normalisation and the training record, so two runs of one architecture
+/// differ too). A latent only decodes with the model it was made by.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelIdentity {
+    /// The model's shape category.
+    pub category: String,
+    /// CRC-32 of the configuration's JSON, in hex.
+    pub config_crc32: String,
+}
+
+impl std::fmt::Display for ModelIdentity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "the {} model {}", self.category, self.config_crc32)
+    }
+}
+
+impl ModelConfig {
+    /// The identity latents made with this configuration record.
+    pub fn identity(&self) -> ModelIdentity {
+        let json = serde_json::to_vec(self).unwrap_or_default();
+        ModelIdentity {
+            category: self.category.clone(),
+            config_crc32: format!("{:08x}", crc32fast::hash(&json)),
+        }
+    }
+}
+
 /// Everything that describes a model folder, stored as its `config.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
