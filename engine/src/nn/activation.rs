@@ -5,7 +5,9 @@
 //! was a large part of a training step's "other" time. On other devices [`silu`] is candle's.
 
 use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, Device, Layout, Result, Shape, Tensor, bail};
+use candle_core::{
+    CpuStorage, CustomOp1, CustomOp2, DType, Device, Layout, Result, Shape, Tensor, bail,
+};
 use rayon::prelude::*;
 
 use super::profile::{self, OpKind};
@@ -67,11 +69,12 @@ fn exp_f32(x: f32) -> f32 {
     f32::from_bits((((k as i32) + 127) as u32) << 23) * p
 }
 
-fn contiguous<'a, T>(s: &'a [T], l: &Layout, what: &str) -> Result<&'a [T]> {
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&s[a..b]),
-        None => bail!("silu: {what} must be contiguous"),
-    }
+fn contiguous<'a, T: candle_core::WithDType>(
+    s: &'a CpuStorage,
+    l: &Layout,
+    what: &str,
+) -> Result<&'a [T]> {
+    super::contiguous_slice(s, l, "silu", what)
 }
 
 /// The forward custom op.
@@ -91,10 +94,10 @@ impl CustomOp1 for Silu {
                 .map(|&x| x * x.sigmoid())
                 .collect()
         }
-        let y = match s {
-            CpuStorage::F32(x) => CpuStorage::F32(run(contiguous(x, l, "input")?)),
-            CpuStorage::F64(x) => CpuStorage::F64(run(contiguous(x, l, "input")?)),
-            other => bail!("silu: unsupported dtype {:?} (f32 or f64)", other.dtype()),
+        let y = match s.dtype() {
+            DType::F32 => CpuStorage::F32(run(contiguous::<f32>(s, l, "input")?)),
+            DType::F64 => CpuStorage::F64(run(contiguous::<f64>(s, l, "input")?)),
+            dt => bail!("silu: unsupported dtype {dt:?} (f32 or f64)"),
         };
         Ok((y, l.shape().clone()))
     }
@@ -140,14 +143,14 @@ impl CustomOp2 for SiluBackward {
                 })
                 .collect()
         }
-        let dx = match (s1, s2) {
-            (CpuStorage::F32(x), CpuStorage::F32(dy)) => CpuStorage::F32(run(
-                contiguous(x, l1, "input")?,
-                contiguous(dy, l2, "gradient")?,
+        let dx = match (s1.dtype(), s2.dtype()) {
+            (DType::F32, DType::F32) => CpuStorage::F32(run(
+                contiguous::<f32>(s1, l1, "input")?,
+                contiguous::<f32>(s2, l2, "gradient")?,
             )),
-            (CpuStorage::F64(x), CpuStorage::F64(dy)) => CpuStorage::F64(run(
-                contiguous(x, l1, "input")?,
-                contiguous(dy, l2, "gradient")?,
+            (DType::F64, DType::F64) => CpuStorage::F64(run(
+                contiguous::<f64>(s1, l1, "input")?,
+                contiguous::<f64>(s2, l2, "gradient")?,
             )),
             _ => bail!("silu backward: input and gradient must both be f32 or f64"),
         };

@@ -38,11 +38,7 @@ fn planes(l: &Layout) -> (usize, usize, usize) {
 }
 
 fn contiguous<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [T]> {
-    let v = s.as_slice::<T>()?;
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&v[a..b]),
-        None => bail!("channel bias: {what} must be contiguous"),
-    }
+    super::contiguous_slice(s, l, "channel bias", what)
 }
 
 /// The forward custom op: `(x, bias) -> x + bias`.

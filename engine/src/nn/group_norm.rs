@@ -167,10 +167,7 @@ impl Dims {
 }
 
 fn slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [T]> {
-    let Some((start, end)) = l.contiguous_offsets() else {
-        bail!("group_norm: {what} must be contiguous");
-    };
-    Ok(&T::cpu_storage_as_slice(s)?[start..end])
+    super::contiguous_slice(s, l, "group_norm", what)
 }
 
 /// Lanes of the f64 accumulators: independent partial sums, so the reductions vectorise

@@ -34,6 +34,20 @@ pub use conv3d::{CHUNK_ELEMS, Conv3d, Conv3dConfig, conv3d, conv3d_composed};
 pub use group_norm::{GroupNorm, GroupNormConfig, group_norm};
 pub use resample::{avg_pool2x, upsample_nearest2x};
 
+/// The contiguous data of a CPU storage, from its layout's start: what every custom op's
+/// kernel reads (`op` and `what` name the op and the operand in the error).
+pub(crate) fn contiguous_slice<'a, T: candle_core::WithDType>(
+    s: &'a candle_core::CpuStorage,
+    l: &candle_core::Layout,
+    op: &str,
+    what: &str,
+) -> candle_core::Result<&'a [T]> {
+    let Some((start, end)) = l.contiguous_offsets() else {
+        candle_core::bail!("{op}: {what} must be contiguous");
+    };
+    Ok(&T::cpu_storage_as_slice(s)?[start..end])
+}
+
 /// Deterministic test data shared by the layer tests.
 #[cfg(test)]
 pub(crate) mod testing {

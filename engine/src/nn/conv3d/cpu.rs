@@ -10,7 +10,7 @@
 use std::cell::RefCell;
 
 use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, Layout, Result, WithDType, bail};
+use candle_core::{CpuStorage, Layout, Result, WithDType};
 
 use super::super::im2col::{ConvGeom, col2im_cl, im2col, im2col_cl, padded_stride, transpose_into};
 
@@ -82,10 +82,7 @@ pub(crate) fn contiguous<'a, T: Elem>(
     l: &Layout,
     what: &str,
 ) -> Result<&'a [T]> {
-    let Some((start, end)) = l.contiguous_offsets() else {
-        bail!("conv3d: {what} must be contiguous");
-    };
-    Ok(&T::cpu_storage_as_slice(s)?[start..end])
+    crate::nn::contiguous_slice(s, l, "conv3d", what)
 }
 
 /// Whether the column matrix is the input itself (1x1x1 kernel, stride 1, no padding).
