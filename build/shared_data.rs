@@ -1,7 +1,8 @@
-//! Sets `cfg(shared_data)` when the research data is beside the clone (`../shared/data`), so
-//! the tests that read it are reported as ignored ("needs ../shared/data") where it is not,
-//! instead of passing without running. With `CNS_REQUIRE_DATA` set (CI) a missing folder is
-//! a build error.
+//! The build script of the engine and of `tests/` (both one level below the workspace root,
+//! so one relative path finds the data). Sets `cfg(shared_data)` when the research data is
+//! beside the clone (`../shared/data`), so the tests that read it are reported as ignored
+//! ("needs ../shared/data") where it is not, instead of passing without running. With
+//! `CNS_REQUIRE_DATA` set (CI) a missing folder is a build error.
 
 use std::path::Path;
 
