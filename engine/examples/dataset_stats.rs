@@ -16,7 +16,6 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use cns_edit_engine::data::dataset::tsdf_params;
 use cns_edit_engine::data::{
     BenchDataset, DatasetOptions, Normalization, SURFACE_TOLERANCE, decode, npy, occupancy_iou,
 };
@@ -57,7 +56,7 @@ fn profile_stages(
         .filter(|p| p.extension().is_some_and(|e| e == "binvox"))
         .collect();
     files.sort();
-    let params = tsdf_params(cfg);
+    let params = cfg.tsdf_params(cfg.resolution);
     let mut secs = [0.0f64; 4];
     for path in files.iter().take(count) {
         let t = Instant::now();
@@ -163,7 +162,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // The validation TSDFs again, from the source.
     let start = Instant::now();
-    let params = tsdf_params(&cfg);
+    let params = cfg.tsdf_params(cfg.resolution);
     let chair_grids = if chairs {
         Some(npy::chair_grids(&data)?)
     } else {

@@ -309,11 +309,6 @@ impl TsdfSource for ChairGrids {
     }
 }
 
-/// The TSDF parameters of a representation at its own resolution.
-pub fn tsdf_params(cfg: &RepresentationConfig) -> TsdfParams {
-    cfg.tsdf_params(cfg.resolution)
-}
-
 /// The `*.binvox` files of `dir`, sorted by id (file stem).
 fn list_binvox(dir: &Path) -> Result<Vec<(String, PathBuf, u64)>> {
     let mut out = Vec::new();
@@ -575,7 +570,7 @@ fn prepare_impl<S: TsdfSource>(
     }
 
     let source = make_source()?;
-    let params = tsdf_params(cfg);
+    let params = cfg.tsdf_params(cfg.resolution);
     let rec = layout.coarse_len() + layout.fine_len();
     let total = shapes.len();
     let done = AtomicUsize::new(0);

@@ -60,9 +60,13 @@ pub fn reconnect(src: &Volume, out: &mut Volume, disp: impl Fn(Vec3) -> Vec3 + S
     let mut path = Vec::new();
     for &c in &moved {
         let a = image(c);
-        let mut pairs = Vec::with_capacity(6);
-        for_each_face_neighbour(c, n, |next| pairs.push(next));
-        for next in pairs {
+        // The face neighbours, on the stack (this loop runs for every moved solid cell).
+        let (mut pairs, mut count) = ([0usize; 6], 0);
+        for_each_face_neighbour(c, n, |next| {
+            pairs[count] = next;
+            count += 1;
+        });
+        for &next in &pairs[..count] {
             if src.data[next] >= 0.0 {
                 continue;
             }

@@ -74,7 +74,7 @@ fn prepare_caches_reuses_and_invalidates() {
     let src = BinvoxFiles {
         files: vec![data.path().join(format!("{id}.binvox"))],
     };
-    let v = src.tsdf(0, &tsdf_params(&cfg)).unwrap();
+    let v = src.tsdf(0, &cfg.tsdf_params(cfg.resolution)).unwrap();
     let t = encode(&v, &cfg).unwrap();
     assert_eq!(a.validation().tensors(0), t);
     let back = decode(a.validation().coarse(0), Some(a.validation().fine(0)), &cfg).unwrap();
