@@ -9,12 +9,15 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// Reading or writing a file failed at the OS level.
-    #[error("{path}: {source}")]
+    ///
+    /// The OS error is part of the message and deliberately not the error's `source()`, so a
+    /// printed chain (`{:#}`) says it once.
+    #[error("{path}: {error}")]
     Io {
         /// The file concerned.
         path: PathBuf,
         /// The underlying OS error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A file could be read but its contents are not a usable shape.
     #[error("{path}: {reason}")]
@@ -43,12 +46,13 @@ pub enum Error {
     Invalid(String),
     /// A tensor computation of the model failed: a numerical or internal failure of the
     /// networks (candle's error, with what the engine was doing), not bad input.
-    #[error("{context}: the model's computation failed: {source}")]
+    /// candle's error is in the message, not the `source()` (said once, as for [`Error::Io`]).
+    #[error("{context}: the model's computation failed: {error}")]
     Model {
         /// What the engine was doing.
         context: String,
         /// candle's error.
-        source: Box<candle_core::Error>,
+        error: Box<candle_core::Error>,
     },
     /// The work was cancelled before it finished.
     #[error("cancelled")]
@@ -68,15 +72,15 @@ impl Error {
     pub fn from_candle(context: impl Into<String>, e: candle_core::Error) -> Self {
         Self::Model {
             context: context.into(),
-            source: Box::new(e),
+            error: Box::new(e),
         }
     }
 
     /// Shorthand for an [`Error::Io`] about `path`.
-    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+    pub fn io(path: impl Into<PathBuf>, error: std::io::Error) -> Self {
         Self::Io {
             path: path.into(),
-            source,
+            error,
         }
     }
 }
@@ -95,6 +99,27 @@ mod tests {
             text,
             "decoding: the model's computation failed: shape mismatch in matmul"
         );
-        assert!(std::error::Error::source(&e).is_some());
+        assert!(std::error::Error::source(&e).is_none(), "said once");
+    }
+
+    /// The whole chain a CLI prints (`{:#}`: each error and its sources) names the OS error
+    /// once ("Is a directory (os error 21): Is a directory (os error 21)" before).
+    #[test]
+    fn os_errors_are_said_once() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let io = std::fs::read(dir.path()).expect_err("reading a directory fails");
+        let os = io.to_string();
+        let e = Error::io(dir.path(), io);
+        let mut chain = e.to_string();
+        let mut source = std::error::Error::source(&e);
+        while let Some(s) = source {
+            chain.push_str(&format!(": {s}"));
+            source = s.source();
+        }
+        assert_eq!(chain.matches(&os).count(), 1, "{chain}");
+        assert!(
+            chain.starts_with(&dir.path().display().to_string()),
+            "{chain}"
+        );
     }
 }

@@ -10,6 +10,7 @@
 //! - [`model`]: the z-conditioned U-Net, encoder and detail decoder.
 //! - [`eval`]: the edit benchmark: suites, baselines, metrics and report tables.
 //! - [`metrics`]: occupancy IoU and Chamfer distance between shapes.
+//! - [`strict`]: strict JSON reading (unknown fields named, with the nearest known one).
 //! - [`train`]: the training loop, optimiser, EMA and checkpoints.
 //! - [`wavelet`]: separable 3D discrete wavelet transforms (bior6.8, Haar).
 //! - [`worker`]: the engine thread: jobs in, progress/done/failed events out, cancel, panics caught.
@@ -27,6 +28,7 @@ pub mod metrics;
 pub mod model;
 pub mod nn;
 pub mod ops;
+pub mod strict;
 pub mod train;
 pub mod wavelet;
 pub mod worker;

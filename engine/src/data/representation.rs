@@ -29,6 +29,7 @@ use crate::{Error, Result};
 
 /// How shapes are represented for the model (DESIGN §3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RepresentationConfig {
     /// TSDF resolution the model works at.
     pub resolution: usize,
@@ -314,6 +315,7 @@ pub fn occupancy_iou(a: &Volume, b: &Volume, tolerance: f32) -> f64 {
 
 /// Per-channel mean and standard deviation: `normalized = (raw - mean) / std`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Normalization {
     /// Mean of each channel.
     pub mean: Vec<f32>,

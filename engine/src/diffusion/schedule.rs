@@ -10,6 +10,7 @@ use super::invalid;
 /// `betas` are `linspace(beta_start, beta_end, num_train_timesteps)` (numpy's `linspace`,
 /// both ends included), the schedule of Ho et al. and guided-diffusion's `"linear"`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ScheduleConfig {
     /// Number of training timesteps T; timesteps are `0..T`.
     pub num_train_timesteps: usize,

@@ -43,10 +43,7 @@ fn check_fields<'a>(
         if known.contains(&field.as_str()) {
             continue;
         }
-        let nearest = known
-            .iter()
-            .min_by_key(|k| strsim::levenshtein(field, k))
-            .map_or(String::new(), |k| format!(" (did you mean `{k}`?)"));
+        let nearest = crate::strict::did_you_mean(field, known);
         return Err(invalid(format!(
             "{at}: unknown field `{field}`{nearest}; known fields: {}",
             known.join(", ")
@@ -77,9 +74,40 @@ fn known_fields(value: &Value) -> Vec<String> {
     }
 }
 
+/// The largest magnitude a spec number may have: coordinates live in the canonical frame
+/// ([-1, 1] per axis), so anything this far out is a mistake, and it stays far inside what
+/// f32 represents (a 1e39 would become infinite).
+pub const MAX_MAGNITUDE: f64 = 1e6;
+
+/// Checks every number under `value` (at `at`, `field` the innermost field name) in f64,
+/// before any is narrowed to f32: finite and within [`MAX_MAGNITUDE`].
+fn check_numbers(value: &Value, at: &str, field: &str) -> Result<()> {
+    match value {
+        Value::Number(number) => {
+            let v = number.as_f64().unwrap_or(f64::INFINITY);
+            if !(v.is_finite() && v.abs() <= MAX_MAGNITUDE) {
+                let shown = if v.fract() == 0.0 && v.abs() < 1e15 {
+                    format!("{v}")
+                } else {
+                    format!("{v:e}")
+                };
+                return Err(invalid(format!(
+                    "{at}: field `{field}`: {shown} is out of range (at most {MAX_MAGNITUDE:e} in \
+                     size; coordinates are in the canonical frame, [-1, 1] per axis)"
+                )));
+            }
+            Ok(())
+        }
+        Value::Array(items) => items.iter().try_for_each(|v| check_numbers(v, at, field)),
+        Value::Object(map) => map.iter().try_for_each(|(k, v)| check_numbers(v, at, k)),
+        _ => Ok(()),
+    }
+}
+
 /// Parses one operation from JSON, naming the bad field.
 fn parse_operation(value: Value, index: usize) -> Result<Operation> {
     let at = format!("operation {index}");
+    check_numbers(&value, &at, "op")?;
     let Value::Object(map) = &value else {
         return Err(invalid(format!(
             "{at}: expected an object with an `op` field"
@@ -119,7 +147,10 @@ pub fn parse(text: &str) -> Result<EditSpec> {
         serde_json::from_str(text).map_err(|e| invalid(format!("edit spec is not JSON: {e}")))?;
     let take_protect = |map: &mut serde_json::Map<String, Value>| match map.remove("protect") {
         None | Some(Value::Null) => Ok(None),
-        Some(p) => parse_region(p, "field `protect`").map(Some),
+        Some(p) => {
+            check_numbers(&p, "edit spec", "protect")?;
+            parse_region(p, "field `protect`").map(Some)
+        }
     };
     let (list, protect) = match value {
         Value::Array(items) => (items, None),
@@ -247,7 +278,7 @@ mod tests {
             ),
             (
                 format!(r#"{{"op": "delete", "region": {bx}, "factr": 2}}"#),
-                "operation 1 (delete): unknown field `factr` (did you mean",
+                "operation 1 (delete): unknown field `factr`; known fields: op, region",
             ),
             (
                 r#"{"op": "delete", "region": {"kind": "box", "min": [0, 0, 0], "max": [1, 1, 1], "mx": 2}}"#.to_string(),
@@ -286,5 +317,35 @@ mod tests {
             msg.contains("10000 operations") && msg.contains("at most 64"),
             "{msg}"
         );
+    }
+
+    /// Numbers are checked in f64 before they become f32: a 1e39 (infinite in f32) or a mask
+    /// size whose cube wraps is named, not turned into "the displacement is zero" or a mask
+    /// that passes its count check.
+    #[test]
+    fn numbers_out_of_range_are_named_before_narrowing() {
+        let cases = [
+            (
+                r#"{"op": "copy", "region": {"kind": "box", "min": [0, 0, 0], "max": [0.2, 0.2, 0.2]}, "displacement": [1e39, 0, 0]}"#,
+                "operation 1: field `displacement`: 1e39 is out of range",
+            ),
+            (
+                r#"{"op": "delete", "region": {"kind": "mask", "n": 4194304, "cells": []}}"#,
+                "operation 1: field `n`: 4194304 is out of range",
+            ),
+            (
+                r#"{"op": "rotate", "region": {"kind": "box", "min": [0, 0, 0], "max": [0.2, 0.2, 0.2]}, "axis": [0, 1, 0], "angle_degrees": -1e300, "pivot": [0, 0, 0]}"#,
+                "field `angle_degrees`",
+            ),
+            (
+                r#"{"op": "drag", "handle": [0, 0, 0], "target": [0.1, 0, 0], "protect": {"kind": "box", "min": [-1e40, 0, 0], "max": [0, 0, 0]}}"#,
+                "field `min`",
+            ),
+        ];
+        for (json, expected) in cases {
+            let msg = parse(json).expect_err(json).to_string();
+            assert!(msg.contains(expected), "{json}: {msg}");
+        }
+        assert!(parse(r#"{"op": "drag", "handle": [0, 0, 0], "target": [1e5, 0, 0]}"#).is_ok());
     }
 }

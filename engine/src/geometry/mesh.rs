@@ -119,7 +119,9 @@ impl TriMesh {
             if !seen_faces.insert(key) {
                 duplicate_faces += 1;
             }
-            let [a, b, c] = self.triangle(t);
+            // In f64: at 1e38 the squared lengths overflow f32 (a valid tetrahedron there
+            // would count as degenerate).
+            let [a, b, c] = self.triangle(t).map(Vec3::as_dvec3);
             let scale = (b - a).length_squared().max((c - a).length_squared());
             if (b - a).cross(c - a).length_squared() <= 1e-12 * scale * scale || scale == 0.0 {
                 degenerate_faces += 1;
@@ -169,6 +171,15 @@ mod tests {
             vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::Z],
             vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
         )
+    }
+
+    #[test]
+    fn a_tetrahedron_far_out_is_not_degenerate() {
+        for scale in [1e-30f32, 1.0, 1e38] {
+            let mut m = tetra();
+            m.transform_points(|p| p * scale);
+            assert_eq!(m.stats().degenerate_faces, 0, "at scale {scale}");
+        }
     }
 
     #[test]

@@ -21,12 +21,14 @@ pub struct FramedTsdf {
 /// The canonical frame of a loaded shape.
 pub fn shape_frame(shape: &LoadedShape) -> Result<CanonicalFrame> {
     let frame = match shape {
-        LoadedShape::Mesh(mesh) => mesh
-            .bounds()
-            .and_then(|(lo, hi)| CanonicalFrame::from_bounds(lo, hi)),
-        LoadedShape::Voxels(grid) => tsdf::voxel_frame(grid),
+        LoadedShape::Mesh(mesh) => match mesh.bounds() {
+            Some((lo, hi)) => CanonicalFrame::fit(lo, hi),
+            None => Err("the mesh has no vertices".into()),
+        },
+        LoadedShape::Voxels(grid) => tsdf::voxel_frame(grid)
+            .ok_or_else(|| "the voxel grid has no occupied voxel".to_string()),
     };
-    frame.ok_or_else(|| Error::Invalid("shape is empty or has non-finite bounds".into()))
+    frame.map_err(Error::Invalid)
 }
 
 /// The TSDF of a loaded shape in its own canonical frame.

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 /// The z-conditioned diffusion U-Net (guided-diffusion layout, DiffAE conditioning).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct UNetConfig {
     /// Channels of the diffused volume (1: the coarse wavelet approximation).
     pub in_channels: usize,
@@ -152,6 +153,7 @@ impl UNetConfig {
 
 /// The encoder: a shape's coarse volume -> z.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EncoderConfig {
     /// Input channels (the coarse volume's).
     pub in_channels: usize,
@@ -179,6 +181,7 @@ impl Default for EncoderConfig {
 
 /// The detail decoder: coarse volume -> the detail coefficients of the next finer level.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DetailConfig {
     /// Input channels (the coarse volume's).
     pub in_channels: usize,

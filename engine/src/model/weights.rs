@@ -33,6 +33,7 @@ pub use crate::data::representation::RepresentationConfig;
 /// architecture, the normalisation and the training record, so two runs of one architecture
 /// differ too). A latent only decodes with the model it was made by.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ModelIdentity {
     /// The model's shape category.
     pub category: String,
@@ -47,6 +48,88 @@ impl std::fmt::Display for ModelIdentity {
 }
 
 impl ModelConfig {
+    /// Checks every part of the configuration before a network is built from it, naming the
+    /// field: the representation (levels, resolution, truncation), the U-Net, the encoder and
+    /// detail decoder widths against their group norms, the schedule, and the normalisation
+    /// statistics' channel counts.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |msg: String| Err(Error::Invalid(msg));
+        let rep = &self.representation;
+        if !(rep.truncation.is_finite() && rep.truncation > 0.0) {
+            return bad(format!(
+                "field `representation.truncation`: {} must be positive",
+                rep.truncation
+            ));
+        }
+        if rep.resolution > 1024 {
+            return bad(format!(
+                "field `representation.resolution`: {} is over 1024",
+                rep.resolution
+            ));
+        }
+        let layout = crate::data::representation::ShapeLayout::new(rep)
+            .map_err(|e| Error::Invalid(format!("field `representation`: {e}")))?;
+        self.unet
+            .validate()
+            .map_err(|e| Error::Invalid(format!("field `unet`: {e}")))?;
+        let e = &self.encoder;
+        if e.in_channels == 0 || e.model_channels == 0 || e.channel_mult.is_empty() || e.z_dim == 0
+        {
+            return bad("field `encoder`: needs channels, z and at least one level".into());
+        }
+        if e.groups == 0
+            || e.channel_mult
+                .iter()
+                .any(|m| !(m * e.model_channels).is_multiple_of(e.groups))
+        {
+            return bad(format!(
+                "field `encoder.groups`: {} must divide every width",
+                e.groups
+            ));
+        }
+        if e.z_dim != self.unet.z_dim {
+            return bad(format!(
+                "field `encoder.z_dim`: {} but the U-Net's is {}",
+                e.z_dim, self.unet.z_dim
+            ));
+        }
+        let d = &self.detail;
+        if d.in_channels == 0 || d.out_channels == 0 || d.model_channels == 0 {
+            return bad("field `detail`: needs channels".into());
+        }
+        if d.groups == 0 || !d.model_channels.is_multiple_of(d.groups) {
+            return bad(format!(
+                "field `detail.groups`: {} must divide the width {}",
+                d.groups, d.model_channels
+            ));
+        }
+        self.schedule
+            .validate()
+            .map_err(|e| Error::Invalid(format!("field `schedule`: {e}")))?;
+        let norms = self.coarse_norm.iter().map(|n| ("coarse_norm", n));
+        for (field, norm) in norms.chain(self.fine_norm.iter().map(|n| ("fine_norm", n))) {
+            if norm.mean.len() != norm.std.len()
+                || !norm.mean.iter().chain(&norm.std).all(|v| v.is_finite())
+                || norm.std.iter().any(|&s| s <= 0.0)
+            {
+                return bad(format!(
+                    "field `{field}`: {} means and {} standard deviations, which must pair up, \
+                     be finite and (the deviations) positive",
+                    norm.mean.len(),
+                    norm.std.len()
+                ));
+            }
+        }
+        if self.fine_norm.len() > layout.fine_sizes.len() {
+            return bad(format!(
+                "field `fine_norm`: {} levels, the representation has {} finer levels",
+                self.fine_norm.len(),
+                layout.fine_sizes.len()
+            ));
+        }
+        Ok(())
+    }
+
     /// The identity latents made with this configuration record.
     pub fn identity(&self) -> ModelIdentity {
         let json = serde_json::to_vec(self).unwrap_or_default();
@@ -59,6 +142,7 @@ impl ModelConfig {
 
 /// Everything that describes a model folder, stored as its `config.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ModelConfig {
     /// File format version ([`FORMAT_VERSION`]).
     pub format_version: u32,
@@ -171,12 +255,18 @@ impl ShapeModel {
 /// Reads and checks a model folder's `config.json`.
 pub fn load_config(dir: &Path) -> Result<ModelConfig> {
     let path = dir.join(CONFIG_FILE);
-    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-    let config: ModelConfig = serde_json::from_str(&text)
-        .map_err(|e| Error::import(&path, format!("model config: {e}")))?;
+    let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+    parse_config(&path, &bytes)
+}
+
+/// Parses and checks the bytes of a model's `config.json` (`path` names it in errors): a
+/// field the format does not know is refused with the nearest known one.
+pub fn parse_config(path: &Path, bytes: &[u8]) -> Result<ModelConfig> {
+    let config: ModelConfig = crate::strict::from_slice(bytes)
+        .map_err(|e| Error::import(path, format!("model config: {e}")))?;
     if config.format_version != FORMAT_VERSION {
         return Err(Error::import(
-            &path,
+            path,
             format!(
                 "model format version {} (this build reads {FORMAT_VERSION})",
                 config.format_version
@@ -184,9 +274,8 @@ pub fn load_config(dir: &Path) -> Result<ModelConfig> {
         ));
     }
     config
-        .unet
         .validate()
-        .map_err(|e| Error::import(&path, e.to_string()))?;
+        .map_err(|e| Error::import(path, e.to_string()))?;
     Ok(config)
 }
 
@@ -226,6 +315,66 @@ mod tests {
 
     fn tiny_config() -> ModelConfig {
         ModelConfig::tiny(1, 4)
+    }
+
+    /// A config.json is read strictly: a misspelt field is named with the nearest known one,
+    /// a bad value with its field, and every error names the file.
+    #[test]
+    fn configs_are_read_strictly_and_errors_name_file_and_field() {
+        let path = Path::new("models/x/config.json");
+        let good = serde_json::to_value(ModelConfig::default()).expect("json");
+        assert!(parse_config(path, good.to_string().as_bytes()).is_ok());
+        let mut misspelt = good.clone();
+        let rep = misspelt["representation"].take();
+        misspelt
+            .as_object_mut()
+            .expect("object")
+            .remove("representation");
+        misspelt["represntation"] = rep;
+        let e = parse_config(path, misspelt.to_string().as_bytes())
+            .expect_err("unknown field")
+            .to_string();
+        assert!(e.starts_with("models/x/config.json: "), "{e}");
+        assert!(e.contains("did you mean `representation`?"), "{e}");
+        let mut nested = good.clone();
+        nested["unet"]["grups"] = 4.into();
+        let e = parse_config(path, nested.to_string().as_bytes())
+            .expect_err("nested")
+            .to_string();
+        assert!(e.contains("did you mean `groups`?"), "{e}");
+        let cases: [(&str, serde_json::Value, &str); 4] = [
+            (
+                "encoder",
+                serde_json::json!({"groups": 7}),
+                "field `encoder.groups`",
+            ),
+            (
+                "detail",
+                serde_json::json!({"groups": 0}),
+                "field `detail.groups`",
+            ),
+            (
+                "representation",
+                serde_json::json!({"truncation": -1.0}),
+                "truncation",
+            ),
+            (
+                "schedule",
+                serde_json::json!({"beta_end": 2.0}),
+                "field `schedule`",
+            ),
+        ];
+        for (part, change, expected) in cases {
+            let mut bad = good.clone();
+            for (k, v) in change.as_object().expect("object") {
+                bad[part][k] = v.clone();
+            }
+            let e = parse_config(path, bad.to_string().as_bytes())
+                .expect_err(part)
+                .to_string();
+            assert!(e.starts_with("models/x/config.json: "), "{e}");
+            assert!(e.contains(expected), "{part}: {e}");
+        }
     }
 
     fn trained_tensors(cfg: &ModelConfig) -> HashMap<String, Tensor> {

@@ -168,6 +168,10 @@ impl Operation {
     }
 }
 
+/// The finest mask grid a region may use (the editor paints at 128^3; `n^3` of anything much
+/// larger would not fit in memory, and `n = 4194304` would wrap `n^3` to 0).
+pub const MAX_MASK_GRID: usize = 1024;
+
 fn invalid(msg: impl Into<String>) -> Error {
     Error::Invalid(msg.into())
 }
@@ -184,7 +188,12 @@ pub fn validate(op: &Operation, grid: &EditGrid) -> Result<()> {
             region,
             displacement,
         } => {
-            if !displacement.is_finite() || displacement.length() < 1e-6 {
+            if !displacement.is_finite() {
+                return Err(invalid(format!(
+                    "field `displacement`: {displacement} is not a finite vector"
+                )));
+            }
+            if displacement.length() < 1e-6 {
                 return Err(invalid("field `displacement`: the displacement is zero"));
             }
             region
@@ -256,14 +265,19 @@ pub fn validate(op: &Operation, grid: &EditGrid) -> Result<()> {
             return Ok(());
         }
     };
-    if let Region::Mask { n, cells } = region
-        && cells.len() != n * n * n
-    {
-        return Err(invalid(format!(
-            "field `region`: the mask has {} cells, n = {n} needs {}",
-            cells.len(),
-            n * n * n
-        )));
+    if let Region::Mask { n, cells } = region {
+        if *n == 0 || *n > MAX_MASK_GRID {
+            return Err(invalid(format!(
+                "field `region`: a mask of n = {n} cells per axis (1 to {MAX_MASK_GRID})"
+            )));
+        }
+        if cells.len() != n * n * n {
+            return Err(invalid(format!(
+                "field `region`: the mask has {} cells, n = {n} needs {}",
+                cells.len(),
+                n * n * n
+            )));
+        }
     }
     if region.feature_cells(grid).is_empty() {
         return Err(invalid(

@@ -26,7 +26,16 @@ pub(super) fn parse(path: &Path, data: &[u8]) -> Result<TriMesh> {
         ignore_points: true,
         ignore_lines: true,
     };
-    let mut reader = Cursor::new(data);
+    // OBJ is text: a NUL byte means a binary file under the wrong name (tobj would only say
+    // "read error"). Other bytes that are not UTF-8 (a Latin-1 comment) are replaced.
+    if let Some(at) = data.iter().position(|&b| b == 0) {
+        return Err(Error::import(
+            path,
+            format!("not a text OBJ file: byte {at} is binary data (a binary file named .obj?)"),
+        ));
+    }
+    let text = as_text(data);
+    let mut reader = Cursor::new(text.as_bytes());
     let loaded = tobj::load_obj_buf(&mut reader, &options, |_| {
         Err(tobj::LoadError::OpenFileFailed)
     });
@@ -176,6 +185,16 @@ mod tests {
         assert!(msg.contains("line 2"), "{msg}");
         let msg = load_err("n.obj", b"v 0 0 0\nv 1 0 0\nv 0 nan 0\nf 1 2 3\n");
         assert!(msg.contains("line 3") && msg.contains("vertex 2"), "{msg}");
+    }
+
+    /// A binary file named .obj says so (tobj alone says "read error"); a comment in Latin-1
+    /// (not UTF-8) does not stop a file from loading.
+    #[test]
+    fn binary_data_is_named_and_latin1_comments_load() {
+        let msg = load_err("bin.obj", &[0x7f, b'E', b'L', b'F', 0, 1, 2, 0xff, 0xfe]);
+        assert!(msg.contains("not a text OBJ file: byte 4"), "{msg}");
+        let m = load_ok("l1.obj", b"# caf\xe9\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n");
+        assert_eq!(m.triangles.len(), 1);
     }
 
     #[test]
