@@ -15,7 +15,7 @@ use cns_edit_engine::edit::composite::{self, CompositeMode};
 use cns_edit_engine::edit::spec::{self, EditSpec};
 use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLatent, ShapeState};
 use cns_edit_engine::geometry::frame::CanonicalFrame;
-use cns_edit_engine::geometry::{TriMesh, export, import, pipeline};
+use cns_edit_engine::geometry::{TriMesh, atomic, export, import, pipeline};
 
 use crate::progress::Progress;
 
@@ -148,10 +148,15 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     }
     let latent_out = latent_path(&args.out);
     for path in [&args.out, &latent_out] {
+        if path.is_dir() {
+            bail!("{}: a folder is in the way of the output", path.display());
+        }
         if path.exists() && !args.force {
             bail!("{}: file exists (use --force to overwrite)", path.display());
         }
     }
+    atomic::check_writable(args.out.parent().unwrap_or(Path::new(".")))
+        .context("the output folder is not writable")?;
     composite::check_resolution(args.res, "--res")?;
     let spec: EditSpec = spec::load(&args.spec)?;
     let (_, model) = crate::assets::load_model(args.model.as_deref(), "bench")?;
@@ -181,6 +186,7 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     if let Some(dir) = &args.previews {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create the previews folder", dir.display()))?;
+        atomic::check_writable(dir).context("the previews folder is not writable")?;
     }
 
     let start = Instant::now();
@@ -190,36 +196,41 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     let progress = Progress::new("edit");
     let mut preview_error = None;
     let names: Vec<&str> = spec.operations.iter().map(|op| op.name()).collect();
-    let (edited, outcome) =
-        engine.apply_detailed(&shape, &spec.operations, spec.protect.as_ref(), &mut |p| {
-            progress.set(
-                &format!("step {}/{} loss {:.4}", p.step, p.max_steps, p.loss),
-                p.step as f32 / p.max_steps as f32,
-            );
-            if let (Some(dir), Some(mesh)) = (&args.previews, &p.preview)
-                && preview_error.is_none()
-                && !mesh.is_empty()
-            {
-                let path = dir.join(format!("step_{:03}.{ext}", p.step));
-                let mesh = in_frame(mesh, shape.latent.frame, args.canonical);
-                if let Err(e) = export::save_mesh(&mesh, &path, args.force) {
-                    preview_error = Some(e);
-                }
+    let result = engine.apply_detailed(&shape, &spec.operations, spec.protect.as_ref(), &mut |p| {
+        progress.set(
+            &format!("step {}/{} loss {:.4}", p.step, p.max_steps, p.loss),
+            p.step as f32 / p.max_steps as f32,
+        );
+        if let (Some(dir), Some(mesh)) = (&args.previews, &p.preview)
+            && preview_error.is_none()
+            && !mesh.is_empty()
+        {
+            let path = dir.join(format!("step_{:03}.{ext}", p.step));
+            let mesh = in_frame(mesh, shape.latent.frame, args.canonical);
+            if let Err(e) = export::save_mesh(&mesh, &path, args.force) {
+                // Stop at once: the previews were asked for.
+                preview_error = Some(e);
+                return Err(cns_edit_engine::Error::Cancelled);
             }
-            Ok(())
-        })?;
+        }
+        Ok(())
+    });
     progress.finish();
     if let Some(e) = preview_error {
-        return Err(e).context("writing a preview mesh");
+        return Err(e).context("writing a preview mesh (the edit was stopped)");
     }
+    let (edited, outcome) = result?;
     if edited.mesh.is_empty() {
         bail!("the edited shape has an empty surface (nothing left to write)");
     }
     let out_mesh = in_frame(&edited.mesh, edited.latent.frame, args.canonical);
-    export::save_mesh(&out_mesh, &args.out, args.force)?;
-    edited
-        .latent
-        .save_shape(Some(&edited.volume), &latent_out, args.force)?;
+    // The mesh and its latent are committed together (the old pair or the new, never a mix).
+    let mesh_bytes = export::encode_mesh(&out_mesh, &args.out)?;
+    let latent_bytes = edited.latent.encode(Some(&edited.volume), &latent_out)?;
+    atomic::write_pair(
+        [(&latent_out, &latent_bytes), (&args.out, &mesh_bytes)],
+        args.force,
+    )?;
     let first = outcome.losses.first().copied().unwrap_or(0.0);
     let last = outcome.losses.last().copied().unwrap_or(0.0);
     println!(

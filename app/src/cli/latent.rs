@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use cns_edit_engine::edit::{EditConfig, EditEngine, LATENT_EXTENSION, ShapeLatent};
-use cns_edit_engine::geometry::{export, marching_cubes};
+use cns_edit_engine::geometry::{atomic, export, marching_cubes};
 
 use crate::cli::edit::{frame_name, in_frame, is_latent, load_input};
 
@@ -90,13 +90,24 @@ pub fn encode(args: &EncodeArgs) -> Result<()> {
     }
     let engine = engine(args.model.as_ref(), args.refine_steps)?;
     let state = load_input(&engine, &args.input, args.res)?;
-    state
-        .latent
-        .save_shape(Some(&state.volume), &args.out, args.force)?;
-    if let Some(mesh) = &args.mesh {
-        let decoded = marching_cubes::extract(&state.model_volume, 0.0);
-        let m = in_frame(&decoded, state.latent.frame, args.canonical);
-        export::save_mesh(&m, mesh, args.force)?;
+    let latent_bytes = state.latent.encode(Some(&state.volume), &args.out)?;
+    match &args.mesh {
+        Some(mesh) => {
+            let decoded = marching_cubes::extract(&state.model_volume, 0.0);
+            let m = in_frame(&decoded, state.latent.frame, args.canonical);
+            let mesh_bytes = export::encode_mesh(&m, mesh)?;
+            if args.out.parent() == mesh.parent() {
+                // Side by side: committed together (the old pair or the new, never a mix).
+                atomic::write_pair(
+                    [(&args.out, &latent_bytes), (mesh, &mesh_bytes)],
+                    args.force,
+                )?;
+            } else {
+                atomic::write_atomic(&args.out, args.force, |w| w.write_all(&latent_bytes))?;
+                atomic::write_atomic(mesh, args.force, |w| w.write_all(&mesh_bytes))?;
+            }
+        }
+        None => atomic::write_atomic(&args.out, args.force, |w| w.write_all(&latent_bytes))?,
     }
     println!(
         "{} -> {} (z: {} values, x_t at t = {})",

@@ -55,6 +55,7 @@ pub struct ShapeLatent {
 
 /// The on-disk form.
 #[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct LatentFile {
     format: String,
     version: u32,
@@ -73,6 +74,7 @@ struct LatentFile {
 
 /// The on-disk form of the exact TSDF.
 #[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct ExactFile {
     n: usize,
     encoding: String,
@@ -137,7 +139,11 @@ impl ExactFile {
 impl ShapeLatent {
     /// Checks that the lengths agree and every value is finite.
     pub fn validate(&self) -> Result<()> {
-        let expected: usize = self.x_t_dims.iter().product();
+        let expected = self
+            .x_t_dims
+            .iter()
+            .try_fold(1usize, |a, &d| a.checked_mul(d))
+            .unwrap_or(0);
         if self.x_t_dims[0] != 1 || expected == 0 {
             return Err(Error::Invalid(format!(
                 "latent: x_t dims {:?} must be [1, c, s, s, s] and non-empty",
@@ -183,6 +189,14 @@ impl ShapeLatent {
     /// Writes the latent with the document's exact TSDF `exact` (when given) to `path`
     /// atomically; refuses to replace a file unless `overwrite`.
     pub fn save_shape(&self, exact: Option<&Volume>, path: &Path, overwrite: bool) -> Result<()> {
+        let bytes = self.encode(exact, path)?;
+        write_atomic(path, overwrite, |w| w.write_all(&bytes))
+    }
+
+    /// The bytes [`Self::save_shape`] writes (`path` names the file in errors), for writes
+    /// that commit the latent together with its mesh
+    /// ([`write_pair`](crate::geometry::atomic::write_pair)).
+    pub fn encode(&self, exact: Option<&Volume>, path: &Path) -> Result<Vec<u8>> {
         self.validate()?;
         let exact = exact.map(ExactFile::encode).transpose()?;
         let file = LatentFile {
@@ -197,9 +211,8 @@ impl ShapeLatent {
             exact,
             model: self.model.clone(),
         };
-        let json = serde_json::to_vec(&file)
-            .map_err(|e| Error::Invalid(format!("{}: latent: {e}", path.display())))?;
-        write_atomic(path, overwrite, |w| w.write_all(&json))
+        serde_json::to_vec(&file)
+            .map_err(|e| Error::Invalid(format!("{}: latent: {e}", path.display())))
     }
 
     /// Reads a latent written by [`Self::save`] (an exact TSDF in it is checked, not kept).
@@ -209,8 +222,22 @@ impl ShapeLatent {
 
     /// Reads a latent and the exact TSDF saved with it, if any.
     pub fn load_shape(path: &Path) -> Result<(Self, Option<Volume>)> {
+        // A paired write (mesh + latent) that a kill interrupted is completed first.
+        if let Some(dir) = path.parent() {
+            crate::geometry::atomic::recover(if dir.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                dir
+            });
+        }
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        let file: LatentFile = serde_json::from_slice(&bytes)
+        Self::parse_shape(path, &bytes)
+    }
+
+    /// Parses the bytes of a latent file (`path` names it in errors): the latent and the exact
+    /// TSDF saved with it, if any.
+    pub fn parse_shape(path: &Path, bytes: &[u8]) -> Result<(Self, Option<Volume>)> {
+        let file: LatentFile = crate::strict::from_slice(bytes)
             .map_err(|e| Error::import(path, format!("not a .{LATENT_EXTENSION} file: {e}")))?;
         if file.format != FORMAT {
             return Err(Error::import(

@@ -5,12 +5,27 @@
 //! allowed, links it into place with `hard_link`, which fails instead of replacing a file that
 //! appeared meanwhile). A reader therefore sees either the old file or the complete new one, and
 //! a failed or panicking writer leaves the old file untouched and no temporary file behind.
+//!
+//! [`write_pair`] commits two related files (an edit's mesh and its latent) together: both
+//! are written to temporary files and synced, then a journal naming the renames is written
+//! (atomically), then the renames run and the journal is removed. A failure or a kill before
+//! the journal leaves the old pair (the temporaries are removed then or at the next write); one
+//! after it leaves a journal that [`recover`] rolls forward to the new pair. [`recover`] runs
+//! before every paired write into a folder and before a latent is read, and also removes the
+//! temporary files of ours that a killed process left behind.
 
 use crate::{Error, Result};
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
+
+/// The temporary files this process is writing now (never stale, whatever their age).
+static IN_FLIGHT: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+/// The extension of a paired write's journal (`.NAME.PID.N.pair`).
+const JOURNAL_EXTENSION: &str = "pair";
 
 /// Writes a file atomically through `write`.
 ///
@@ -30,6 +45,8 @@ pub fn write_atomic(
         });
     }
     let io_err = |e| Error::io(path, e);
+    // What killed writers of ours left in this folder goes first.
+    recover(parent_dir(path));
     let (temp_path, file) = create_temp(path).map_err(io_err)?;
     let guard = TempGuard {
         path: Some(temp_path),
@@ -81,7 +98,9 @@ impl TempGuard {
                 }
             }
         }
-        self.path = None;
+        if let Some(temp) = self.path.take() {
+            in_flight(&temp, false);
+        }
         Ok(())
     }
 }
@@ -89,8 +108,308 @@ impl TempGuard {
 impl Drop for TempGuard {
     fn drop(&mut self) {
         if let Some(path) = self.path.take() {
-            let _ = fs::remove_file(path);
+            let _ = fs::remove_file(&path);
+            in_flight(&path, false);
         }
+    }
+}
+
+/// Marks `temp` as being written by this process (or no longer).
+fn in_flight(temp: &Path, writing: bool) {
+    let mut list = IN_FLIGHT.lock().unwrap_or_else(|e| e.into_inner());
+    if writing {
+        list.push(temp.to_path_buf());
+    } else {
+        list.retain(|p| p != temp);
+    }
+}
+
+/// Checks that files can be created in the folder `dir` (by creating and removing a
+/// temporary file there), so a command can refuse before its work rather than after.
+pub fn check_writable(dir: &Path) -> Result<()> {
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let (temp, file) = create_temp(&dir.join("write-check")).map_err(|e| Error::io(dir, e))?;
+    drop(file);
+    let _ = fs::remove_file(&temp);
+    in_flight(&temp, false);
+    Ok(())
+}
+
+/// The points of a paired write, in order (for the tests that stop it at each one).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum PairStep {
+    /// The temporary file of part `i` is written and synced.
+    Written(usize),
+    /// The journal is in place: from here on the new pair is committed.
+    Journal,
+    /// Part `i` is renamed into place.
+    Renamed(usize),
+    /// The journal is removed: done.
+    Done,
+}
+
+/// What a paired write does at a [`PairStep`]: go on, fail there (as a full disk would: the
+/// error path runs), or stop dead there (as a kill would: nothing more runs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(not(test), allow(dead_code))] // `Fail` and `Kill` are the tests' points
+enum PairFlow {
+    Go,
+    Fail,
+    Kill,
+}
+
+/// Writes two related files together: afterwards both are new, or (on an error, or a kill
+/// before the commit point) both are as they were; see the module docs for the protocol.
+/// `parts` are `(path, bytes)`, both in one folder, renamed in the given order (put the file
+/// that points at the other first: the latent before its mesh). Refuses with
+/// [`Error::Exists`] when either exists and `overwrite` is false, and with an I/O error when
+/// either is a directory, before writing anything.
+pub fn write_pair(parts: [(&Path, &[u8]); 2], overwrite: bool) -> Result<()> {
+    write_pair_at(parts, overwrite, &mut |_| PairFlow::Go)
+}
+
+fn write_pair_at(
+    parts: [(&Path, &[u8]); 2],
+    overwrite: bool,
+    at: &mut dyn FnMut(PairStep) -> PairFlow,
+) -> Result<()> {
+    let dir = parent_dir(parts[0].0);
+    if parent_dir(parts[1].0) != dir {
+        return Err(Error::Invalid(format!(
+            "{} and {} must be in one folder to be written as a pair",
+            parts[0].0.display(),
+            parts[1].0.display()
+        )));
+    }
+    for (path, _) in parts {
+        match fs::symlink_metadata(path) {
+            Ok(_) if !overwrite => {
+                return Err(Error::Exists {
+                    path: path.to_path_buf(),
+                });
+            }
+            Ok(meta) if meta.is_dir() => {
+                return Err(Error::io(
+                    path,
+                    io::Error::new(io::ErrorKind::IsADirectory, "a folder is in the way"),
+                ));
+            }
+            _ => {}
+        }
+    }
+    recover(dir);
+    let injected = |step: PairStep| Error::io(dir, io::Error::other(format!("failed at {step:?}")));
+    // 1. Both temporaries, complete and synced.
+    let mut temps: Vec<PathBuf> = Vec::new();
+    let discard = |temps: &[PathBuf]| {
+        for t in temps {
+            let _ = fs::remove_file(t);
+            in_flight(t, false);
+        }
+    };
+    for (i, (path, bytes)) in parts.iter().enumerate() {
+        let written = create_temp(path).and_then(|(temp, file)| {
+            temps.push(temp);
+            let mut out = BufWriter::new(file);
+            out.write_all(bytes)?;
+            out.into_inner().map_err(|e| e.into_error())?.sync_all()
+        });
+        if let Err(e) = written {
+            discard(&temps);
+            return Err(Error::io(path, e));
+        }
+        match at(PairStep::Written(i)) {
+            PairFlow::Go => {}
+            PairFlow::Fail => {
+                discard(&temps);
+                return Err(injected(PairStep::Written(i)));
+            }
+            PairFlow::Kill => return Err(killed(&temps)),
+        }
+    }
+    // 2. The journal: the commit point.
+    let journal = Journal {
+        renames: temps
+            .iter()
+            .zip(parts)
+            .map(|(temp, (path, _))| (file_name(temp), file_name(path)))
+            .collect(),
+    };
+    let journal_path = dir.join(format!(
+        ".{}.{}.{}.{JOURNAL_EXTENSION}",
+        file_name(parts[0].0),
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let json = serde_json::to_vec(&journal).map_err(|e| Error::io(&journal_path, e.into()))?;
+    if let Err(e) = write_atomic(&journal_path, false, |w| w.write_all(&json)) {
+        discard(&temps);
+        return Err(e);
+    }
+    sync_parent(&journal_path);
+    // From here on the temporaries belong to the journal (recovery may finish them).
+    for t in &temps {
+        in_flight(t, false);
+    }
+    match at(PairStep::Journal) {
+        PairFlow::Go => {}
+        PairFlow::Fail => return Err(finish_after_failure(dir, PairStep::Journal)),
+        PairFlow::Kill => return Err(killed(&[])),
+    }
+    // 3. The renames, then the journal goes.
+    for (i, (temp, (path, _))) in temps.iter().zip(parts).enumerate() {
+        if let Err(e) = fs::rename(temp, path) {
+            tracing::warn!(
+                "{}: {e}; the next write here completes the pair",
+                path.display()
+            );
+            return Err(finish_after_failure(dir, PairStep::Renamed(i)));
+        }
+        match at(PairStep::Renamed(i)) {
+            PairFlow::Go => {}
+            PairFlow::Fail => return Err(finish_after_failure(dir, PairStep::Renamed(i))),
+            PairFlow::Kill => return Err(killed(&[])),
+        }
+    }
+    sync_parent(parts[0].0);
+    fs::remove_file(&journal_path).map_err(|e| Error::io(&journal_path, e))?;
+    sync_parent(&journal_path);
+    match at(PairStep::Done) {
+        PairFlow::Kill => Err(killed(&[])),
+        _ => Ok(()),
+    }
+}
+
+/// A counter shared by the temporary and journal names of this process.
+static COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// A paired write's journal: the renames that commit it, as file names in its folder.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Journal {
+    renames: Vec<(String, String)>,
+}
+
+/// The error a simulated kill returns (its temporaries are left, as a real kill leaves them,
+/// and no longer in flight: the process that wrote them is "gone").
+fn killed(temps: &[PathBuf]) -> Error {
+    for t in temps {
+        in_flight(t, false);
+    }
+    Error::Invalid("killed (test)".into())
+}
+
+/// After a failure past the commit point: tries to complete the pair now and says where it is.
+fn finish_after_failure(dir: &Path, step: PairStep) -> Error {
+    recover(dir);
+    Error::io(
+        dir,
+        io::Error::other(format!(
+            "the paired write failed at {step:?} after its commit point; it was completed \
+             from its journal where the folder allowed (the next write here finishes it)"
+        )),
+    )
+}
+
+/// A path's file name as a string (lossy).
+fn file_name(path: &Path) -> String {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// Brings the folder `dir` to a clean state after writers of ours were killed: every paired
+/// write whose journal is there is rolled forward (its renames done, the journal removed), and
+/// temporary files of ours whose writer is gone are removed. Best effort and quiet: a folder
+/// that cannot be read or changed is left as it is (with a log line).
+pub fn recover(dir: &Path) {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    let names: Vec<String> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    for name in names
+        .iter()
+        .filter(|n| is_ours(n, JOURNAL_EXTENSION).is_some())
+    {
+        let journal_path = dir.join(name);
+        let journal: Option<Journal> = fs::read(&journal_path)
+            .ok()
+            .and_then(|bytes| serde_json::from_slice(&bytes).ok());
+        let Some(journal) = journal else {
+            tracing::warn!("{}: unreadable journal, left alone", journal_path.display());
+            continue;
+        };
+        let plain = |n: &str| !n.is_empty() && !n.contains(['/', '\\']) && n != "..";
+        let mut done = true;
+        for (temp, target) in &journal.renames {
+            if !(plain(temp) && plain(target)) {
+                done = false;
+                continue;
+            }
+            let temp = dir.join(temp);
+            if temp.exists()
+                && let Err(e) = fs::rename(&temp, dir.join(target))
+            {
+                tracing::warn!("{}: completing a paired write: {e}", temp.display());
+                done = false;
+            }
+        }
+        if done {
+            sync_parent(&journal_path);
+            let _ = fs::remove_file(&journal_path);
+            tracing::info!("{}: completed an interrupted paired write", dir.display());
+        }
+    }
+    let in_flight = IN_FLIGHT.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    for name in &names {
+        let Some(pid) = is_ours(name, "tmp") else {
+            continue;
+        };
+        let path = dir.join(name);
+        if in_flight.contains(&path) || writer_alive(pid) {
+            continue;
+        }
+        if fs::remove_file(&path).is_ok() {
+            tracing::info!("{}: removed a stale temporary file", path.display());
+        }
+    }
+}
+
+/// The writer's pid when `name` is one of our temporary names (`.NAME.PID.N.EXT`).
+fn is_ours(name: &str, ext: &str) -> Option<u32> {
+    let rest = name
+        .strip_prefix('.')?
+        .strip_suffix(ext)?
+        .strip_suffix('.')?;
+    let mut parts = rest.rsplitn(3, '.');
+    let n = parts.next()?;
+    let pid = parts.next()?;
+    let base = parts.next()?;
+    (!base.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+        .then(|| pid.parse().ok())
+        .flatten()
+}
+
+/// Whether process `pid` may still be writing: our own process is not (its live temporaries
+/// are in [`IN_FLIGHT`]), another is while it runs (`/proc` on Linux; where there is no
+/// `/proc` every other writer is assumed alive and its files are left).
+fn writer_alive(pid: u32) -> bool {
+    if pid == std::process::id() {
+        return false;
+    }
+    let proc = Path::new("/proc");
+    if proc.is_dir() {
+        proc.join(pid.to_string()).exists()
+    } else {
+        true
     }
 }
 
@@ -104,7 +423,6 @@ fn parent_dir(path: &Path) -> &Path {
 
 /// Creates a fresh, uniquely named temporary file next to `path`.
 fn create_temp(path: &Path) -> io::Result<(PathBuf, File)> {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
     let name = path
         .file_name()
         .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "path has no file name"))?;
@@ -120,7 +438,10 @@ fn create_temp(path: &Path) -> io::Result<(PathBuf, File)> {
             .create_new(true)
             .open(&temp_path)
         {
-            Ok(file) => return Ok((temp_path, file)),
+            Ok(file) => {
+                in_flight(&temp_path, true);
+                return Ok((temp_path, file));
+            }
             Err(e) if e.kind() == io::ErrorKind::AlreadyExists => continue,
             Err(e) => return Err(e),
         }
@@ -200,9 +521,9 @@ mod tests {
         })
         .unwrap_err();
         match &err {
-            Error::Io { path: p, source } => {
+            Error::Io { path: p, error } => {
                 assert_eq!(p, &path);
-                assert!(source.to_string().contains("disk on fire"));
+                assert!(error.to_string().contains("disk on fire"));
             }
             other => panic!("unexpected error {other}"),
         }
@@ -269,5 +590,154 @@ mod tests {
         })
         .unwrap();
         assert_eq!(fs::read(&path).unwrap(), data);
+    }
+
+    /// The two files of a pair and everything else in the folder.
+    fn pair_state(dir: &Path) -> (Option<Vec<u8>>, Option<Vec<u8>>, Vec<String>) {
+        let read = |n: &str| fs::read(dir.join(n)).ok();
+        let others = entries(dir)
+            .into_iter()
+            .filter(|n| n != "out.glb" && n != "out.cnslatent")
+            .collect();
+        (read("out.cnslatent"), read("out.glb"), others)
+    }
+
+    fn parts<'a>(dir: &'a Path, latent: &'a [u8], mesh: &'a [u8]) -> [(PathBuf, &'a [u8]); 2] {
+        [
+            (dir.join("out.cnslatent"), latent),
+            (dir.join("out.glb"), mesh),
+        ]
+    }
+
+    fn write_at(
+        dir: &Path,
+        latent: &[u8],
+        mesh: &[u8],
+        at: &mut dyn FnMut(PairStep) -> PairFlow,
+    ) -> Result<()> {
+        let [(a, x), (b, y)] = parts(dir, latent, mesh);
+        write_pair_at([(&a, x), (&b, y)], true, at)
+    }
+
+    const STEPS: [PairStep; 6] = [
+        PairStep::Written(0),
+        PairStep::Written(1),
+        PairStep::Journal,
+        PairStep::Renamed(0),
+        PairStep::Renamed(1),
+        PairStep::Done,
+    ];
+
+    #[test]
+    fn a_pair_is_written_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        write_at(dir.path(), b"latent", b"mesh", &mut |_| PairFlow::Go).unwrap();
+        let (latent, mesh, others) = pair_state(dir.path());
+        assert_eq!(latent.as_deref(), Some(&b"latent"[..]));
+        assert_eq!(mesh.as_deref(), Some(&b"mesh"[..]));
+        assert!(others.is_empty(), "{others:?}");
+        let [(a, x), (b, y)] = parts(dir.path(), b"2", b"2");
+        let e = write_pair([(&a, x), (&b, y)], false).unwrap_err();
+        assert!(matches!(e, Error::Exists { .. }), "{e}");
+        assert_eq!(pair_state(dir.path()).0.as_deref(), Some(&b"latent"[..]));
+    }
+
+    /// A kill at every point of the write (nothing more runs, the temporaries stay), then the
+    /// next write's recovery: the old pair or the new pair, never a mix, and no leftovers.
+    #[test]
+    fn a_kill_at_any_point_leaves_the_old_pair_or_the_new() {
+        for (k, &step) in STEPS.iter().enumerate() {
+            let dir = tempfile::tempdir().unwrap();
+            write_at(dir.path(), b"old latent", b"old mesh", &mut |_| {
+                PairFlow::Go
+            })
+            .unwrap();
+            let flow = |s: PairStep| {
+                if s == step {
+                    PairFlow::Kill
+                } else {
+                    PairFlow::Go
+                }
+            };
+            write_at(dir.path(), b"new latent", b"new mesh", &mut |s| flow(s)).unwrap_err();
+            recover(dir.path());
+            let (latent, mesh, others) = pair_state(dir.path());
+            let pair = (latent.unwrap(), mesh.unwrap());
+            let old = (b"old latent".to_vec(), b"old mesh".to_vec());
+            let new = (b"new latent".to_vec(), b"new mesh".to_vec());
+            if k < 2 {
+                assert_eq!(pair, old, "killed at {step:?}");
+            } else {
+                assert_eq!(pair, new, "killed at {step:?}");
+            }
+            assert!(others.is_empty(), "killed at {step:?}: left {others:?}");
+        }
+    }
+
+    /// A failure at every point (the error path runs): the old pair before the commit point,
+    /// the new one after, at once, with nothing left over.
+    #[test]
+    fn a_failure_at_any_point_leaves_the_old_pair_or_the_new() {
+        for (k, &step) in STEPS.iter().enumerate() {
+            let dir = tempfile::tempdir().unwrap();
+            write_at(dir.path(), b"old latent", b"old mesh", &mut |_| {
+                PairFlow::Go
+            })
+            .unwrap();
+            let flow = |s: PairStep| {
+                if s == step {
+                    PairFlow::Fail
+                } else {
+                    PairFlow::Go
+                }
+            };
+            let result = write_at(dir.path(), b"new latent", b"new mesh", &mut |s| flow(s));
+            let (latent, mesh, others) = pair_state(dir.path());
+            let pair = (latent.unwrap(), mesh.unwrap());
+            if k < 2 {
+                assert!(result.is_err(), "{step:?}");
+                assert_eq!(
+                    pair,
+                    (b"old latent".to_vec(), b"old mesh".to_vec()),
+                    "{step:?}"
+                );
+            } else {
+                assert_eq!(
+                    pair,
+                    (b"new latent".to_vec(), b"new mesh".to_vec()),
+                    "{step:?}"
+                );
+            }
+            assert!(others.is_empty(), "failed at {step:?}: left {others:?}");
+        }
+    }
+
+    #[test]
+    fn a_folder_in_the_way_fails_before_anything_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        fs::write(dir.path().join("out.glb"), b"old mesh").unwrap();
+        fs::create_dir(dir.path().join("out.cnslatent")).unwrap();
+        let e = write_at(dir.path(), b"latent", b"mesh", &mut |_| PairFlow::Go).unwrap_err();
+        assert!(e.to_string().contains("out.cnslatent"), "{e}");
+        assert_eq!(fs::read(dir.path().join("out.glb")).unwrap(), b"old mesh");
+        assert_eq!(entries(dir.path()), ["out.cnslatent", "out.glb"]);
+    }
+
+    #[test]
+    fn stale_temporaries_are_removed_and_live_ones_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        // A writer that is gone (no such pid), and one of this process still writing.
+        let stale = dir.path().join(".out.glb.4000000000.3.tmp");
+        fs::write(&stale, b"partial").unwrap();
+        let (live, _file) = create_temp(&dir.path().join("out.glb")).unwrap();
+        // Files that merely look alike are not ours to remove.
+        fs::write(dir.path().join(".hidden.tmp"), b"keep").unwrap();
+        fs::write(dir.path().join("notes.1.2.tmp"), b"keep").unwrap();
+        recover(dir.path());
+        assert!(!stale.exists());
+        assert!(live.exists());
+        assert!(dir.path().join(".hidden.tmp").exists());
+        assert!(dir.path().join("notes.1.2.tmp").exists());
+        in_flight(&live, false);
     }
 }

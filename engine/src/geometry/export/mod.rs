@@ -65,6 +65,14 @@ impl Format {
 /// [`Error::Exists`] when `path` exists and `overwrite` is false, [`Error::Io`] when writing
 /// fails (the target is then left as it was).
 pub fn save_mesh(mesh: &TriMesh, path: &Path, overwrite: bool) -> Result<()> {
+    let bytes = encode_mesh(mesh, path)?;
+    write_atomic(path, overwrite, |out| out.write_all(&bytes))
+}
+
+/// The bytes [`save_mesh`] writes for `mesh` to `path` (the format by its extension), for
+/// writes that commit the mesh together with another file
+/// ([`write_pair`](crate::geometry::atomic::write_pair)).
+pub fn encode_mesh(mesh: &TriMesh, path: &Path) -> Result<Vec<u8>> {
     let format = Format::from_path(path).ok_or_else(|| Error::UnknownFormat {
         path: path.to_path_buf(),
         supported: SUPPORTED,
@@ -74,12 +82,15 @@ pub fn save_mesh(mesh: &TriMesh, path: &Path, overwrite: bool) -> Result<()> {
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "mesh".to_owned());
-    write_atomic(path, overwrite, |out| match format {
-        Format::Glb => gltf::write_glb(&mesh, &name, out),
-        Format::Gltf => gltf::write_gltf(&mesh, &name, out),
-        Format::Obj => obj::write_obj(&mesh, out),
-        Format::Stl => stl::write_stl(&mesh, out),
-    })
+    let mut out = Vec::new();
+    match format {
+        Format::Glb => gltf::write_glb(&mesh, &name, &mut out),
+        Format::Gltf => gltf::write_gltf(&mesh, &name, &mut out),
+        Format::Obj => obj::write_obj(&mesh, &mut out),
+        Format::Stl => stl::write_stl(&mesh, &mut out),
+    }
+    .map_err(|e| Error::io(path, e))?;
+    Ok(out)
 }
 
 /// A mesh checked for export, with unit normals for every vertex.
