@@ -50,6 +50,7 @@ impl DocState {
 }
 
 /// The document.
+#[derive(Clone, Debug)]
 pub struct Document {
     /// Its states, undo/redo.
     pub history: History<DocState>,
@@ -105,6 +106,12 @@ impl Document {
     /// Marks the present state as saved.
     pub fn mark_saved(&mut self) {
         self.saved_id = self.current().id;
+    }
+
+    /// Marks the document as holding work no file has (a restored autosave): it is dirty
+    /// until saved.
+    pub fn mark_unsaved(&mut self) {
+        self.saved_id = u64::MAX;
     }
 
     /// Replaces the present state in place (the engine's encoding of the opened shape), so

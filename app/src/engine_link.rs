@@ -8,6 +8,7 @@ use std::sync::Arc;
 
 use anyhow::{Context as _, Result, anyhow};
 use cns_edit_engine::candle_core::Device;
+use cns_edit_engine::data::representation::RepresentationConfig;
 use cns_edit_engine::edit::backend::{EngineBackend, EngineRequest};
 use cns_edit_engine::edit::composite::CompositeMode;
 use cns_edit_engine::edit::{EditConfig, EditEngine, ShapeLatent, ShapeState};
@@ -60,6 +61,11 @@ impl LoadedModel {
     /// The TSDF resolution the model works at.
     pub fn resolution(&self) -> usize {
         self.engine.resolution()
+    }
+
+    /// The model's shape representation (its TSDF truncation among it).
+    pub fn representation(&self) -> &RepresentationConfig {
+        &self.engine.model().config.representation
     }
 
     /// The shape category the model was trained on (`"bench"`, `"chair"`).

@@ -27,18 +27,18 @@ pub struct LoadedFile {
     pub frame: CanonicalFrame,
 }
 
-/// Reads `path` (OBJ, STL, PLY, OFF, binvox) and computes its `resolution`^3 TSDF;
+/// Reads `path` (OBJ, STL, PLY, OFF, binvox) and computes its TSDF with `params` (the
+/// model's representation at the document's resolution);
 /// `progress(stage, fraction)` reports the stages.
 pub fn load_tsdf(
     path: &Path,
-    resolution: usize,
+    params: &TsdfParams,
     progress: &(dyn Fn(&str, f32) + Sync),
 ) -> Result<LoadedFile> {
     progress("reading", 0.0);
     let shape = import::load_shape(path)?;
-    let FramedTsdf { volume, frame } =
-        pipeline::shape_tsdf(&shape, &TsdfParams::with_resolution(resolution), progress)
-            .with_context(|| format!("{}: computing the TSDF", path.display()))?;
+    let FramedTsdf { volume, frame } = pipeline::shape_tsdf(&shape, params, progress)
+        .with_context(|| format!("{}: computing the TSDF", path.display()))?;
     Ok(LoadedFile {
         path: path.to_path_buf(),
         volume,
@@ -63,10 +63,10 @@ pub enum LoadPoll {
 }
 
 impl LoadTask {
-    /// Starts reading `path` into a `resolution`^3 TSDF; `wake` runs on progress and at the end.
+    /// Starts reading `path` into a TSDF with `params`; `wake` runs on progress and at the end.
     pub fn spawn(
         path: PathBuf,
-        resolution: usize,
+        params: TsdfParams,
         wake: impl Fn() + Send + Sync + 'static,
     ) -> Result<Self> {
         let progress = Arc::new(Mutex::new(("reading".to_owned(), 0.0)));
@@ -82,7 +82,7 @@ impl LoadTask {
                     }
                     wake();
                 };
-                let loaded = load_tsdf(&thread_path, resolution, &report);
+                let loaded = load_tsdf(&thread_path, &params, &report);
                 // The receiver is gone only when the editor closed; nothing to report then.
                 let _ = tx.send(loaded);
                 wake();
@@ -188,7 +188,8 @@ mod tests {
         let mesh_path = dir.path().join("box.obj");
         let input = primitives::cuboid(Vec3::new(2.0, 2.0, 2.0), Vec3::new(4.0, 3.0, 3.0));
         export::save_mesh(&input, &mesh_path, false).expect("writes the input");
-        let loaded = load_tsdf(&mesh_path, 32, &|_, _| {}).expect("loads");
+        let loaded =
+            load_tsdf(&mesh_path, &TsdfParams::with_resolution(32), &|_, _| {}).expect("loads");
         assert_eq!(loaded.volume.n, 32);
         assert!(loaded.volume.inside_fraction() > 0.05);
         let mesh = pipeline::surface(&loaded.volume);

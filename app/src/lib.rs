@@ -1,6 +1,7 @@
 //! The cns-edit application: the command-line interface and the desktop editor.
 
 pub mod assets;
+pub mod autosave;
 pub mod cli;
 pub mod document;
 pub mod editor;

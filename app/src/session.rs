@@ -2,76 +2,27 @@
 //! the source file and its frame) saved to a folder `NAME.cnssession/` and opened again
 //! without the engine (the meshes are re-extracted from the TSDFs).
 //!
-//! Layout: `session.json` (format, version, entries with their labels and file names, the
-//! present index, source path, frame) beside `NNN.tsdf` (the document's exact TSDF: `n^3`
-//! little-endian f32, x-major like [`Volume::data`]), and when the entry is encoded
-//! `NNN.cnslatent` (the latent) and `NNN.model.tsdf` (what it decodes to, the
-//! reconstruction the next edit measures the model's change against).
+//! The files and their checks are the engine's
+//! [`session_file`](cns_edit_engine::edit::session_file) (one reader for the editor,
+//! its crash recovery and the fuzz targets); this module maps them to and from the document.
 
-use std::path::{Path, PathBuf};
+use std::collections::HashSet;
+use std::path::Path;
 use std::sync::Arc;
 
-use anyhow::{Context as _, Result, anyhow, bail};
+use anyhow::{Context as _, Result, bail};
+use cns_edit_engine::edit::session_file::{Manifest, ManifestEntry, read_tsdf, write_tsdf};
 use cns_edit_engine::edit::{ShapeLatent, ShapeState};
-use cns_edit_engine::geometry::{CanonicalFrame, Volume, atomic::write_atomic};
-use serde::{Deserialize, Serialize};
 
 use crate::document::{DocState, Document};
 use crate::history::History;
 
-/// The folder extension of a session.
-pub const SESSION_EXTENSION: &str = "cnssession";
-const MANIFEST: &str = "session.json";
-const FORMAT: &str = "cns-edit session";
-const VERSION: u32 = 1;
+pub use cns_edit_engine::edit::session_file::{MANIFEST_FILE, SESSION_EXTENSION};
 
-#[derive(Serialize, Deserialize)]
-struct Manifest {
-    format: String,
-    version: u32,
-    current: usize,
-    source: Option<PathBuf>,
-    frame: CanonicalFrame,
-    entries: Vec<ManifestEntry>,
-}
-
-#[derive(Serialize, Deserialize)]
-struct ManifestEntry {
-    label: String,
-    n: usize,
-    tsdf: String,
-    latent: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    model_n: Option<usize>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    model_tsdf: Option<String>,
-}
-
-/// Writes a TSDF as raw little-endian f32.
-fn write_tsdf(path: &Path, volume: &Volume) -> Result<()> {
-    write_atomic(path, true, |w| {
-        w.write_all(bytemuck::cast_slice(&volume.data))
-    })?;
-    Ok(())
-}
-
-/// Reads an `n^3` TSDF written by [`write_tsdf`].
-fn read_tsdf(path: &Path, n: usize) -> Result<Volume> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let cells = n * n * n;
-    if n == 0 || bytes.len() != 4 * cells {
-        bail!(
-            "{}: {} bytes, expected {}",
-            path.display(),
-            bytes.len(),
-            4 * cells
-        );
-    }
-    let data: Vec<f32> = bytes
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
-    Ok(Volume { n, data })
+/// Reads and checks the manifest of the session folder `dir` (its entries' labels, without
+/// loading their files).
+pub fn read_manifest(dir: &Path) -> Result<Manifest> {
+    Ok(Manifest::load(dir)?)
 }
 
 /// Whether `path` names a session folder (by its extension).
@@ -84,63 +35,79 @@ pub fn is_session_path(path: &Path) -> bool {
 /// Writes `doc` to the folder `dir` (created); refuses to replace an existing session unless
 /// `overwrite`. Each file is written atomically, the manifest last.
 pub fn save_session(doc: &Document, dir: &Path, overwrite: bool) -> Result<()> {
-    let manifest_path = dir.join(MANIFEST);
     if !overwrite && dir.exists() {
         bail!("{}: exists (confirm to replace it)", dir.display());
     }
+    write_session(doc, dir, &mut HashSet::new())
+}
+
+/// Writes `doc` into the session folder `dir` (created): the files of every history state
+/// whose id is not in `written` (named by the state's id, so a state's files never change),
+/// then the manifest (atomically), then removes the state files no entry names any more.
+/// `written` ends up holding exactly the states whose files are in the folder, so the
+/// autosave writes only what changed since its last call. A crash at any point leaves a
+/// folder whose manifest names only complete files.
+pub fn write_session(doc: &Document, dir: &Path, written: &mut HashSet<u64>) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut entries = Vec::new();
-    for (index, entry) in doc.history.entries().iter().enumerate() {
-        let tsdf = format!("{index:03}.tsdf");
-        let volume = &entry.state.volume;
-        write_tsdf(&dir.join(&tsdf), volume)?;
+    let mut named = HashSet::new();
+    for entry in doc.history.entries() {
+        let state = &entry.state;
+        let fresh = !written.contains(&state.id);
+        let tsdf = format!("s{}.tsdf", state.id);
+        if fresh {
+            write_tsdf(&dir.join(&tsdf), &state.volume)?;
+        }
+        named.insert(tsdf.clone());
         let (mut latent, mut model_n, mut model_tsdf) = (None, None, None);
-        if let Some(shape) = &entry.state.shape {
-            let name = format!("{index:03}.cnslatent");
-            shape.latent.save_with(&dir.join(&name), true)?;
+        if let Some(shape) = &state.shape {
+            let name = format!("s{}.cnslatent", state.id);
+            if fresh {
+                shape.latent.save_with(&dir.join(&name), true)?;
+            }
+            named.insert(name.clone());
             latent = Some(name);
-            let name = format!("{index:03}.model.tsdf");
-            write_tsdf(&dir.join(&name), &shape.model_volume)?;
+            let name = format!("s{}.model.tsdf", state.id);
+            if fresh {
+                write_tsdf(&dir.join(&name), &shape.model_volume)?;
+            }
+            named.insert(name.clone());
             model_n = Some(shape.model_volume.n);
             model_tsdf = Some(name);
         }
+        written.insert(state.id);
         entries.push(ManifestEntry {
             label: entry.label.clone(),
-            n: volume.n,
+            n: state.volume.n,
             tsdf,
             latent,
             model_n,
             model_tsdf,
         });
     }
-    let manifest = Manifest {
-        format: FORMAT.into(),
-        version: VERSION,
-        current: doc.history.current_index(),
-        source: doc.source.clone(),
-        frame: doc.frame,
+    let manifest = Manifest::new(
+        doc.history.current_index(),
+        doc.source.clone(),
+        doc.frame,
         entries,
-    };
-    let json = serde_json::to_vec_pretty(&manifest).context("encoding the session manifest")?;
-    write_atomic(&manifest_path, true, |w| w.write_all(&json))?;
+    );
+    manifest.save(dir)?;
+    // The files of states no longer in the history (and of older sessions saved here).
+    let ids: HashSet<u64> = doc.history.entries().iter().map(|e| e.state.id).collect();
+    written.retain(|id| ids.contains(id));
+    for file in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let name = file?.file_name().to_string_lossy().into_owned();
+        let ours = name.ends_with(".tsdf") || name.ends_with(".cnslatent");
+        if ours && !named.contains(&name) {
+            let _ = std::fs::remove_file(dir.join(&name));
+        }
+    }
     Ok(())
 }
 
 /// Reads a session written by [`save_session`] into a document (clean, at the saved entry).
 pub fn load_session(dir: &Path) -> Result<Document> {
-    let manifest_path = dir.join(MANIFEST);
-    let text = std::fs::read(&manifest_path)
-        .with_context(|| format!("{}: not a session", manifest_path.display()))?;
-    let manifest: Manifest = serde_json::from_slice(&text)
-        .with_context(|| format!("{}: not a session manifest", manifest_path.display()))?;
-    if manifest.format != FORMAT || manifest.version != VERSION {
-        bail!(
-            "{}: format {:?} version {} is not {FORMAT:?} version {VERSION}",
-            manifest_path.display(),
-            manifest.format,
-            manifest.version
-        );
-    }
+    let manifest = Manifest::load(dir)?;
     let mut history: Option<History<DocState>> = None;
     for entry in &manifest.entries {
         let volume = Arc::new(read_tsdf(&dir.join(&entry.tsdf), entry.n)?);
@@ -164,8 +131,7 @@ pub fn load_session(dir: &Path) -> Result<Document> {
             Some(h) => h.push(entry.label.clone(), state),
         }
     }
-    let mut history =
-        history.ok_or_else(|| anyhow!("{}: the session has no entries", dir.display()))?;
+    let mut history = history.context("the manifest's entries are checked to be there")?;
     history.jump(manifest.current);
     Ok(Document::from_history(
         history,
@@ -177,7 +143,9 @@ pub fn load_session(dir: &Path) -> Result<Document> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cns_edit_engine::geometry::{CanonicalFrame, Volume};
     use glam::Vec3;
+    use std::path::PathBuf;
 
     fn sphere(n: usize, radius: f32) -> Arc<Volume> {
         let proto = Volume::filled(n, 0.0);
@@ -218,7 +186,68 @@ mod tests {
         assert_eq!(back.source.as_deref(), Some(Path::new("in.obj")));
         assert!(!back.is_dirty());
         // A damaged TSDF file is an error, not a panic.
-        std::fs::write(path.join("000.tsdf"), [0u8; 7]).expect("damages");
+        let first = format!("s{}.tsdf", doc.history.entries()[0].state.id);
+        std::fs::write(path.join(first), [0u8; 7]).expect("damages");
         assert!(load_session(&path).is_err());
+    }
+
+    /// The autosave's incremental writes: a state's files are written once, the files of
+    /// states that left the history are removed, and the folder always reopens as the
+    /// document.
+    #[test]
+    fn incremental_writes_touch_only_what_changed() {
+        let mut doc = Document::new(
+            "Open",
+            DocState::from_volume(sphere(8, 0.5)),
+            None,
+            CanonicalFrame::IDENTITY,
+        );
+        doc.history
+            .push("Resize", DocState::from_volume(sphere(8, 0.7)));
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = dir.path().join("a.cnssession");
+        let mut written = HashSet::new();
+        write_session(&doc, &path, &mut written).expect("first write");
+        let first = path.join(format!("s{}.tsdf", doc.history.entries()[0].state.id));
+        // Mark the first state's file: an incremental write must not rewrite it.
+        std::fs::write(
+            &first,
+            bytemuck_bytes(&doc.history.entries()[0].state.volume),
+        )
+        .unwrap();
+        let stamp = std::fs::metadata(&first).unwrap().modified().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        doc.history.undo();
+        doc.history
+            .push("Delete", DocState::from_volume(sphere(8, 0.3)));
+        write_session(&doc, &path, &mut written).expect("second write");
+        assert_eq!(
+            std::fs::metadata(&first).unwrap().modified().unwrap(),
+            stamp
+        );
+        let mut files: Vec<String> = std::fs::read_dir(&path)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        files.sort();
+        let ids: Vec<u64> = doc.history.entries().iter().map(|e| e.state.id).collect();
+        let mut expected = vec!["session.json".to_string()];
+        expected.extend(ids.iter().map(|id| format!("s{id}.tsdf")));
+        expected.sort();
+        assert_eq!(files, expected, "the undone Resize's file is gone");
+        assert_eq!(written, ids.iter().copied().collect());
+        let back = load_session(&path).expect("reopens");
+        let labels: Vec<_> = back
+            .history
+            .entries()
+            .iter()
+            .map(|e| e.label.clone())
+            .collect();
+        assert_eq!(labels, ["Open", "Delete"]);
+        assert_eq!(*back.current().volume, *doc.current().volume);
+    }
+
+    fn bytemuck_bytes(volume: &Volume) -> Vec<u8> {
+        volume.data.iter().flat_map(|v| v.to_le_bytes()).collect()
     }
 }

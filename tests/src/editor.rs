@@ -1,5 +1,5 @@
 //! The editor under egui_kittest for the journey tests: the window harness on the default
-//! shape, the model (or a printed "skipped"), stepping until a job is done, pointer drags in
+//! shape, the model (or a recorded skip), stepping until a job is done, pointer drags in
 //! screen space, and what the tests read back (history labels, notifications).
 
 use std::path::Path;
@@ -17,16 +17,12 @@ use glam::Vec3;
 /// Longest an encode or edit may take here (2 CPU cores, debug build of the app).
 pub const JOB_TIMEOUT: Duration = Duration::from_secs(900);
 
-/// Whether a wgpu adapter is there; prints that `test` is skipped when not (panics then if
-/// `CNS_REQUIRE_GPU` is set).
+/// Whether a wgpu adapter is there; [`skip`](crate::skip)s `test` when not.
 pub fn has_gpu(test: &str) -> bool {
     match adapter::headless_gpu(true) {
         Ok(Some(_)) => true,
         Ok(None) | Err(_) => {
-            if std::env::var_os("CNS_REQUIRE_GPU").is_some() {
-                panic!("{test}: no wgpu adapter and CNS_REQUIRE_GPU is set");
-            }
-            println!("skipped {test}: no wgpu adapter");
+            crate::skip(test, crate::Needs::Gpu, "no wgpu adapter");
             false
         }
     }
@@ -45,18 +41,13 @@ pub fn fast_config() -> EditConfig {
     }
 }
 
-/// The shipped model (or `CNS_EDIT_MODEL`'s) with `config`; `None` after printing that `test`
-/// is skipped when there is none (panics then if `CNS_REQUIRE_MODEL` is set).
+/// The shipped model (or `CNS_EDIT_MODEL`'s) with `config`; `None` after
+/// [`skip`](crate::skip) when there is none.
 pub fn model(test: &str, config: EditConfig) -> Option<LoadedModel> {
     let dir = engine_link::default_model_dir();
     if !dir.join("config.json").is_file() {
-        if std::env::var_os("CNS_REQUIRE_MODEL").is_some() {
-            panic!(
-                "{test}: no model in {} and CNS_REQUIRE_MODEL is set",
-                dir.display()
-            );
-        }
-        println!("skipped {test}: no trained model in {}", dir.display());
+        let reason = format!("no trained model in {}", dir.display());
+        crate::skip(test, crate::Needs::Model, &reason);
         return None;
     }
     Some(LoadedModel::load_with(&dir, config).expect("the model loads"))
@@ -64,7 +55,11 @@ pub fn model(test: &str, config: EditConfig) -> Option<LoadedModel> {
 
 /// The editor on the default shape in a 1280x800 window, with `model` (or none).
 pub fn harness(model: Option<LoadedModel>) -> Harness<'static, EditorApp> {
-    let init = EditorInit::new(model).expect("default shape");
+    harness_with(EditorInit::new(model).expect("default shape"))
+}
+
+/// The editor started from `init` in a 1280x800 window.
+pub fn harness_with(init: EditorInit) -> Harness<'static, EditorApp> {
     let mut harness = Harness::builder()
         .with_size(egui::vec2(1280.0, 800.0))
         .wgpu()

@@ -12,8 +12,8 @@
 //!   the surface reaches the target within one cell; outside the zone, the input exactly;
 //! - (c) Save As GLB: the Khronos validator accepts it.
 //!
-//! Without the shared data, the model or a wgpu adapter each test prints "skipped" and
-//! passes, unless `CNS_REQUIRE_DATA`, `CNS_REQUIRE_MODEL` or `CNS_REQUIRE_GPU` is set.
+//! Without the shared data, the model or a wgpu adapter each test is skipped (listed
+//! by `scripts/test.sh`), or fails when `CNS_REQUIRE_DATA`, `CNS_REQUIRE_MODEL` or `CNS_REQUIRE_GPU` is set.
 
 use std::path::PathBuf;
 
@@ -57,6 +57,7 @@ fn open_bench(test: &str) -> Option<(Harness<'static, EditorApp>, PathBuf)> {
     if !has_gpu(test) {
         return None;
     }
+    let params = model.representation().tsdf_params(128);
     let mut harness = harness(Some(model));
     wait_idle(&mut harness);
     let ctx = harness.ctx.clone();
@@ -69,7 +70,7 @@ fn open_bench(test: &str) -> Option<(Harness<'static, EditorApp>, PathBuf)> {
         notification_texts(&harness)
     );
     assert!(harness.state().can_edit(), "the bench was encoded");
-    let exact = files::load_tsdf(&path, 128, &|_, _| {}).expect("reads the bench");
+    let exact = files::load_tsdf(&path, &params, &|_, _| {}).expect("reads the bench");
     let shown = &harness.state().document().current().volume;
     assert_eq!(
         **shown, exact.volume,

@@ -1,6 +1,7 @@
 //! The editor's file flows: open (dialog, path or dropped file; meshes, voxels, latents and
-//! sessions), save as (mesh, latent or session, never overwriting without asking), and the
-//! prompt before closing with unsaved changes.
+//! sessions), save as (mesh, latent or session, never overwriting without asking), the
+//! prompt before closing with unsaved changes, and crash recovery (the autosave after every
+//! change, the offer to restore one an earlier editor left).
 
 use super::*;
 
@@ -45,8 +46,8 @@ impl EditorApp {
             return;
         }
         let ctx = ctx.clone();
-        let n = self.document_resolution();
-        match LoadTask::spawn(path.to_path_buf(), n, move || ctx.request_repaint()) {
+        let params = self.representation.tsdf_params(self.document_resolution());
+        match LoadTask::spawn(path.to_path_buf(), params, move || ctx.request_repaint()) {
             Ok(task) => {
                 self.load = Some(task);
                 self.load_progress = Some(("reading".into(), 0.0));
@@ -209,5 +210,101 @@ impl EditorApp {
                     }
                 });
             });
+    }
+
+    /// The autosave an earlier editor left, while it is offered.
+    pub fn recovery(&self) -> Option<&Recoverable> {
+        self.recovery.as_ref()
+    }
+
+    /// Restores the offered autosave as the document (unsaved: it is in no file of the
+    /// user's), then removes it (this editor's autosave keeps it from now on).
+    pub fn restore_recovery(&mut self) {
+        let Some(found) = self.recovery.take() else {
+            return;
+        };
+        match session::load_session(&found.folder) {
+            Ok(mut doc) => {
+                doc.mark_unsaved();
+                self.doc = doc;
+                self.encoding_for = None;
+                self.reset_tools();
+                self.show_current(true);
+                self.notifications.info(format!(
+                    "Restored the unsaved work ({} history entries).",
+                    self.doc.history.entries().len()
+                ));
+                if let Err(e) = autosave::discard(&found.folder) {
+                    tracing::warn!("{e:#}");
+                }
+            }
+            Err(e) => self
+                .notifications
+                .error(format!("The autosave could not be restored: {e:#}")),
+        }
+    }
+
+    /// Declines the offered autosave and removes it.
+    pub fn discard_recovery(&mut self) {
+        if let Some(found) = self.recovery.take()
+            && let Err(e) = autosave::discard(&found.folder)
+        {
+            self.notifications.error(format!("{e:#}"));
+        }
+    }
+
+    /// Whether the autosave has written everything queued (tests wait on it).
+    pub fn autosave_idle(&self) -> bool {
+        self.autosave.as_ref().is_none_or(Autosaver::is_idle)
+    }
+
+    /// Hands the document to the autosave (it writes only when the history changed).
+    pub(super) fn autosave(&mut self) {
+        let Some(saver) = &mut self.autosave else {
+            return;
+        };
+        saver.note(&self.doc);
+        if let Some(e) = saver.take_error() {
+            self.notifications.error(e);
+        }
+    }
+
+    pub(super) fn recovery_ui(&mut self, ctx: &egui::Context) {
+        let Some(found) = &self.recovery else {
+            return;
+        };
+        let age = found.modified.elapsed().map_or_else(
+            |_| "just now".into(),
+            |d| format!("{} min ago", d.as_secs() / 60),
+        );
+        let last = found.labels.last().cloned().unwrap_or_default();
+        let mut choice = None;
+        egui::Window::new("Restore unsaved work?")
+            .collapsible(false)
+            .resizable(false)
+            .anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO)
+            .show(ctx, |ui| {
+                ui.label(
+                    "cns-edit did not close cleanly last time. Its unsaved work was kept \
+                     automatically.",
+                );
+                ui.label(format!(
+                    "{} history entries, the last \"{last}\" (saved {age}).",
+                    found.labels.len()
+                ));
+                ui.horizontal(|ui| {
+                    if ui.button("Restore").clicked() {
+                        choice = Some(true);
+                    }
+                    if ui.button("Discard").clicked() {
+                        choice = Some(false);
+                    }
+                });
+            });
+        match choice {
+            Some(true) => self.restore_recovery(),
+            Some(false) => self.discard_recovery(),
+            None => {}
+        }
     }
 }

@@ -17,6 +17,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Result, anyhow};
+use cns_edit_engine::data::representation::RepresentationConfig;
 use cns_edit_engine::edit::ShapeLatent;
 use cns_edit_engine::edit::composite::{self, CompositeMode};
 use cns_edit_engine::geometry::{
@@ -26,6 +27,7 @@ use cns_edit_engine::geometry::{
 use eframe::egui;
 use glam::{Vec2, Vec3};
 
+use crate::autosave::{self, Autosaver, Recoverable};
 use crate::document::{DocState, Document};
 use crate::engine_link::{self, EngineLink, JobKind, JobResult, LoadedModel};
 use crate::files::{self, LoadPoll, LoadTask};
@@ -62,7 +64,8 @@ pub fn run(resolution: usize) -> Result<()> {
             None
         }
     };
-    let init = EditorInit::with_resolution(model, resolution)?;
+    let mut init = EditorInit::with_resolution(model, resolution)?;
+    init.recovery_dir = autosave::default_root();
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("cns-edit")
@@ -80,11 +83,12 @@ pub fn run(resolution: usize) -> Result<()> {
     .map_err(|e| anyhow!("could not open the editor window: {e}"))
 }
 
-/// The procedural demo shape of a model category (`primitives::demo_shape`) as an `n`^3 TSDF.
-pub fn default_shape_of(category: &str, n: usize) -> Result<Volume> {
+/// The procedural demo shape of a model category (`primitives::demo_shape`) as a TSDF with
+/// `params` (the model's representation at the document's resolution).
+pub fn default_shape_of(category: &str, params: &TsdfParams) -> Result<Volume> {
     Ok(tsdf::tsdf_from_mesh(
         &primitives::demo_shape(category),
-        &TsdfParams::with_resolution(n),
+        params,
     )?)
 }
 
@@ -94,10 +98,16 @@ pub struct EditorInit {
     pub volume: Volume,
     /// That category (`"bench"` without a model).
     pub category: String,
+    /// How shapes become TSDFs: the model's representation (the default one without a
+    /// model), at the document's resolution.
+    pub representation: RepresentationConfig,
     /// The trained model, or `None` (the editor is then a viewer; Apply explains why).
     pub model: Option<LoadedModel>,
     /// Why there is no model, for the notice.
     pub model_missing: Option<String>,
+    /// Where unsaved work is autosaved and looked for after a crash ([`autosave`]); `None`
+    /// turns crash recovery off (the tests' default).
+    pub recovery_dir: Option<PathBuf>,
 }
 
 impl EditorInit {
@@ -111,6 +121,11 @@ impl EditorInit {
         let category = model
             .as_ref()
             .map_or_else(|| "bench".to_string(), |m| m.category().to_string());
+        let representation = model
+            .as_ref()
+            .map_or_else(RepresentationConfig::default, |m| {
+                m.representation().clone()
+            });
         let model_missing = model.is_none().then(|| {
             format!(
                 "No trained model at {} (set {}): editing is unavailable.",
@@ -119,10 +134,12 @@ impl EditorInit {
             )
         });
         Ok(Self {
-            volume: default_shape_of(&category, n)?,
+            volume: default_shape_of(&category, &representation.tsdf_params(n))?,
             category,
+            representation,
             model,
             model_missing,
+            recovery_dir: None,
         })
     }
 }
@@ -164,6 +181,12 @@ pub struct EditorApp {
     previews_shown: usize,
     /// What an edit's result is made of (the Result setting beside Apply).
     edit_mode: CompositeMode,
+    /// How opened files become TSDFs (the model's representation).
+    representation: RepresentationConfig,
+    /// The autosave of unsaved work, when crash recovery is on.
+    autosave: Option<Autosaver>,
+    /// An autosave of an editor that did not close cleanly, offered back until answered.
+    recovery: Option<Recoverable>,
 }
 impl EditorApp {
     /// An editor showing `init.volume`, rendering through eframe's wgpu state in `cc`; with a
@@ -210,6 +233,19 @@ impl EditorApp {
             .as_ref()
             .map(|m| engine_link::default_latent_path(&m.dir, m.category()));
         let mut engine_notice = init.model_missing;
+        let (autosave, recovery) = match &init.recovery_dir {
+            Some(root) => match Autosaver::start(root) {
+                Ok(saver) => {
+                    let recovery = autosave::find_recoverable(root, Some(saver.folder()));
+                    (Some(saver), recovery)
+                }
+                Err(e) => {
+                    notifications.push(Level::Warning, format!("Crash recovery is off: {e:#}"));
+                    (None, None)
+                }
+            },
+            None => (None, None),
+        };
         let engine = init.model.and_then(|model| {
             match EngineLink::start(model, move || ctx.request_repaint()) {
                 Ok(link) => Some(link),
@@ -246,6 +282,9 @@ impl EditorApp {
             shown_preview: None,
             previews_shown: 0,
             edit_mode: CompositeMode::default(),
+            representation: init.representation.clone(),
+            autosave,
+            recovery,
         };
         let first = app.doc.current();
         let prepared = prepare_scene(first.volume.clone(), &first.mesh);
@@ -444,6 +483,13 @@ fn prepare_scene(volume: Arc<Volume>, mesh: &cns_edit_engine::geometry::TriMesh)
 
 /// The Result setting's name of `mode`.
 impl eframe::App for EditorApp {
+    /// A clean exit: the autosave goes (the quit prompt has asked about unsaved work).
+    fn on_exit(&mut self) {
+        if let Some(saver) = self.autosave.take() {
+            saver.finish();
+        }
+    }
+
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
         let started = Instant::now();
         let ctx = ui.ctx().clone();
@@ -478,7 +524,9 @@ impl eframe::App for EditorApp {
         self.viewport_rect = viewport_rect;
         let rect = viewport_rect.unwrap_or_else(|| ctx.content_rect());
         self.notifications.notifications_ui(&ctx, rect);
+        self.recovery_ui(&ctx);
         self.quit_prompt_ui(&ctx);
+        self.autosave();
         self.ui_ms = started.elapsed().as_secs_f32() * 1e3;
     }
 }

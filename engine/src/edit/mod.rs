@@ -13,6 +13,7 @@ pub mod backend;
 pub mod composite;
 pub mod latent;
 pub mod metrics;
+pub mod session_file;
 pub mod spec;
 
 use std::sync::Arc;
