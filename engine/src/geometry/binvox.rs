@@ -132,10 +132,11 @@ impl VoxelGrid {
 /// Reads a `.binvox` file (see the module docs for the axis convention).
 pub fn read_binvox(path: &Path) -> Result<VoxelGrid> {
     let data = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    parse(path, &data)
+    parse_binvox(path, &data)
 }
 
-fn parse(path: &Path, data: &[u8]) -> Result<VoxelGrid> {
+/// Parses the bytes of a `.binvox` file (`path` names it in errors).
+pub fn parse_binvox(path: &Path, data: &[u8]) -> Result<VoxelGrid> {
     let err = |reason: String| Error::import(path, reason);
     if data.is_empty() {
         return Err(err("file is empty".into()));

@@ -53,6 +53,51 @@ pub enum LoadedShape {
     Voxels(VoxelGrid),
 }
 
+impl LoadedShape {
+    /// The promises every reader makes of what it returns, checked: a mesh has at least one
+    /// triangle, only finite positions and only indices in range; a grid has one cell per
+    /// voxel of its extents and a finite placement. `Err` names the broken promise (the fuzz
+    /// targets assert this on every shape a reader accepts).
+    pub fn check_invariants(&self) -> std::result::Result<(), String> {
+        match self {
+            Self::Mesh(mesh) => {
+                if mesh.triangles.is_empty() {
+                    return Err("a mesh without triangles".into());
+                }
+                if let Some(i) = mesh.positions.iter().position(|p| !p.is_finite()) {
+                    return Err(format!("vertex {i} is not finite"));
+                }
+                let n = mesh.positions.len();
+                match mesh
+                    .triangles
+                    .iter()
+                    .position(|t| t.iter().any(|&i| i as usize >= n))
+                {
+                    Some(t) => Err(format!("triangle {t} indexes past {n} vertices")),
+                    None => Ok(()),
+                }
+            }
+            Self::Voxels(grid) => {
+                let cells = grid.dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+                if cells != Some(grid.occupied.len()) {
+                    return Err(format!(
+                        "{} cells for extents {:?}",
+                        grid.occupied.len(),
+                        grid.dims
+                    ));
+                }
+                if !(grid.translate.is_finite() && grid.scale.is_finite() && grid.scale > 0.0) {
+                    return Err(format!(
+                        "placement translate {:?} scale {}",
+                        grid.translate, grid.scale
+                    ));
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
 /// The formats, by extension.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Format {
@@ -89,17 +134,36 @@ fn format_of(path: &Path) -> Result<Format> {
 /// An unknown extension gives [`Error::UnknownFormat`]; a `.binvox` file is refused with a hint
 /// to use [`load_shape`].
 pub fn load_mesh(path: &Path) -> Result<TriMesh> {
-    let mesh = match format_of(path)? {
-        Format::Obj => obj::parse(path, &read_file(path)?)?,
-        Format::Stl => stl::parse(path, &read_file(path)?)?,
-        Format::Ply => ply::parse(path, &read_file(path)?)?,
-        Format::Off => off::parse(path, &read_file(path)?)?,
-        Format::Binvox => {
-            return Err(Error::import(
-                path,
-                "binvox files hold voxels, not a triangle mesh (load them with load_shape)",
-            ));
-        }
+    let format = format_of(path)?;
+    parse_mesh(path, format, &read_file(path)?)
+}
+
+/// Parses the bytes `data` of a shape file named `path` (the extension picks the format, as
+/// in [`load_shape`]; the path names the file in errors). The readers' one entry point for
+/// bytes already in memory, and the fuzz targets'.
+pub fn parse_shape(path: &Path, data: &[u8]) -> Result<LoadedShape> {
+    match format_of(path)? {
+        Format::Binvox => binvox::parse_binvox(path, data).map(LoadedShape::Voxels),
+        format => parse_mesh(path, format, data).map(LoadedShape::Mesh),
+    }
+}
+
+/// Parses a mesh file's bytes with the parser of `format` (binvox is refused).
+fn parse_mesh(path: &Path, format: Format, data: &[u8]) -> Result<TriMesh> {
+    if format == Format::Binvox {
+        return Err(Error::import(
+            path,
+            "binvox files hold voxels, not a triangle mesh (load them with load_shape)",
+        ));
+    }
+    if data.is_empty() {
+        return Err(Error::import(path, "file is empty"));
+    }
+    let mesh = match format {
+        Format::Obj => obj::parse(path, data)?,
+        Format::Stl => stl::parse(path, data)?,
+        Format::Ply => ply::parse(path, data)?,
+        Format::Off | Format::Binvox => off::parse(path, data)?, // binvox: refused above
     };
     tracing::debug!(
         path = %path.display(),
@@ -113,19 +177,13 @@ pub fn load_mesh(path: &Path) -> Result<TriMesh> {
 /// Loads any supported shape file: `.binvox` gives [`LoadedShape::Voxels`], the mesh formats
 /// of [`load_mesh`] give [`LoadedShape::Mesh`].
 pub fn load_shape(path: &Path) -> Result<LoadedShape> {
-    match format_of(path)? {
-        Format::Binvox => Ok(LoadedShape::Voxels(binvox::read_binvox(path)?)),
-        _ => Ok(LoadedShape::Mesh(load_mesh(path)?)),
-    }
+    format_of(path)?;
+    parse_shape(path, &read_file(path)?)
 }
 
-/// Reads a whole file, refusing empty ones.
+/// Reads a whole file (an empty one is refused by [`parse_shape`]).
 fn read_file(path: &Path) -> Result<Vec<u8>> {
-    let data = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    if data.is_empty() {
-        return Err(Error::import(path, "file is empty"));
-    }
-    Ok(data)
+    std::fs::read(path).map_err(|e| Error::io(path, e))
 }
 
 /// The final checks every parser's output goes through: at least one triangle, finite
