@@ -30,4 +30,18 @@ if [ ! -d node_modules/gltf-validator ]; then
   npm ci --no-audit --no-fund --loglevel=error
 fi
 
-cargo test --workspace "$@"
+# Tests that cannot run here (no wgpu adapter, no validator, no model) record why in this file;
+# the list is printed after the run so a skip is never counted silently among the passed. (Tests
+# that need ../shared/data are compiled as ignored without it and show in cargo's summary.)
+skips="$(mktemp)"
+trap 'rm -f "$skips"' EXIT
+status=0
+CNS_TEST_SKIPS="$skips" cargo test --workspace "$@" || status=$?
+if [ -s "$skips" ]; then
+  echo
+  echo "$(sort -u "$skips" | wc -l) tests skipped (they passed without running):"
+  sort -u "$skips" | sed 's/^/  /'
+else
+  echo "no test skipped"
+fi
+exit $status

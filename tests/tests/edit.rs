@@ -5,8 +5,8 @@
 //! The input is the procedural demo bench through the geometry pipeline at the model's
 //! resolution. Every measure compares the edited shape with the unedited reconstruction (the
 //! decode of the same latent), so the model's reconstruction error does not count against an
-//! edit. Skipped with a message when `assets/models/bench/config.json` is absent (failure when
-//! `CNS_REQUIRE_MODEL` is set).
+//! edit. Skipped (listed by `scripts/test.sh`) when `assets/models/bench/config.json` is absent,
+//! a failure when `CNS_REQUIRE_MODEL` is set.
 //!
 //! Runtime: the quality tests run the default settings (the paper's budget of 300 steps, the
 //! loss, plateau and drag stop rules end them after 1-50 steps of ~0.15 s on 2 cores); they
@@ -37,13 +37,8 @@ fn model_dir() -> PathBuf {
 fn shipped_model(test: &str) -> Option<ShapeModel> {
     let dir = model_dir();
     if !dir.join("config.json").is_file() {
-        if std::env::var_os("CNS_REQUIRE_MODEL").is_some() {
-            panic!(
-                "{test}: no model in {} and CNS_REQUIRE_MODEL is set",
-                dir.display()
-            );
-        }
-        eprintln!("skipped {test}: no trained model in {}", dir.display());
+        let reason = format!("no trained model in {}", dir.display());
+        cns_edit_tests::skip(test, cns_edit_tests::Needs::Model, &reason);
         return None;
     }
     Some(ShapeModel::load(&dir, &Device::Cpu).expect("the shipped model loads"))
@@ -82,7 +77,7 @@ fn shared(test: &str) -> Option<&'static (EditEngine, ShapeState)> {
         Some((engine, shape))
     });
     if state.is_none() {
-        eprintln!("skipped {test}: no trained model");
+        cns_edit_tests::skip(test, cns_edit_tests::Needs::Model, "no trained model");
     }
     state.as_ref()
 }
@@ -530,6 +525,14 @@ fn cli_rejects_bad_specs_before_any_work() {
             r#"{"op": "delete", "region": {"kind": "mask", "n": 2, "cells": [true, false]}}"#,
             "the mask has 2 cells",
         ),
+        (
+            r#"{"op": "copy", "region": {"kind": "box", "min": [-0.5, -0.5, -0.5], "max": [0, 0, 0]}, "displacement": [1e39, 0, 0]}"#,
+            "field `displacement`: 1e39 is out of range",
+        ),
+        (
+            r#"{"op": "delete", "region": {"kind": "mask", "n": 1025, "cells": []}}"#,
+            "a mask of n = 1025",
+        ),
     ];
     for (json, expected) in cases {
         let spec = dir.path().join("bad.json");
@@ -547,6 +550,58 @@ fn cli_rejects_bad_specs_before_any_work() {
             start.elapsed()
         );
     }
+}
+
+/// Outputs that cannot be written are refused before any work, and the old files stay: a
+/// folder where the latent goes (the latent used to fail only after the old mesh was
+/// replaced), a previews folder that is a file.
+#[test]
+fn cli_refuses_unwritable_outputs_before_any_work() {
+    if shipped_model("cli unwritable outputs").is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = demo_bench_obj(dir.path());
+    let spec = dir.path().join("delete.json");
+    std::fs::write(
+        &spec,
+        r#"{"op": "delete", "region": {"kind": "box", "min": [-0.2, -0.2, -0.2], "max": [0.2, 0.2, 0.2]}}"#,
+    )
+    .expect("writes");
+    let out = dir.path().join("out.glb");
+    std::fs::write(&out, b"old mesh").expect("writes");
+    std::fs::create_dir(dir.path().join("out.cnslatent")).expect("dir");
+    let start = std::time::Instant::now();
+    let msg = format!(
+        "{:#}",
+        cli_edit(&input, &spec, &out, &["--force"]).expect_err("a folder in the way")
+    );
+    assert!(
+        msg.contains("out.cnslatent: a folder is in the way"),
+        "{msg}"
+    );
+    assert_eq!(std::fs::read(&out).expect("reads"), b"old mesh");
+    std::fs::remove_dir(dir.path().join("out.cnslatent")).expect("removes");
+    let previews = dir.path().join("previews");
+    std::fs::write(&previews, b"a file").expect("writes");
+    let previews_arg = previews.to_string_lossy().into_owned();
+    let msg = format!(
+        "{:#}",
+        cli_edit(
+            &input,
+            &spec,
+            &out,
+            &["--force", "--previews", &previews_arg]
+        )
+        .expect_err("previews folder is a file")
+    );
+    assert!(msg.contains("previews folder"), "{msg}");
+    assert_eq!(std::fs::read(&out).expect("reads"), b"old mesh");
+    assert!(
+        start.elapsed() < Duration::from_secs(5),
+        "refused before the work: {:?}",
+        start.elapsed()
+    );
 }
 
 /// `--res` outside 64-256 is refused before any work, naming the option.

@@ -1,7 +1,7 @@
 //! The editor's commands given two ways through the real UI (egui_kittest): the Del key and
 //! the Edit menu's "Delete region" run the same command, with the same effect, whatever tool
-//! is active. Without a wgpu adapter the test prints "skipped" and passes, unless
-//! `CNS_REQUIRE_GPU` is set.
+//! is active. Without a wgpu adapter the test is skipped (listed by `scripts/test.sh`), or
+//! fails when `CNS_REQUIRE_GPU` is set.
 
 use cns_edit_app::editor::EditorApp;
 use cns_edit_app::tools::{RegionOp, Tool};

@@ -25,8 +25,8 @@
 //! refinements, 4 decode steps), the quality journeys with the defaults (measured: the seat
 //! stroke's occupancy 716 -> 0, the drag target's surface distance 0.175 -> 0.125). They
 //! need the model in `assets/models/bench` (or `CNS_EDIT_MODEL`); without
-//! it they print "skipped" and pass, unless `CNS_REQUIRE_MODEL` is set. Without a wgpu
-//! adapter every test prints "skipped: no wgpu adapter" and passes, unless `CNS_REQUIRE_GPU`
+//! it they are skipped (listed by `scripts/test.sh`), or fail when `CNS_REQUIRE_MODEL` is set.
+//! Without a wgpu adapter every test is skipped the same way, or fails when `CNS_REQUIRE_GPU`
 //! is set. `UPDATE_SNAPSHOTS=1` refreshes `tests/snapshots/editor_painted_region.png` and
 //! copies it to `docs/editor_painted_region.png`.
 

@@ -5,8 +5,8 @@
 //! Bound: the hit masks (alpha) of the two modes agree on at least 99.5% of the pixels and the
 //! mean absolute RGB difference is below 2/255 (same lighting; the mesh has interpolated
 //! vertex normals and no ambient occlusion; on lavapipe: masks 100%, mean 0.08/255). With a painted
-//! region, the mesh's pixels inside it are tinted (redder) too. Without an adapter: "skipped:
-//! no wgpu adapter", unless `CNS_REQUIRE_GPU` is set.
+//! region, the mesh's pixels inside it are tinted (redder) too. Without an adapter: skipped
+//! (listed by `scripts/test.sh`), or a failure when `CNS_REQUIRE_GPU` is set.
 
 use std::sync::Arc;
 
@@ -25,10 +25,7 @@ fn gpu(test: &str) -> Option<HeadlessGpu> {
     match adapter::headless_gpu(true).expect("wgpu device") {
         Some(gpu) => Some(gpu),
         None => {
-            if std::env::var_os("CNS_REQUIRE_GPU").is_some() {
-                panic!("{test}: no wgpu adapter and CNS_REQUIRE_GPU is set");
-            }
-            println!("skipped: no wgpu adapter");
+            cns_edit_tests::skip(test, cns_edit_tests::Needs::Gpu, "no wgpu adapter");
             None
         }
     }

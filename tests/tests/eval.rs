@@ -3,8 +3,8 @@
 //! CSV, the markdown summary and one render per case; the geometric proposal's CSG delete must
 //! empty its region, and the composite must keep the input bit for bit outside its zone.
 //!
-//! Skipped with a message when `../shared/data` is absent (failure when `CNS_REQUIRE_DATA` is
-//! set). Only the first 5 shapes of the dataset are prepared (the suite's first cases use the
+//! Reported as ignored when `../shared/data` is absent (a build error when `CNS_REQUIRE_DATA`
+//! is set). Only the first 5 shapes of the dataset are prepared (the suite's first cases use the
 //! validation shape among them) and our optimisation runs 3 steps, so this checks the
 //! harness, not the quality of the edits.
 

@@ -1,8 +1,8 @@
 //! No import cycle between the modules of the engine or the app: `tools/module_cycles.py`
 //! over `engine/src` and `app/src` (each file a module; a module's uses of its own ancestors
 //! do not count). The checker is first shown to find a cycle in a small fixture tree, so the
-//! test cannot pass by checking nothing. Without `python3` the test prints "skipped" and
-//! passes, unless `CNS_REQUIRE_TOOLS` is set.
+//! test cannot pass by checking nothing. Without `python3` the test is skipped (listed by
+//! `scripts/test.sh`), or fails when `CNS_REQUIRE_TOOLS` is set.
 
 use std::process::{Command, Output};
 
@@ -14,10 +14,8 @@ fn check(dirs: &[&std::path::Path]) -> Option<Output> {
     match Command::new("python3").arg(&script).args(dirs).output() {
         Ok(out) => Some(out),
         Err(e) => {
-            if std::env::var_os("CNS_REQUIRE_TOOLS").is_some() {
-                panic!("python3 cannot run ({e}) and CNS_REQUIRE_TOOLS is set");
-            }
-            eprintln!("skipped module_cycles: python3 cannot run ({e})");
+            let reason = format!("python3 cannot run ({e})");
+            cns_edit_tests::skip("module_cycles", cns_edit_tests::Needs::Tools, &reason);
             None
         }
     }

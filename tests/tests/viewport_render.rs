@@ -8,9 +8,9 @@
 //! arithmetic in the shader) must also reach mean < 0.25/255 and 99.9% mask agreement. On
 //! lavapipe both measure about 0.005/255 mean, 100% within 8/255, masks 99.998-100%. The
 //! reduced-resolution path (half size, stretched by the blit) is held against the reference
-//! at half size upsampled bilinearly: mean < 1/255. Without an adapter the tests print "skipped: no wgpu adapter" and pass, unless
-//! `CNS_REQUIRE_GPU` is set. Images go to a temp dir; with `UPDATE_SNAPSHOTS` the bench also
-//! goes to `tests/snapshots/viewport_bench.png`.
+//! at half size upsampled bilinearly: mean < 1/255. Without an adapter the tests are skipped
+//! (listed by `scripts/test.sh`), or fail when `CNS_REQUIRE_GPU` is set. Images go to a temp
+//! dir; with `UPDATE_SNAPSHOTS` the bench also goes to `tests/snapshots/viewport_bench.png`.
 //!
 //! `cargo test -p cns-edit-tests --test viewport_render -- --ignored --nocapture frame_time`
 //! measures ms/frame at 1280 x 800.
@@ -47,10 +47,7 @@ fn gpu(test: &str) -> Option<HeadlessGpu> {
             Some(gpu)
         }
         None => {
-            if std::env::var_os("CNS_REQUIRE_GPU").is_some() {
-                panic!("{test}: no wgpu adapter and CNS_REQUIRE_GPU is set");
-            }
-            println!("skipped: no wgpu adapter");
+            cns_edit_tests::skip(test, cns_edit_tests::Needs::Gpu, "no wgpu adapter");
             None
         }
     }
