@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use candle_core::Device;
 use cns_edit_engine::data::split::{DEFAULT_VALIDATION_FRACTION, is_validation};
 use cns_edit_engine::edit::composite::{self, CompositeMode};
-use cns_edit_engine::edit::metrics;
+use cns_edit_engine::measure::region as regions;
 use cns_edit_engine::edit::{EditConfig, EditEngine, ShapeState, XtMethod};
 use cns_edit_engine::geometry::import::{self, LoadedShape};
 use cns_edit_engine::geometry::marching_cubes;
@@ -123,19 +123,19 @@ fn measure(
     let (a, b) = (&start.volume, &edited.volume);
     match op {
         Operation::Delete { region } => {
-            let before = metrics::occupied_in(a, region) as f64;
-            let after = metrics::occupied_in(b, region) as f64;
+            let before = regions::occupied_in(a, region) as f64;
+            let after = regions::occupied_in(b, region) as f64;
             format!(
                 "removed {:.0}% (>= 80), IoU outside {:.3} (>= 0.9)",
                 100.0 * (1.0 - after / before.max(1.0)),
-                metrics::iou_outside(b, a, region)
+                regions::iou_outside(b, a, region)
             )
         }
         Operation::Copy { displacement, .. } => {
             let target = boxed([-0.4, -0.55, -0.35], [-0.2, -0.08, -0.15]);
             format!(
                 "target IoU {:.3} (>= 0.5)",
-                metrics::iou_shifted(b, &target, a, *displacement)
+                regions::iou_shifted(b, &target, a, *displacement)
             )
         }
         Operation::CutPaste {
@@ -143,18 +143,18 @@ fn measure(
             displacement,
         } => {
             let target = boxed([-0.4, -0.55, -0.35], [-0.2, -0.08, -0.15]);
-            let before = metrics::occupied_in(a, region) as f64;
-            let after = metrics::occupied_in(b, region) as f64;
+            let before = regions::occupied_in(a, region) as f64;
+            let after = regions::occupied_in(b, region) as f64;
             format!(
                 "target IoU {:.3}, source removed {:.0}%",
-                metrics::iou_shifted(b, &target, a, *displacement),
+                regions::iou_shifted(b, &target, a, *displacement),
                 100.0 * (1.0 - after / before.max(1.0))
             )
         }
         Operation::Resize { region, factor, .. } => {
             let grown = boxed([-0.9, -0.95, -0.35], [-0.7, -0.08, -0.15]);
-            let before = metrics::extent_along(a, region, Vec3::Y).unwrap_or(0.0);
-            let after = metrics::extent_along(b, &grown, Vec3::Y).unwrap_or(0.0);
+            let before = regions::extent_along(a, region, Vec3::Y).unwrap_or(0.0);
+            let after = regions::extent_along(b, &grown, Vec3::Y).unwrap_or(0.0);
             format!(
                 "extent ratio {:.3} (asked {factor}, +-20%)",
                 after / before.max(1e-6)
@@ -167,10 +167,10 @@ fn measure(
         } => {
             let around = boxed([-1.0, -0.6, -0.35], [-0.4, -0.08, -0.15]);
             let turned = match (
-                metrics::principal_axis(a, region),
-                metrics::principal_axis(b, &around),
+                regions::principal_axis(a, region),
+                regions::principal_axis(b, &around),
             ) {
-                (Some((_, u)), Some((_, v))) => metrics::line_angle_degrees(u, v),
+                (Some((_, u)), Some((_, v))) => regions::line_angle_degrees(u, v),
                 _ => f32::NAN,
             };
             format!("axis turned {turned:.1} deg (asked {angle_degrees}, +-15)")
@@ -228,7 +228,7 @@ fn main() -> Result<()> {
          {:.3} (the document shows the input itself)",
         config.refine_steps,
         load_start.elapsed().as_secs_f32(),
-        shape.model_volume.resampled(res).occupancy_iou(&tsdf)
+        cns_edit_engine::measure::iou(&shape.model_volume.resampled(res), &tsdf)
     );
     let cell = engine.grid().feature_cell_size();
     println!(
@@ -332,16 +332,16 @@ fn xt_study(root: &Path, model_dir: &Path, config: &EditConfig, count: usize) ->
             let n = engine.resolution();
             let tsdf = tsdf_of(&shape, engine.model(), n)?;
             let state = engine.from_volume(&tsdf, &mut |_, _| Ok(()))?;
-            recon.push(state.model_volume.occupancy_iou(&tsdf));
+            recon.push(cns_edit_engine::measure::iou(&state.model_volume, &tsdf));
             let op = Operation::Delete {
                 region: region.clone(),
             };
             let (edited, _) = engine.apply_detailed(&state, &[op], None, &mut |_| Ok(()))?;
-            let before = metrics::occupied_in(&state.model_volume, &region) as f64;
-            let after = metrics::occupied_in(&edited.model_volume, &region) as f64;
+            let before = regions::occupied_in(&state.model_volume, &region) as f64;
+            let after = regions::occupied_in(&edited.model_volume, &region) as f64;
             removed.push(1.0 - after / before.max(1.0));
-            out_in.push(metrics::iou_outside(&edited.model_volume, &tsdf, &region));
-            out_rec.push(metrics::iou_outside(
+            out_in.push(regions::iou_outside(&edited.model_volume, &tsdf, &region));
+            out_rec.push(regions::iou_outside(
                 &edited.model_volume,
                 &state.model_volume,
                 &region,

@@ -16,9 +16,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use cns_edit_engine::data::{
-    BenchDataset, DatasetOptions, Normalization, SURFACE_TOLERANCE, decode, npy, occupancy_iou,
-};
+use cns_edit_engine::data::{BenchDataset, DatasetOptions, Normalization, decode, npy};
 use cns_edit_engine::geometry::{Volume, binvox, tsdf};
 use cns_edit_engine::model::weights::RepresentationConfig;
 use rayon::prelude::*;
@@ -188,14 +186,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let ious = (0..val.len())
         .into_par_iter()
-        .map(|i| -> Result<[f64; 3], String> {
+        .map(|i| -> Result<[f64; 2], String> {
             let v = tsdf_of(&val.ids()[i])?;
             let coarse = decode(val.coarse(i), None, &cfg).map_err(|e| e.to_string())?;
             let full = decode(val.coarse(i), Some(val.fine(i)), &cfg).map_err(|e| e.to_string())?;
             Ok([
-                occupancy_iou(&v, &coarse, SURFACE_TOLERANCE),
-                occupancy_iou(&v, &full, SURFACE_TOLERANCE),
-                v.occupancy_iou(&full),
+                cns_edit_engine::measure::iou(&v, &coarse),
+                cns_edit_engine::measure::iou(&v, &full),
             ])
         })
         .collect::<Result<Vec<_>, String>>()?;
@@ -203,12 +200,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mean = |k: usize| ious.iter().map(|r| r[k]).sum::<f64>() / n;
     println!(
         "validation ({} shapes, {:.1} s): occupancy IoU vs the 64^3 TSDF: decode(coarse, None) \
-         {:.4}, decode(coarse, fine) {:.4} (plain v < 0 test: {:.4})",
+         {:.4}, decode(coarse, fine) {:.4}",
         ious.len(),
         start.elapsed().as_secs_f64(),
         mean(0),
-        mean(1),
-        mean(2)
+        mean(1)
     );
     Ok(())
 }

@@ -29,7 +29,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 c.zero_details();
                 let r = wavelet::waverec3(&c)?;
                 let r = Volume::try_from(r)?;
-                sums[k] += v.occupancy_iou(&r);
+                sums[k] += cns_edit_engine::measure::iou(&v, &r);
                 k += 1;
             }
         }

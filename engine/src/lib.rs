@@ -8,8 +8,8 @@
 //! - [`data`]: training datasets (binvox benches, npy chairs), caches and splits.
 //! - [`diffusion`]: noise schedules, DDPM/DDIM steps and inversion.
 //! - [`model`]: the z-conditioned U-Net, encoder and detail decoder.
-//! - [`eval`]: the edit benchmark: suites, baselines, metrics and report tables.
-//! - [`metrics`]: occupancy IoU and Chamfer distance between shapes.
+//! - [`measure`]: the one occupancy test and IoU, Chamfer distance, the edit-quality measures.
+//! - [`eval`]: the edit benchmark: suites, baselines and report tables.
 //! - [`strict`]: strict JSON reading (unknown fields named, with the nearest known one).
 //! - [`train`]: the training loop, optimiser, EMA and checkpoints.
 //! - [`wavelet`]: separable 3D discrete wavelet transforms (bior6.8, Haar).
@@ -24,9 +24,9 @@ pub mod edit;
 pub mod error;
 pub mod eval;
 pub mod geometry;
-pub mod metrics;
 pub mod model;
 pub mod nn;
+pub mod measure;
 pub mod ops;
 pub mod strict;
 pub mod train;

@@ -19,7 +19,7 @@ use std::time::Duration;
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::edit::backend::{EngineBackend, EngineRequest};
 use cns_edit_engine::edit::composite::{self, CompositeMode};
-use cns_edit_engine::edit::metrics;
+use cns_edit_engine::measure::region as regions;
 use cns_edit_engine::edit::{EditConfig, EditEngine, EditOutcome, ShapeState};
 use cns_edit_engine::geometry::tsdf::TsdfParams;
 use cns_edit_engine::geometry::{Volume, pipeline, primitives};
@@ -122,9 +122,9 @@ fn delete_empties_the_region_and_keeps_the_rest() {
             region: region.clone(),
         },
     );
-    let before = metrics::occupied_in(&shape.volume, &region);
-    let after = metrics::occupied_in(&edited.volume, &region);
-    let outside = metrics::iou_outside(&edited.volume, &shape.volume, &region);
+    let before = regions::occupied_in(&shape.volume, &region);
+    let after = regions::occupied_in(&edited.volume, &region);
+    let outside = regions::iou_outside(&edited.volume, &shape.volume, &region);
     eprintln!("delete: occupancy {before} -> {after}, IoU outside {outside:.3}");
     assert!(before > 0, "the region must hold part of the shape");
     assert!(
@@ -152,7 +152,7 @@ fn copy_reproduces_the_source_at_the_target() {
         },
     );
     let target = the_box([-0.4, -0.55, -0.35], [-0.2, -0.08, -0.15]);
-    let iou = metrics::iou_shifted(&edited.volume, &target, &shape.volume, shift);
+    let iou = regions::iou_shifted(&edited.volume, &target, &shape.volume, shift);
     eprintln!("copy: target IoU with the shifted source {iou:.3}");
     assert!(iou >= 0.5, "copy IoU {iou:.3} < 0.5");
 }
@@ -176,8 +176,8 @@ fn resize_scales_the_region_along_the_axis() {
         },
     );
     let grown = the_box([-0.9, -0.95, -0.35], [-0.7, -0.08, -0.15]);
-    let before = metrics::extent_along(&shape.volume, &region, Vec3::Y).expect("leg occupied");
-    let after = metrics::extent_along(&edited.volume, &grown, Vec3::Y).unwrap_or(0.0);
+    let before = regions::extent_along(&shape.volume, &region, Vec3::Y).expect("leg occupied");
+    let after = regions::extent_along(&edited.volume, &grown, Vec3::Y).unwrap_or(0.0);
     let ratio = after / before;
     eprintln!("resize: extent {before:.3} -> {after:.3}, ratio {ratio:.3} (asked {factor})");
     assert!(
@@ -242,9 +242,9 @@ fn rotate_turns_the_principal_axis() {
         },
     );
     let around = the_box([-1.0, -0.6, -0.35], [-0.4, -0.08, -0.15]);
-    let (_, before) = metrics::principal_axis(&shape.volume, &region).expect("leg occupied");
-    let (_, after) = metrics::principal_axis(&edited.volume, &around).expect("still occupied");
-    let turned = metrics::line_angle_degrees(before, after);
+    let (_, before) = regions::principal_axis(&shape.volume, &region).expect("leg occupied");
+    let (_, after) = regions::principal_axis(&edited.volume, &around).expect("still occupied");
+    let turned = regions::line_angle_degrees(before, after);
     eprintln!("rotate: principal axis turned {turned:.1} degrees (asked {angle})");
     assert!(
         (turned - angle).abs() <= 15.0,

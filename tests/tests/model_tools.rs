@@ -122,7 +122,7 @@ fn the_shipped_chair_model_reconstructs_chairs() {
     let loaded = cns_edit_engine::geometry::import::load_mesh(&mesh).expect("decoded mesh");
     let decoded =
         cns_edit_engine::geometry::tsdf::tsdf_from_mesh(&loaded, &params).expect("decoded TSDF");
-    let iou = truth.occupancy_iou(&decoded);
+    let iou = cns_edit_engine::measure::iou(&truth, &decoded);
     assert!(iou > 0.6, "demo chair round trip IoU {iou}");
     let Some(data) = shared_data("the_shipped_chair_model_reconstructs_chairs") else {
         return;

@@ -32,7 +32,7 @@ fn mesh_sign_agrees_with_binvox_solids() {
             .expect("binvox tsdf");
         let ours =
             pipeline::shape_tsdf_in_frame(&mesh, &frame, &params, &|_, _| {}).expect("mesh tsdf");
-        let iou = ours.volume.occupancy_iou(&reference.volume);
+        let iou = cns_edit_engine::measure::iou(&ours.volume, &reference.volume);
         lines.push(format!(
             "{id}: IoU {iou:.3}, inside {:.2}% (mesh) vs {:.2}% (binvox)",
             100.0 * ours.volume.inside_fraction(),

@@ -3,7 +3,7 @@
 //! binvox), in the edit path's modes (`composite`, `model`: the coupled optimisation's
 //! whole-shape decode, `geometry`: the exact proposal) and the `wavelet` baseline (the
 //! operator applied to the coarse wavelet volume), scores them on geometry
-//! ([`cns_edit_engine::eval::metrics`]) and writes `results.csv`, `summary.md` and
+//! ([`cns_edit_engine::measure::edit_quality`]) and writes `results.csv`, `summary.md` and
 //! `renders/<case>.png` (input | methods, side by side, one camera for the whole row so that
 //! sizes compare).
 //!
@@ -21,7 +21,7 @@ use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::representation::{self, RepresentationConfig};
 use cns_edit_engine::edit::composite::{self, CompositeForm};
 use cns_edit_engine::edit::{EditConfig, EditEngine, XtMethod};
-use cns_edit_engine::eval::metrics::{self, Plausibility};
+use cns_edit_engine::measure::edit_quality::{self as quality, Plausibility};
 use cns_edit_engine::eval::{self, CaseRun, EvalSettings, Evaluator, Method, report, suite};
 use cns_edit_engine::geometry::Volume;
 use cns_edit_engine::geometry::atomic::write_atomic;
@@ -481,7 +481,7 @@ fn plausibility_of(
     let mut real = Vec::with_capacity(split.len());
     for i in 0..split.len() {
         let volume = representation::decode(split.coarse(i), Some(split.fine(i)), rep)?;
-        real.push(metrics::shape_samples(&volume, samples, i as u64));
+        real.push(quality::shape_samples(&volume, samples, i as u64));
     }
     let ids = split.ids();
     Ok(methods
@@ -493,12 +493,12 @@ fn plausibility_of(
                     let r = c.runs.iter().find(|r| r.method == method)?;
                     let own = ids.iter().position(|id| *id == c.case.id);
                     Some((
-                        metrics::shape_samples(&r.volume, samples, 1000 + c.index as u64),
+                        quality::shape_samples(&r.volume, samples, 1000 + c.index as u64),
                         own,
                     ))
                 })
                 .collect();
-            (method, metrics::plausibility(&edited, &real))
+            (method, quality::plausibility(&edited, &real))
         })
         .collect())
 }

@@ -16,10 +16,11 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use cns_edit_engine::candle_core::{Device, Tensor};
-use cns_edit_engine::data::representation::{self, SURFACE_TOLERANCE, occupancy_iou};
+use cns_edit_engine::data::representation;
+use cns_edit_engine::measure;
 use cns_edit_engine::diffusion::InversionTimestep;
 use cns_edit_engine::geometry::Volume;
-use cns_edit_engine::metrics::volume_chamfer;
+use cns_edit_engine::measure::surface::volume_chamfer;
 use cns_edit_engine::model::ShapeModel;
 use cns_edit_engine::model::generate::RefineConfig;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -102,7 +103,7 @@ pub struct Summary {
 
 fn score(truth: &Volume, decoded: &Volume, samples: usize, secs: f64) -> Score {
     Score {
-        iou: occupancy_iou(truth, decoded, SURFACE_TOLERANCE),
+        iou: measure::iou(truth, decoded),
         chamfer: volume_chamfer(truth, decoded, samples, 0),
         secs,
     }

@@ -16,8 +16,7 @@ pub mod split;
 
 pub use dataset::{BenchDataset, DatasetOptions, ShapeSplit};
 pub use representation::{
-    ChannelStats, Normalization, SURFACE_TOLERANCE, ShapeLayout, ShapeTensors, decode, encode,
-    mirror_x, occupancy_iou,
+    ChannelStats, Normalization, ShapeLayout, ShapeTensors, decode, encode, mirror_x,
 };
 pub use split::{CHAIR_VALIDATION_FRACTION, DEFAULT_VALIDATION_FRACTION, Split, is_validation};
 

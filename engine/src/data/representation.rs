@@ -295,24 +295,6 @@ pub fn mirror_x(volume: &Volume) -> Volume {
     Volume { n, data }
 }
 
-/// Values within this distance of zero count as outside in [`occupancy_iou`].
-///
-/// TSDFs of binvox solids resampled at half the solid's resolution hold many samples that are
-/// exactly zero (the cell centre falls half-way between an occupied and an empty voxel centre,
-/// on the surface); a lossless decode returns them as `±1e-7`, which the plain `v < 0` test of
-/// [`Volume::occupancy_iou`] would count as inside about half of the time.
-pub const SURFACE_TOLERANCE: f32 = 1e-5;
-
-/// Occupancy IoU of two equally sized volumes where a cell is inside iff its value is below
-/// `-tolerance` (`tolerance = 0` is [`Volume::occupancy_iou`]); 1 when both are empty, 0 when
-/// the sizes differ.
-pub fn occupancy_iou(a: &Volume, b: &Volume, tolerance: f32) -> f64 {
-    if a.n != b.n || a.data.len() != b.data.len() {
-        return 0.0;
-    }
-    a.occupancy_iou_where(b, tolerance, |_| true)
-}
-
 /// Per-channel mean and standard deviation: `normalized = (raw - mean) / std`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -707,6 +689,14 @@ mod tests {
             truncation: cfg.truncation,
             solid_resolution: None,
         };
+        // What the plain `v < 0` test would give: exact surface zeros decoded as +-1e-7 flip.
+        let plain_iou = |a: &Volume, b: &Volume| {
+            let shift = |v: &Volume| Volume {
+                n: v.n,
+                data: v.data.iter().map(|x| x - crate::measure::SURFACE_TOLERANCE).collect(),
+            };
+            crate::measure::iou(&shift(a), &shift(b))
+        };
         let (mut iou_coarse, mut iou_full, mut iou_full_plain) = (0.0, 0.0, 0.0);
         let (mut zeros, mut worst) = (0usize, 0.0f32);
         let count = 20.min(files.len());
@@ -718,9 +708,9 @@ mod tests {
             let t = encode(&v, &cfg).unwrap();
             let full = t.decode(true, &cfg).unwrap();
             worst = worst.max(Array3::from(&full).max_abs_diff(&Array3::from(&v)));
-            iou_coarse += occupancy_iou(&v, &t.decode(false, &cfg).unwrap(), SURFACE_TOLERANCE);
-            iou_full += occupancy_iou(&v, &full, SURFACE_TOLERANCE);
-            iou_full_plain += v.occupancy_iou(&full);
+            iou_coarse += crate::measure::iou(&v, &t.decode(false, &cfg).unwrap());
+            iou_full += crate::measure::iou(&v, &full);
+            iou_full_plain += plain_iou(&v, &full);
         }
         let n = count as f64;
         let (iou_coarse, iou_full, iou_full_plain) =
@@ -733,6 +723,7 @@ mod tests {
         );
         assert!(worst < 1e-4, "{worst}");
         assert!(iou_full > 0.999, "{iou_full}");
+        assert!(iou_full_plain <= iou_full, "the tolerance only removes near-zero noise");
         assert!((0.6..0.85).contains(&iou_coarse), "{iou_coarse}");
     }
 }

@@ -366,7 +366,7 @@ impl<'a> Compositor<'a> {
     /// Occupancy IoU of `result` with the proposal over the zone (`w > 0`; 1 when neither
     /// is occupied there): how much of the edit the user asked for the result keeps.
     fn zone_iou(&self, result: &Volume) -> f32 {
-        result.occupancy_iou_where(self.proposal, 0.0, |idx| self.weight[idx] > 0.0) as f32
+        crate::measure::iou_where_index(result, self.proposal, |idx| self.weight[idx] > 0.0) as f32
     }
 
     /// A preview of the result for the model output `model_after` (no checks).

@@ -12,7 +12,6 @@
 pub mod backend;
 pub mod composite;
 pub mod latent;
-pub mod metrics;
 pub mod session_file;
 pub mod spec;
 

@@ -187,7 +187,8 @@ pub fn wavelet_edit(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::metrics::{occupancy_left, occupied};
+    use crate::measure::edit_quality::occupancy_left;
+    use crate::measure::occupied;
     use crate::geometry::primitives::cuboid_sdf;
     use crate::ops::geometry::proposal;
 
@@ -296,7 +297,7 @@ mod tests {
         assert!(!occupied(out.sample(Vec3::new(0.0, -0.3, 0.0))));
         assert!(occupied(out.sample(Vec3::new(0.0, -0.22, 0.0))));
         assert!(occupied(out.sample(Vec3::new(0.0, 0.3, 0.0))));
-        let m = crate::eval::metrics::matching(&input, &out, &ops);
+        let m = crate::measure::edit_quality::matching(&input, &out, &ops);
         assert!(m.resize_error.expect("resize") < 0.1, "{m:?}");
     }
 

@@ -6,15 +6,14 @@
 //!
 //! - [`suite`]: the JSON suite format and its loader;
 //! - [`baselines`]: direct wavelet-volume editing and classical geometric edits (warp / CSG);
-//! - [`metrics`]: matching per operator, preservation, components and seams, symmetry,
-//!   plausibility;
+//! - the scores: [`crate::measure::edit_quality`] (matching per operator, preservation,
+//!   components and seams, symmetry, plausibility);
 //! - [`report`]: the CSV and markdown tables.
 //!
 //! [`Evaluator::run_case`] runs one case with each requested [`Method`] and scores it; the
 //! command `cns-edit eval` loads the data, loops over the cases, renders and writes the report.
 
 pub mod baselines;
-pub mod metrics;
 pub mod report;
 pub mod suite;
 
@@ -31,7 +30,7 @@ use crate::geometry::Volume;
 use crate::model::ShapeModel;
 use crate::model::weights::{WEIGHTS_FILE, load_config};
 use crate::{Error, Result};
-use metrics::{Matching, Preservation};
+use crate::measure::edit_quality::{self as quality, Matching, Preservation};
 use suite::EvalCase;
 
 /// An editing method compared by the benchmark.
@@ -150,7 +149,7 @@ pub struct MethodRun {
     /// Optimisation steps (composite and model only).
     pub steps: Option<usize>,
     /// Components and seams.
-    pub joins: metrics::Joins,
+    pub joins: quality::Joins,
     /// What the model did to the proposal (composite only).
     pub composite: Option<crate::edit::composite::CompositeReport>,
 }
@@ -322,7 +321,7 @@ impl<'a> Evaluator<'a> {
         let proposal = crate::ops::geometry::proposal(input, &case.operations, truncation)?;
         let proposal_secs = proposal_start.elapsed().as_secs_f64();
         let seam_band = engine.config().composite.seam_band;
-        let zone = metrics::CaseZone::new(input, &proposal, &case.operations, seam_band);
+        let zone = quality::CaseZone::new(input, &proposal, &case.operations, seam_band);
         let mut runs = Vec::with_capacity(methods.len());
         for method in methods {
             let start = Instant::now();
@@ -371,16 +370,16 @@ impl<'a> Evaluator<'a> {
             let ops = &case.operations;
             runs.push(MethodRun {
                 method,
-                matching: metrics::matching(input, &volume, ops),
-                preservation: metrics::preservation(input, &volume, ops, truncation, samples),
-                preservation_recon: metrics::preservation(recon, &volume, ops, truncation, samples),
+                matching: quality::matching(input, &volume, ops),
+                preservation: quality::preservation(input, &volume, ops, truncation, samples),
+                preservation_recon: quality::preservation(recon, &volume, ops, truncation, samples),
                 symmetry_error: case
                     .symmetric
-                    .then(|| metrics::symmetry_error(input, &volume)),
+                    .then(|| quality::symmetry_error(input, &volume)),
                 secs,
                 setup_secs: if method.uses_model() { setup_secs } else { 0.0 },
                 steps,
-                joins: metrics::joins(&zone, &volume),
+                joins: quality::joins(&zone, &volume),
                 composite: report,
                 volume,
             });

@@ -4,7 +4,7 @@
 
 use std::fmt::Write as _;
 
-use super::metrics::{Matching, Plausibility};
+use crate::measure::edit_quality::{Matching, Plausibility};
 use super::{CaseRun, Method, MethodRun};
 
 /// Operators in report order (`mixed`: cases combining several).
@@ -252,7 +252,7 @@ pub fn markdown(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::metrics::{Joins, Preservation};
+    use crate::measure::edit_quality::{Joins, Preservation};
     use crate::eval::suite::EvalCase;
     use crate::geometry::Volume;
     use crate::ops::{Operation, Region};

@@ -123,37 +123,6 @@ impl Volume {
     pub fn inside_fraction(&self) -> f64 {
         self.data.iter().filter(|&&v| v < 0.0).count() as f64 / self.data.len() as f64
     }
-
-    /// Intersection over union of the occupancies (`v < 0`) of two volumes of equal size.
-    pub fn occupancy_iou(&self, other: &Volume) -> f64 {
-        self.occupancy_iou_where(other, 0.0, |_| true)
-    }
-
-    /// Intersection over union of the occupancies (`v < -tolerance`) of two volumes of equal
-    /// size over the cells whose index satisfies `keep` (1 when neither is occupied there):
-    /// the one occupancy IoU every measure of the engine uses.
-    pub fn occupancy_iou_where(
-        &self,
-        other: &Volume,
-        tolerance: f32,
-        mut keep: impl FnMut(usize) -> bool,
-    ) -> f64 {
-        assert_eq!(self.n, other.n, "occupancy IoU needs volumes of equal size");
-        let (mut inter, mut union) = (0usize, 0usize);
-        for (idx, (&a, &b)) in self.data.iter().zip(&other.data).enumerate() {
-            if !keep(idx) {
-                continue;
-            }
-            let (a, b) = (a < -tolerance, b < -tolerance);
-            inter += usize::from(a && b);
-            union += usize::from(a || b);
-        }
-        if union == 0 {
-            1.0
-        } else {
-            inter as f64 / union as f64
-        }
-    }
 }
 
 #[cfg(test)]

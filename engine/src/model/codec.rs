@@ -131,7 +131,7 @@ mod tests {
         // gives the coarse reconstruction: close to the sphere, IoU as the representation keeps.
         let decoded = model.decode(&x0).expect("decodes");
         assert_eq!(decoded.n, 64);
-        let iou = decoded.occupancy_iou(&sphere);
+        let iou = crate::measure::iou(&decoded, &sphere);
         assert!(iou > 0.95, "coarse sphere IoU {iou}");
         // Without statistics the model refuses clearly.
         let bare = ShapeModel::from_var_builder(

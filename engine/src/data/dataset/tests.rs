@@ -78,7 +78,7 @@ fn prepare_caches_reuses_and_invalidates() {
     let t = encode(&v, &cfg).unwrap();
     assert_eq!(a.validation().tensors(0), t);
     let back = decode(a.validation().coarse(0), Some(a.validation().fine(0)), &cfg).unwrap();
-    assert!(v.occupancy_iou(&back) > 0.999);
+    assert!(crate::measure::iou(&v, &back) > 0.999);
 
     // Normalised training data has zero mean and unit variance per channel.
     let all_train: Vec<usize> = (0..a.train().len()).collect();
@@ -199,7 +199,7 @@ fn mirror_augmentation_stores_mirrored_tsdf_encodings() {
         let err = crate::wavelet::Array3::from(&mirror_x(&v))
             .max_abs_diff(&crate::wavelet::Array3::from(&m));
         assert!(err < 1e-4, "{err}");
-        assert!(v.occupancy_iou(&m) < 0.99, "shapes are asymmetric");
+        assert!(crate::measure::iou(&v, &m) < 0.99, "shapes are asymmetric");
     }
     // Statistics are over the unmirrored shapes only.
     let (c, _) = statistics(&train.data[..4 * train.record_len()], train.layout());

@@ -1,9 +1,9 @@
 //! How an edit turned out, on geometry (DESIGN §7): matching per operator, preservation
 //! outside the edited zone, symmetry, plausibility.
 //!
-//! A cell is occupied when its TSDF value is below `-SURFACE_TOLERANCE` (exact zeros on the
-//! surface of resampled binvox solids count as outside, as in `eval-recon`). Matching is
-//! always measured against the *input* (the exact TSDF of the dataset shape):
+//! Occupancy is the measurement module's ([`occupied`]: exact zeros on the surface of
+//! resampled binvox solids count as outside, as in `eval-recon`). Matching is always measured
+//! against the *input* (the exact TSDF of the dataset shape):
 //!
 //! - delete: the fraction of the region's occupied cells still occupied (0 is perfect);
 //! - copy (and the paste of cut-paste): occupancy IoU of the shifted region in the result with
@@ -19,25 +19,14 @@
 
 use glam::{Quat, Vec3};
 
-use crate::data::representation::{SURFACE_TOLERANCE, mirror_x};
+use super::surface::{surface_samples, volume_chamfer};
+use super::{iou_where, iou_where_index, occupied};
+use crate::data::representation::mirror_x;
 use crate::diffusion::SeededRng;
 use crate::geometry::components::count_components;
 use crate::geometry::{Volume, marching_cubes};
-use crate::metrics::surface_samples;
 use crate::ops::geometry::{EditZone, in_target};
 use crate::ops::{Operation, Region};
-
-/// True when a TSDF value counts as occupied.
-#[inline]
-pub fn occupied(v: f32) -> bool {
-    v < -SURFACE_TOLERANCE
-}
-
-/// Occupancy IoU of `a` and `b` over the cells whose centres satisfy `keep` (1 when neither is
-/// occupied there).
-pub fn iou_where(a: &Volume, b: &Volume, keep: impl Fn(Vec3) -> bool) -> f64 {
-    crate::edit::metrics::iou_where_below(a, b, SURFACE_TOLERANCE, keep)
-}
 
 /// Occupancy IoU of `result` over the cells where `keep` holds against `input` sampled at
 /// `map(p)` (nearest-cell comparison by trilinear sampling of the input).
@@ -296,7 +285,7 @@ pub fn preservation(
     let b = masked(result, &zone, truncation);
     Preservation {
         iou: iou_where(reference, result, |p| !zone.contains(p)),
-        chamfer: crate::metrics::volume_chamfer(&a, &b, samples, 0),
+        chamfer: volume_chamfer(&a, &b, samples, 0),
     }
 }
 
@@ -433,7 +422,7 @@ pub fn joins(zone: &CaseZone<'_>, result: &Volume) -> Joins {
     Joins {
         input_components: zone.input_components,
         components: count_components(&result, 0.0),
-        keep_iou_outside: input.occupancy_iou_where(&result, SURFACE_TOLERANCE, outside),
+        keep_iou_outside: iou_where_index(input, &result, outside),
         outside_exact: exact,
         seam_jump: normal_jump(&result, |idx| w[idx] > 0.0 && w[idx] < 1.0),
         input_jump: zone.input_jump,

@@ -1,9 +1,10 @@
-//! Geometry measures of how an edit turned out (DESIGN §7), on occupancy (`tsdf < 0`) of
-//! TSDF volumes over [-1, 1]^3: occupancy inside a region, IoU outside or inside one, a
-//! region's principal axis and extent. Used by the tests, the benchmark and the x_t study.
+//! Measures of a region of a TSDF over [-1, 1]^3 (occupancy by [`occupied`]): the occupied
+//! cells inside it, IoU outside it or of a shifted copy, its principal axis and extent. Used
+//! by the tests, the edit benchmark and the x_t study.
 
 use glam::{Mat3, Vec3};
 
+use super::{iou_where, occupied};
 use crate::geometry::Volume;
 use crate::ops::Region;
 
@@ -16,7 +17,7 @@ fn cells(volume: &Volume, mut keep: impl FnMut(Vec3) -> bool) -> Vec<(Vec3, bool
             for k in 0..n {
                 let p = volume.cell_center(i, j, k);
                 if keep(p) {
-                    out.push((p, volume.get(i, j, k) < 0.0));
+                    out.push((p, occupied(volume.get(i, j, k))));
                 }
             }
         }
@@ -32,23 +33,6 @@ pub fn occupied_in(volume: &Volume, region: &Region) -> usize {
         .count()
 }
 
-/// Occupancy IoU of `a` and `b` (same `n`) over the cells where `keep(centre)` holds; 1 when
-/// neither is occupied there.
-pub fn iou_where(a: &Volume, b: &Volume, keep: impl FnMut(Vec3) -> bool) -> f64 {
-    iou_where_below(a, b, 0.0, keep)
-}
-
-/// [`iou_where`] with a cell counted as occupied when its value is below `-tolerance`
-/// ([`Volume::occupancy_iou_where`] over the cells whose centres `keep` holds).
-pub fn iou_where_below(
-    a: &Volume,
-    b: &Volume,
-    tolerance: f32,
-    mut keep: impl FnMut(Vec3) -> bool,
-) -> f64 {
-    a.occupancy_iou_where(b, tolerance, |idx| keep(a.center_of_index(idx)))
-}
-
 /// Occupancy IoU of `a` and `b` outside `region`.
 pub fn iou_outside(a: &Volume, b: &Volume, region: &Region) -> f64 {
     iou_where(a, b, |p| !region.contains(p))
@@ -59,7 +43,7 @@ pub fn iou_outside(a: &Volume, b: &Volume, region: &Region) -> f64 {
 pub fn iou_shifted(a: &Volume, target: &Region, b: &Volume, shift: Vec3) -> f64 {
     let (mut inter, mut union) = (0usize, 0usize);
     for (p, x) in cells(a, |p| target.contains(p)) {
-        let y = b.sample(p - shift) < 0.0;
+        let y = occupied(b.sample(p - shift));
         inter += usize::from(x && y);
         union += usize::from(x || y);
     }

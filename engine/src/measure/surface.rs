@@ -1,6 +1,5 @@
-//! Geometric quality measures shared by the evaluation commands: occupancy IoU of TSDFs and
-//! the Chamfer distance between surfaces, from area-weighted random samples on each surface
-//! to the exact closest point on the other (through a BVH).
+//! Surfaces measured: area-weighted random samples on a mesh, and the Chamfer distance between
+//! two surfaces from those samples to the exact closest point on the other (through a BVH).
 
 use glam::Vec3;
 
