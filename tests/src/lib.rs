@@ -51,19 +51,21 @@ pub fn skip(test: &str, needs: Needs, reason: &str) {
     }
     eprintln!("skipped {test}: {reason}");
     if let Some(path) = std::env::var_os("CNS_TEST_SKIPS") {
-        use std::io::Write as _;
-        let line = format!("{test}: {reason}\n");
-        let written = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .and_then(|mut f| f.write_all(line.as_bytes()));
-        if let Err(e) = written {
-            eprintln!(
-                "cannot record the skip in {}: {e}",
-                Path::new(&path).display()
-            );
-        }
+        record_skip(Path::new(&path), test, reason);
+    }
+}
+
+/// Appends `test: reason` to the skip list `path`.
+fn record_skip(path: &Path, test: &str, reason: &str) {
+    use std::io::Write as _;
+    let line = format!("{test}: {reason}\n");
+    let written = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .and_then(|mut f| f.write_all(line.as_bytes()));
+    if let Err(e) = written {
+        eprintln!("cannot record the skip in {}: {e}", path.display());
     }
 }
 
@@ -109,4 +111,23 @@ pub fn validate_gltf(path: &Path) -> Option<(bool, String)> {
         String::from_utf8_lossy(&out.stderr)
     );
     Some((out.status.success(), text))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn skips_are_listed_one_line_each() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let list = dir.path().join("skips");
+        record_skip(&list, "a_test", "no wgpu adapter");
+        record_skip(&list, "b_test", "no trained model in assets/models/bench");
+        let text = std::fs::read_to_string(&list).expect("reads");
+        assert_eq!(
+            text,
+            "a_test: no wgpu adapter\nb_test: no trained model in assets/models/bench\n"
+        );
+        assert_eq!(Needs::Gpu.variable(), "CNS_REQUIRE_GPU");
+    }
 }

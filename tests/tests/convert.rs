@@ -145,6 +145,31 @@ fn existing_output_is_not_overwritten() {
     assert_eq!(std::fs::read(&out).expect("read"), b"precious");
 }
 
+/// Shapes f32 cannot work with say so and what to do (they said "the surface is empty" and
+/// "non-finite vertex coordinates"); `info` counts no degenerate face in a valid tetrahedron
+/// at 1e38.
+#[test]
+fn shapes_beyond_f32_are_refused_with_what_to_do() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let tetra = |s: &str| {
+        format!(
+            "v -{s} -{s} -{s}\nv {s} -{s} -{s}\nv 0 {s} -{s}\nv 0 0 {s}\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n"
+        )
+    };
+    for (scale, expected) in [("3e38", "scale it down"), ("1e-44", "scale it up")] {
+        let input = tmp.path().join(format!("t{scale}.obj"));
+        std::fs::write(&input, tetra(scale)).expect("write");
+        let out = tmp.path().join(format!("t{scale}.stl"));
+        let msg = format!("{:#}", convert(&input, &out).expect_err(scale));
+        assert!(msg.contains(expected), "{scale}: {msg}");
+        assert!(!out.exists());
+    }
+    let input = tmp.path().join("t1e38.obj");
+    std::fs::write(&input, tetra("1e38")).expect("write");
+    let mesh = cns_edit_engine::geometry::import::load_mesh(&input).expect("loads");
+    assert_eq!(mesh.stats().degenerate_faces, 0);
+}
+
 #[test]
 #[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn higher_resolutions_convert_to_closed_surfaces() {

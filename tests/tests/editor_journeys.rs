@@ -301,10 +301,8 @@ fn journey_a(config: EditConfig, test: &str) -> Option<(usize, usize)> {
     harness.state_mut().open_path(&latent, &ctx);
     wait_idle(&mut harness);
     assert_eq!(history_labels(&harness), ["Open edited.cnslatent"]);
-    let iou = cns_edit_engine::measure::iou(
-        &harness.state().document().current().volume,
-        &edited.volume,
-    );
+    let iou =
+        cns_edit_engine::measure::iou(&harness.state().document().current().volume, &edited.volume);
     println!("{test}: reopened latent vs edited shape, occupancy IoU {iou:.4}");
     assert!(iou > 0.95, "{iou}");
     Some((before, after))

@@ -21,12 +21,12 @@ use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::representation::{self, RepresentationConfig};
 use cns_edit_engine::edit::composite::{self, CompositeForm};
 use cns_edit_engine::edit::{EditConfig, EditEngine, XtMethod};
-use cns_edit_engine::measure::edit_quality::{self as quality, Plausibility};
 use cns_edit_engine::eval::{self, CaseRun, EvalSettings, Evaluator, Method, report, suite};
 use cns_edit_engine::geometry::Volume;
 use cns_edit_engine::geometry::atomic::write_atomic;
 use cns_edit_engine::geometry::binvox::read_binvox;
 use cns_edit_engine::geometry::tsdf;
+use cns_edit_engine::measure::edit_quality::{self as quality, Plausibility};
 use image::{Rgba, RgbaImage};
 use indicatif::{ProgressBar, ProgressStyle};
 

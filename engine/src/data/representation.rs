@@ -693,7 +693,11 @@ mod tests {
         let plain_iou = |a: &Volume, b: &Volume| {
             let shift = |v: &Volume| Volume {
                 n: v.n,
-                data: v.data.iter().map(|x| x - crate::measure::SURFACE_TOLERANCE).collect(),
+                data: v
+                    .data
+                    .iter()
+                    .map(|x| x - crate::measure::SURFACE_TOLERANCE)
+                    .collect(),
             };
             crate::measure::iou(&shift(a), &shift(b))
         };
@@ -723,7 +727,10 @@ mod tests {
         );
         assert!(worst < 1e-4, "{worst}");
         assert!(iou_full > 0.999, "{iou_full}");
-        assert!(iou_full_plain <= iou_full, "the tolerance only removes near-zero noise");
+        assert!(
+            iou_full_plain <= iou_full,
+            "the tolerance only removes near-zero noise"
+        );
         assert!((0.6..0.85).contains(&iou_coarse), "{iou_coarse}");
     }
 }

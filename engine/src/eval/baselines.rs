@@ -187,9 +187,9 @@ pub fn wavelet_edit(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::primitives::cuboid_sdf;
     use crate::measure::edit_quality::occupancy_left;
     use crate::measure::occupied;
-    use crate::geometry::primitives::cuboid_sdf;
     use crate::ops::geometry::proposal;
 
     fn bar(n: usize, lo: Vec3, hi: Vec3) -> Volume {

@@ -27,10 +27,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::edit::{EditEngine, ShapeState};
 use crate::geometry::Volume;
+use crate::measure::edit_quality::{self as quality, Matching, Preservation};
 use crate::model::ShapeModel;
 use crate::model::weights::{WEIGHTS_FILE, load_config};
 use crate::{Error, Result};
-use crate::measure::edit_quality::{self as quality, Matching, Preservation};
 use suite::EvalCase;
 
 /// An editing method compared by the benchmark.

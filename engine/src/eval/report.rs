@@ -4,8 +4,8 @@
 
 use std::fmt::Write as _;
 
-use crate::measure::edit_quality::{Matching, Plausibility};
 use super::{CaseRun, Method, MethodRun};
+use crate::measure::edit_quality::{Matching, Plausibility};
 
 /// Operators in report order (`mixed`: cases combining several).
 pub const OPERATORS: [&str; 7] = [
@@ -252,9 +252,9 @@ pub fn markdown(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::measure::edit_quality::{Joins, Preservation};
     use crate::eval::suite::EvalCase;
     use crate::geometry::Volume;
+    use crate::measure::edit_quality::{Joins, Preservation};
     use crate::ops::{Operation, Region};
     use glam::Vec3;
 

@@ -20,44 +20,13 @@
 use glam::{Quat, Vec3};
 
 use super::surface::{surface_samples, volume_chamfer};
-use super::{iou_where, iou_where_index, occupied};
+use super::{iou_mapped, iou_where, iou_where_index, occupied};
 use crate::data::representation::mirror_x;
 use crate::diffusion::SeededRng;
 use crate::geometry::components::count_components;
 use crate::geometry::{Volume, marching_cubes};
 use crate::ops::geometry::{EditZone, in_target};
 use crate::ops::{Operation, Region};
-
-/// Occupancy IoU of `result` over the cells where `keep` holds against `input` sampled at
-/// `map(p)` (nearest-cell comparison by trilinear sampling of the input).
-fn iou_mapped(
-    result: &Volume,
-    input: &Volume,
-    keep: impl Fn(Vec3) -> bool,
-    map: impl Fn(Vec3) -> Vec3,
-) -> f64 {
-    let n = result.n;
-    let (mut inter, mut union) = (0usize, 0usize);
-    for i in 0..n {
-        for j in 0..n {
-            for k in 0..n {
-                let p = result.cell_center(i, j, k);
-                if !keep(p) {
-                    continue;
-                }
-                let x = occupied(result.get(i, j, k));
-                let y = occupied(input.sample(map(p)));
-                inter += usize::from(x && y);
-                union += usize::from(x || y);
-            }
-        }
-    }
-    if union == 0 {
-        1.0
-    } else {
-        inter as f64 / union as f64
-    }
-}
 
 /// Occupied cells of `volume` whose centres satisfy `keep`.
 fn count_where(volume: &Volume, keep: impl Fn(Vec3) -> bool) -> usize {

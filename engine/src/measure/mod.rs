@@ -1,6 +1,6 @@
 //! Measurements of shapes, one definition of each: when a TSDF cell counts as occupied
 //! ([`occupied`]), the occupancy IoU of two volumes ([`iou`], [`iou_where`],
-//! [`iou_where_index`]), surface samples and the Chamfer distance ([`surface`]), a region's
+//! [`iou_where_index`], [`iou_mapped`]), surface samples and the Chamfer distance ([`surface`]), a region's
 //! occupancy, axis and extent ([`region`]), and how an edit turned out by DESIGN §7
 //! ([`edit_quality`]: matching, preservation, symmetry, joins, plausibility). The tests, the
 //! benchmarks, `eval`, `eval-recon` and the composite's zone check all measure through here.
@@ -42,6 +42,33 @@ pub fn iou_where_index(a: &Volume, b: &Volume, mut keep: impl FnMut(usize) -> bo
         inter += usize::from(x && y);
         union += usize::from(x || y);
     }
+    ratio(inter, union)
+}
+
+/// Occupancy IoU of `result` over the cells whose centres `p` satisfy `keep` against `input`
+/// sampled at `map(p)` (trilinear sampling of the input): how a moved or turned part matches
+/// where it came from.
+pub fn iou_mapped(
+    result: &Volume,
+    input: &Volume,
+    keep: impl Fn(Vec3) -> bool,
+    map: impl Fn(Vec3) -> Vec3,
+) -> f64 {
+    let (mut inter, mut union) = (0usize, 0usize);
+    for (idx, &v) in result.data.iter().enumerate() {
+        let p = result.center_of_index(idx);
+        if !keep(p) {
+            continue;
+        }
+        let (x, y) = (occupied(v), occupied(input.sample(map(p))));
+        inter += usize::from(x && y);
+        union += usize::from(x || y);
+    }
+    ratio(inter, union)
+}
+
+/// Intersection over union from the counts; 1 when the union is empty.
+fn ratio(inter: usize, union: usize) -> f64 {
     if union == 0 {
         1.0
     } else {
@@ -73,7 +100,11 @@ mod tests {
         // Near-zero values (a lossless decode of an exact surface sample) are outside.
         let c = Volume::from_fn(4, |i, _, _| if i < 2 { -0.1 } else { -1e-7 });
         assert_eq!(iou(&a, &c), 1.0);
-        assert_eq!(iou_where(&a, &b, |p| p.x > 0.0), 1.0, "neither occupied there");
+        assert_eq!(
+            iou_where(&a, &b, |p| p.x > 0.0),
+            1.0,
+            "neither occupied there"
+        );
         assert_eq!(iou(&a, &Volume::filled(8, -1.0)), 0.0, "sizes differ");
     }
 }

@@ -4,7 +4,7 @@
 
 use glam::{Mat3, Vec3};
 
-use super::{iou_where, occupied};
+use super::{iou_mapped, iou_where, occupied};
 use crate::geometry::Volume;
 use crate::ops::Region;
 
@@ -41,17 +41,7 @@ pub fn iou_outside(a: &Volume, b: &Volume, region: &Region) -> f64 {
 /// Occupancy IoU of `a` inside `target` with `b` inside `source` shifted by `shift` (a copy's
 /// match): cell `p` of `a` against the point `p - shift` of `b` (nearest cell).
 pub fn iou_shifted(a: &Volume, target: &Region, b: &Volume, shift: Vec3) -> f64 {
-    let (mut inter, mut union) = (0usize, 0usize);
-    for (p, x) in cells(a, |p| target.contains(p)) {
-        let y = occupied(b.sample(p - shift));
-        inter += usize::from(x && y);
-        union += usize::from(x || y);
-    }
-    if union == 0 {
-        1.0
-    } else {
-        inter as f64 / union as f64
-    }
+    iou_mapped(a, b, |p| target.contains(p), |p| p - shift)
 }
 
 /// Centroid and unit principal axis (largest variance) of the occupied cells in `region`, or
