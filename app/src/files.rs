@@ -27,7 +27,7 @@ pub struct LoadedFile {
     pub frame: CanonicalFrame,
 }
 
-/// Reads `path` (OBJ, STL, PLY, OFF, binvox) and computes its TSDF with `params` (the
+/// Reads `path` (OBJ, STL, PLY, OFF, glTF/GLB, binvox) and computes its TSDF with `params` (the
 /// model's representation at the document's resolution);
 /// `progress(stage, fraction)` reports the stages.
 pub fn load_tsdf(
@@ -123,9 +123,7 @@ pub fn save_mesh(
     path: &Path,
     overwrite: bool,
 ) -> Result<()> {
-    let mut out = mesh.clone();
-    out.transform_points(|p| frame.input_from_canonical(p));
-    export::save_mesh(&out, path, overwrite)?;
+    export::save_mesh(&frame.mesh_to_input(mesh), path, overwrite)?;
     Ok(())
 }
 

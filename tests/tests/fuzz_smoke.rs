@@ -1,5 +1,5 @@
 //! The fuzz targets' smoke run in the ordinary test suite: every reader a user can hand a file
-//! to (OBJ, STL, PLY, OFF, binvox, `.cnslatent`, edit specs, model `config.json`, session
+//! to (OBJ, STL, PLY, OFF, glTF/GLB, binvox, `.cnslatent`, edit specs, model `config.json`, session
 //! manifests) gets the fuzz seeds (`fuzz/seeds/`) and a few thousand deterministic mutations
 //! of them (bit flips, byte changes, cuts, repeats, splices of two seeds, digits made huge),
 //! and must return a shape that keeps its promises or an error, never panic. The
@@ -117,6 +117,7 @@ fn mesh_readers_survive_mutated_files() {
     smoke("mesh_stl", shape("fuzz.stl"));
     smoke("mesh_ply", shape("fuzz.ply"));
     smoke("mesh_off", shape("fuzz.off"));
+    smoke("mesh_gltf", shape("fuzz.glb"));
     smoke("binvox", shape("fuzz.binvox"));
 }
 
@@ -160,6 +161,9 @@ fn every_seed_is_accepted() {
         for seed in seeds(target) {
             parse_shape(Path::new(name), &seed).unwrap_or_else(|e| panic!("{target}: {e}"));
         }
+    }
+    for seed in seeds("mesh_gltf") {
+        parse_shape(Path::new("s.gltf"), &seed).expect("glTF seed");
     }
     for seed in seeds("latent") {
         ShapeLatent::parse_shape(Path::new("s.cnslatent"), &seed).expect("latent seed");

@@ -279,13 +279,10 @@ pub fn edit(args: &EditArgs) -> Result<()> {
 /// `mesh` (canonical frame) moved into `frame` (the input's), unless `canonical` or the frame
 /// is unknown.
 pub fn in_frame(mesh: &TriMesh, frame: Option<CanonicalFrame>, canonical: bool) -> TriMesh {
-    let mut mesh = mesh.clone();
-    if let (Some(frame), false) = (frame, canonical) {
-        for p in &mut mesh.positions {
-            *p = frame.input_from_canonical(*p);
-        }
+    match (frame, canonical) {
+        (Some(frame), false) => frame.mesh_to_input(mesh),
+        _ => mesh.clone(),
     }
-    mesh
 }
 
 /// Which frame [`in_frame`] writes in, for messages.

@@ -86,7 +86,7 @@ impl Command {
     pub fn help(self) -> &'static str {
         match self {
             Self::Open => {
-                "Open a mesh (OBJ, STL, PLY, OFF), voxels (binvox), a latent or a session"
+                "Open a mesh (OBJ, STL, PLY, OFF, glTF/GLB), voxels (binvox), a latent or a session"
             }
             Self::SaveAs => "Save the shape as GLB, glTF, OBJ or STL, its latent, or the session",
             Self::Quit => "Close the editor (asks first when there are unsaved changes)",

@@ -14,9 +14,9 @@ use glam::Vec3;
 
 use crate::geometry::Volume;
 use crate::model::ShapeModel;
-use crate::ops::geometry::region_bounds;
+use crate::ops::geometry::{region_bounds, source_point};
 use crate::ops::warp::{self, DRAG_FALLOFF, invert_warp};
-use crate::ops::{Operation, Region, unrotate};
+use crate::ops::{Operation, Region};
 use crate::{Error, Result};
 
 /// A coarse wavelet volume: `channels` values per cell of an `s^3` grid over [-1, 1]^3,
@@ -107,37 +107,19 @@ pub fn wavelet_edit_coarse(
                 }
             })
         };
+        // Where each point of the edited shape comes from: the operators' one definition.
+        let back = |p: Vec3| source_point(op, p).unwrap_or(p);
         current = match op {
             Operation::Delete { region } => src.remap(|p| empty_at(p, region)),
-            Operation::Copy {
-                region,
-                displacement,
-            } => moved(region, &|p| p - *displacement, false),
-            Operation::CutPaste {
-                region,
-                displacement,
-            } => moved(region, &|p| p - *displacement, true),
-            Operation::Rotate {
-                region,
-                pivot,
-                axis,
-                angle_degrees,
-            } => {
-                let back = unrotate(*pivot, *axis, *angle_degrees);
+            Operation::Copy { region, .. } => moved(region, &back, false),
+            Operation::CutPaste { region, .. } | Operation::Rotate { region, .. } => {
                 moved(region, &back, true)
             }
-            Operation::Resize {
-                region,
-                anchor,
-                axis,
-                factor,
-            } => {
+            Operation::Resize { region, .. } => {
+                // The whole box the region spans is scaled (a mask's holes too).
                 let (lo, hi) = region_bounds(region)
                     .ok_or_else(|| Error::Invalid("resize: the region is empty".into()))?;
-                let axis = axis.normalize();
-                let back = |p: Vec3| p + (1.0 / factor - 1.0) * (p - *anchor).dot(axis) * axis;
-                let boxed = Region::Box { min: lo, max: hi };
-                moved(&boxed, &back, true)
+                moved(&Region::Box { min: lo, max: hi }, &back, true)
             }
             Operation::Drag { handle, target } => {
                 let disp = warp::drag_displacement(*handle, *target, DRAG_FALLOFF);

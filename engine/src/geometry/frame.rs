@@ -4,6 +4,8 @@
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
+use super::mesh::TriMesh;
+
 /// Half the edge of the cube the canonical frame fits shapes into.
 pub const CANONICAL_HALF_EXTENT: f32 = 0.9;
 
@@ -81,6 +83,17 @@ impl CanonicalFrame {
     #[inline]
     pub fn canonical_from_input(&self, p: Vec3) -> Vec3 {
         (p - self.center) * self.scale
+    }
+
+    /// A mesh in canonical coordinates moved back into the input's (the one transform every
+    /// export, preview and decode writes through; unit normals are unchanged by a uniform scale
+    /// and a translation).
+    pub fn mesh_to_input(&self, mesh: &TriMesh) -> TriMesh {
+        let mut out = mesh.clone();
+        for p in &mut out.positions {
+            *p = self.input_from_canonical(*p);
+        }
+        out
     }
 
     /// Canonical coordinates back to input coordinates.

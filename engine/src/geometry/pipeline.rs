@@ -70,11 +70,5 @@ pub fn surface(volume: &Volume) -> TriMesh {
 
 /// The zero level set of a framed TSDF as a mesh in the input's coordinates.
 pub fn surface_in_input_frame(tsdf: &FramedTsdf) -> TriMesh {
-    let mut mesh = surface(&tsdf.volume);
-    let frame = tsdf.frame;
-    for p in &mut mesh.positions {
-        *p = frame.input_from_canonical(*p);
-    }
-    // A uniform scale and translation leave unit normals unchanged.
-    mesh
+    tsdf.frame.mesh_to_input(&surface(&tsdf.volume))
 }

@@ -1,4 +1,5 @@
-//! Loading shapes from files: triangle meshes (OBJ, STL, PLY, OFF) and voxel grids (binvox).
+//! Loading shapes from files: triangle meshes (OBJ, STL, PLY, OFF, glTF/GLB) and voxel grids
+//! (binvox).
 //!
 //! [`load_mesh`] picks the parser from the file extension (case-insensitive) and always returns
 //! a [`TriMesh`] of triangles: polygons are fan-triangulated, points and lines are dropped, and
@@ -17,6 +18,7 @@
 //!
 //! [`load_shape`] also accepts `.binvox` voxel grids, returned as [`LoadedShape::Voxels`].
 
+mod gltf;
 mod obj;
 mod off;
 mod ply;
@@ -32,22 +34,22 @@ use crate::geometry::binvox::{self, VoxelGrid};
 use crate::geometry::mesh::TriMesh;
 
 /// The extensions [`load_shape`] understands, comma separated (for [`Error::UnknownFormat`]).
-const SUPPORTED: &str = "obj, stl, ply, off, binvox";
+const SUPPORTED: &str = "obj, stl, ply, off, glb, gltf, binvox";
 
 /// The mesh file extensions [`load_mesh`] understands (lower case, without the dot).
 pub fn mesh_extensions() -> &'static [&'static str] {
-    &["obj", "stl", "ply", "off"]
+    &["obj", "stl", "ply", "off", "glb", "gltf"]
 }
 
 /// Every file extension [`load_shape`] understands: the mesh formats and `binvox`.
 pub fn shape_extensions() -> &'static [&'static str] {
-    &["obj", "stl", "ply", "off", "binvox"]
+    &["obj", "stl", "ply", "off", "glb", "gltf", "binvox"]
 }
 
 /// A shape as read from a file: a triangle mesh or a voxel grid.
 #[derive(Clone, Debug, PartialEq)]
 pub enum LoadedShape {
-    /// A triangle mesh (OBJ, STL, PLY, OFF).
+    /// A triangle mesh (OBJ, STL, PLY, OFF, glTF/GLB).
     Mesh(TriMesh),
     /// An occupancy grid (binvox).
     Voxels(VoxelGrid),
@@ -105,6 +107,7 @@ enum Format {
     Stl,
     Ply,
     Off,
+    Gltf,
     Binvox,
 }
 
@@ -119,6 +122,7 @@ fn format_of(path: &Path) -> Result<Format> {
         "stl" => Ok(Format::Stl),
         "ply" => Ok(Format::Ply),
         "off" => Ok(Format::Off),
+        "glb" | "gltf" => Ok(Format::Gltf),
         "binvox" => Ok(Format::Binvox),
         _ => Err(Error::UnknownFormat {
             path: path.to_path_buf(),
@@ -128,7 +132,8 @@ fn format_of(path: &Path) -> Result<Format> {
 }
 
 /// Loads a triangle mesh from an `.obj`, `.stl` (ASCII or binary), `.ply` (ASCII or binary,
-/// either byte order) or `.off` file, chosen by the extension (case-insensitive).
+/// either byte order), `.off`, `.glb` or `.gltf` file, chosen by the extension
+/// (case-insensitive).
 ///
 /// The result has at least one triangle, only finite positions and only valid indices.
 /// An unknown extension gives [`Error::UnknownFormat`]; a `.binvox` file is refused with a hint
@@ -163,6 +168,7 @@ fn parse_mesh(path: &Path, format: Format, data: &[u8]) -> Result<TriMesh> {
         Format::Obj => obj::parse(path, data)?,
         Format::Stl => stl::parse(path, data)?,
         Format::Ply => ply::parse(path, data)?,
+        Format::Gltf => gltf::parse(path, data)?,
         Format::Off | Format::Binvox => off::parse(path, data)?, // binvox: refused above
     };
     tracing::debug!(
