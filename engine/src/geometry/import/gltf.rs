@@ -11,6 +11,7 @@
 use std::path::Path;
 
 use glam::{Mat4, Vec3};
+use gltf::accessor::{DataType, Dimensions};
 use gltf::mesh::Mode;
 
 use super::{finish, weld_exact};
@@ -103,6 +104,35 @@ fn read(path: &Path, data: &[u8]) -> Result<TriMesh> {
                 Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
             ) {
                 continue;
+            }
+            // The crate's readers assume what the spec requires (and panic otherwise): float
+            // VEC3 positions, unsigned scalar indices.
+            let kind = |a: &gltf::Accessor<'_>| (a.data_type(), a.dimensions());
+            if let Some(a) = primitive.get(&gltf::Semantic::Positions)
+                && kind(&a) != (DataType::F32, Dimensions::Vec3)
+            {
+                return Err(bad(format!(
+                    "mesh {}: POSITION is {:?} {:?}, not float VEC3",
+                    mesh.index(),
+                    a.data_type(),
+                    a.dimensions()
+                )));
+            }
+            if let Some(a) = primitive.indices()
+                && !matches!(
+                    kind(&a),
+                    (
+                        DataType::U8 | DataType::U16 | DataType::U32,
+                        Dimensions::Scalar
+                    )
+                )
+            {
+                return Err(bad(format!(
+                    "mesh {}: indices are {:?} {:?}, not unsigned scalars",
+                    mesh.index(),
+                    a.data_type(),
+                    a.dimensions()
+                )));
             }
             let reader = primitive.reader(|b| buffers.get(b.index()).map(Vec::as_slice));
             let Some(points) = reader.read_positions() else {
@@ -218,6 +248,15 @@ mod tests {
             assert!((lo - blo).abs().max_element() < 1e-6, "{name}");
             assert!((hi - bhi).abs().max_element() < 1e-6, "{name}");
         }
+    }
+
+    /// A GLB whose indices accessor is a float (found by the `mesh_gltf` fuzz target: the
+    /// crate's index reader panicked on it) is refused with a message.
+    #[test]
+    fn float_indices_are_refused() {
+        let crash = include_bytes!("../../../../fuzz/regressions/mesh_gltf-float-indices.glb");
+        let msg = load_err("crash.glb", crash);
+        assert!(msg.contains("not unsigned scalars"), "{msg}");
     }
 
     #[test]
