@@ -642,60 +642,23 @@ mod tests {
         assert_eq!(pair_state(dir.path()).0.as_deref(), Some(&b"latent"[..]));
     }
 
-    /// A kill at every point of the write (nothing more runs, the temporaries stay), then the
-    /// next write's recovery: the old pair or the new pair, never a mix, and no leftovers.
-    #[test]
-    fn a_kill_at_any_point_leaves_the_old_pair_or_the_new() {
+    /// Stops a paired write at every step with `flow`, runs the next write's recovery, and
+    /// checks the folder holds the old pair before the commit point (the journal) and the new
+    /// pair from it on, never a mix, with nothing left over.
+    fn stop_at_every_step(flow: PairFlow) {
         for (k, &step) in STEPS.iter().enumerate() {
             let dir = tempfile::tempdir().unwrap();
             write_at(dir.path(), b"old latent", b"old mesh", &mut |_| {
                 PairFlow::Go
             })
             .unwrap();
-            let flow = |s: PairStep| {
-                if s == step {
-                    PairFlow::Kill
-                } else {
-                    PairFlow::Go
-                }
-            };
-            write_at(dir.path(), b"new latent", b"new mesh", &mut |s| flow(s)).unwrap_err();
+            let at = |s: PairStep| if s == step { flow } else { PairFlow::Go };
+            let result = write_at(dir.path(), b"new latent", b"new mesh", &mut |s| at(s));
             recover(dir.path());
             let (latent, mesh, others) = pair_state(dir.path());
             let pair = (latent.unwrap(), mesh.unwrap());
-            let old = (b"old latent".to_vec(), b"old mesh".to_vec());
-            let new = (b"new latent".to_vec(), b"new mesh".to_vec());
             if k < 2 {
-                assert_eq!(pair, old, "killed at {step:?}");
-            } else {
-                assert_eq!(pair, new, "killed at {step:?}");
-            }
-            assert!(others.is_empty(), "killed at {step:?}: left {others:?}");
-        }
-    }
-
-    /// A failure at every point (the error path runs): the old pair before the commit point,
-    /// the new one after, at once, with nothing left over.
-    #[test]
-    fn a_failure_at_any_point_leaves_the_old_pair_or_the_new() {
-        for (k, &step) in STEPS.iter().enumerate() {
-            let dir = tempfile::tempdir().unwrap();
-            write_at(dir.path(), b"old latent", b"old mesh", &mut |_| {
-                PairFlow::Go
-            })
-            .unwrap();
-            let flow = |s: PairStep| {
-                if s == step {
-                    PairFlow::Fail
-                } else {
-                    PairFlow::Go
-                }
-            };
-            let result = write_at(dir.path(), b"new latent", b"new mesh", &mut |s| flow(s));
-            let (latent, mesh, others) = pair_state(dir.path());
-            let pair = (latent.unwrap(), mesh.unwrap());
-            if k < 2 {
-                assert!(result.is_err(), "{step:?}");
+                assert!(result.is_err(), "{flow:?} at {step:?}");
                 assert_eq!(
                     pair,
                     (b"old latent".to_vec(), b"old mesh".to_vec()),
@@ -708,8 +671,22 @@ mod tests {
                     "{step:?}"
                 );
             }
-            assert!(others.is_empty(), "failed at {step:?}: left {others:?}");
+            assert!(others.is_empty(), "{flow:?} at {step:?}: left {others:?}");
         }
+    }
+
+    /// A kill at every point of the write (nothing more runs, the temporaries stay), then the
+    /// next write's recovery.
+    #[test]
+    fn a_kill_at_any_point_leaves_the_old_pair_or_the_new() {
+        stop_at_every_step(PairFlow::Kill);
+    }
+
+    /// A failure at every point (the error path runs: it removes the temporaries before the
+    /// commit point and completes the pair from its journal after it).
+    #[test]
+    fn a_failure_at_any_point_leaves_the_old_pair_or_the_new() {
+        stop_at_every_step(PairFlow::Fail);
     }
 
     #[test]
