@@ -258,16 +258,15 @@ fn orphaned(folder: &Path) -> bool {
     if pid == std::process::id() {
         return true; // an earlier editor of this process (its own folder is `own`)
     }
-    let proc = Path::new("/proc");
-    // Without /proc another editor's folder is only offered back once it is a day old.
-    if !proc.is_dir() {
-        return std::fs::metadata(folder)
+    match cns_edit_engine::geometry::atomic::process_running(pid) {
+        Some(running) => !running,
+        // Unknowable: another editor's folder is only offered back once it is a day old.
+        None => std::fs::metadata(folder)
             .and_then(|m| m.modified())
             .ok()
             .and_then(|t| t.elapsed().ok())
-            .is_some_and(|age| age > std::time::Duration::from_secs(86_400));
+            .is_some_and(|age| age > std::time::Duration::from_secs(86_400)),
     }
-    !proc.join(pid.to_string()).exists()
 }
 
 /// Removes a recoverable autosave the user restored or declined.

@@ -402,15 +402,14 @@ fn is_ours(name: &str, ext: &str) -> Option<u32> {
 /// are in [`IN_FLIGHT`]), another is while it runs (`/proc` on Linux; where there is no
 /// `/proc` every other writer is assumed alive and its files are left).
 fn writer_alive(pid: u32) -> bool {
-    if pid == std::process::id() {
-        return false;
-    }
+    pid != std::process::id() && process_running(pid).unwrap_or(true)
+}
+
+/// Whether process `pid` is running, from `/proc` (Linux); `None` where that cannot be told.
+/// The one liveness test of the writers of ours (temporaries here, the editor's autosaves).
+pub fn process_running(pid: u32) -> Option<bool> {
     let proc = Path::new("/proc");
-    if proc.is_dir() {
-        proc.join(pid.to_string()).exists()
-    } else {
-        true
-    }
+    proc.is_dir().then(|| proc.join(pid.to_string()).exists())
 }
 
 /// The directory `path` lives in (`.` for a bare file name).
