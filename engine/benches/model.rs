@@ -14,7 +14,8 @@
 //! loading a shape is printed too.
 //!
 //! `cargo bench -p cns-edit-engine --bench model` (a plain `main`; `-- --steps N` sets the
-//! DDIM decode's steps, default 10; `--model DIR`; `--no-twin` skips the PyTorch run).
+//! DDIM decode's steps, default 10; `--model DIR`; `--no-twin` skips the PyTorch run;
+//! `--only train|edit` runs that step's profile alone, for `perf record`).
 //! The first table's weights are random (seeded): speed does not depend on them.
 
 use std::collections::HashMap;
@@ -60,6 +61,29 @@ fn main() -> Result<()> {
         .and_then(|i| args.get(i + 1))
         .and_then(|s| s.parse().ok())
         .unwrap_or(10);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let model_dir = args
+        .iter()
+        .position(|a| a == "--model")
+        .and_then(|i| args.get(i + 1))
+        .map_or_else(|| root.join("assets/models/bench"), PathBuf::from);
+    let only = args
+        .iter()
+        .position(|a| a == "--only")
+        .and_then(|i| args.get(i + 1));
+    if let Some(only) = only {
+        let p = match only.as_str() {
+            "train" => train_profile(&model_dir, 8, 10)?,
+            "edit" => edit_profile(&model_dir)?,
+            other => {
+                return Err(candle_core::Error::Msg(format!(
+                    "--only {other}: expected train or edit"
+                )));
+            }
+        };
+        print_breakdown(only, &p, None);
+        return Ok(());
+    }
     let dev = Device::Cpu;
     let cfg = ModelConfig::default();
     // Build once with a VarMap, then again from detached copies: weights as constants, the way
@@ -166,12 +190,6 @@ fn main() -> Result<()> {
         30.0 * edit_step + decode + detail
     );
 
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let model_dir = args
-        .iter()
-        .position(|a| a == "--model")
-        .and_then(|i| args.get(i + 1))
-        .map_or_else(|| root.join("assets/models/bench"), PathBuf::from);
     if !model_dir.join("config.json").is_file() {
         println!(
             "no model in {}: the step profiles are skipped",

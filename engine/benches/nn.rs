@@ -2,7 +2,8 @@
 //!
 //! `cargo bench -p cns-edit-engine --bench nn` (a plain `main`, `harness = false`; add
 //! `-- --rounds N` for more rounds, `-- --filter TEXT` to run only the convolution rows whose
-//! label contains TEXT, e.g. `U-Net`, and skip the memory-bound layers). Target (issue: conv3d): the forward and the backward
+//! label contains TEXT, e.g. `U-Net`, and skip the memory-bound layers; `-- --memory` to run
+//! only the memory-bound layers). Target (issue: conv3d): the forward and the backward
 //! (input and weight gradients) of each U-Net convolution shape run at >= 0.6 of the f32
 //! 1024^3 matmul rate. Each row interleaves rounds of {matmul, forward, backward} and keeps the
 //! best time of each, so the other processes on the 2 shared cores skew the ratio less.
@@ -13,7 +14,7 @@ use std::time::Instant;
 
 use candle_core::{Device, Module, Result, Tensor, Var};
 use cns_edit_engine::nn::{
-    Conv3dConfig, GroupNorm, GroupNormConfig, avg_pool2x, conv3d, upsample_nearest2x,
+    Conv3dConfig, GroupNorm, GroupNormConfig, avg_pool2x, conv3d, silu, upsample_nearest2x,
 };
 
 /// One convolution shape.
@@ -96,6 +97,9 @@ fn main() -> Result<()> {
         .position(|a| a == "--filter")
         .and_then(|i| args.get(i + 1))
         .cloned();
+    if args.iter().any(|a| a == "--memory") {
+        return memory_bound(rounds);
+    }
     let dev = Device::Cpu;
     let n = 1024;
     let a = Tensor::randn(0f32, 1., (n, n), &dev)?;
@@ -200,17 +204,30 @@ fn memory_bound(rounds: usize) -> Result<()> {
         "\n{:<22} {:>2} {:>4} {:>5} | {:>8} {:>8}",
         "layer", "b", "c", "size", "fwd ms", "bwd ms"
     );
-    for &(b, c, n) in &[(1usize, 64usize, 32usize), (8, 64, 16), (8, 128, 8)] {
+    // The detail decoder's activations at batch 8 and 1, then wider volumes.
+    for &(b, c, n) in &[
+        (8usize, 16usize, 32usize),
+        (1, 16, 32),
+        (1, 64, 32),
+        (8, 64, 16),
+        (8, 128, 8),
+    ] {
         let x = Var::from_tensor(&Tensor::randn(0f32, 1., (b, c, n, n, n), &dev)?)?;
         let weight = Var::from_tensor(&Tensor::ones(c, candle_core::DType::F32, &dev)?)?;
         let bias = Var::from_tensor(&Tensor::zeros(c, candle_core::DType::F32, &dev)?)?;
         let gn = GroupNorm::new(
             weight.as_tensor().clone(),
             bias.as_tensor().clone(),
-            GroupNormConfig::default(),
+            GroupNormConfig {
+                num_groups: 8,
+                eps: 1e-5,
+            },
         )?;
-        let layers: [(&str, &Layer); 3] = [
-            ("group_norm (32 groups)", &|t| gn.forward(t)),
+        let layers: [(&str, &Layer); 6] = [
+            ("group_norm (8 groups)", &|t| gn.forward(t)),
+            ("silu", &|t| silu(t)),
+            ("group_norm, silu", &|t| silu(&gn.forward(t)?)),
+            ("group_norm+silu fused", &|t| gn.forward_silu(t)),
             ("upsample_nearest2x", &|t| upsample_nearest2x(t)),
             ("avg_pool2x", &|t| avg_pool2x(t)),
         ];

@@ -7,7 +7,7 @@ use candle_nn::VarBuilder;
 
 use super::config::DetailConfig;
 use super::resblock::{ResBlock, norm, zero_conv3d};
-use crate::nn::{Conv3d, Conv3dConfig, GroupNorm, silu};
+use crate::nn::{Conv3d, Conv3dConfig, GroupNorm};
 
 /// The detail decoder network.
 #[derive(Clone, Debug)]
@@ -49,7 +49,7 @@ impl Module for DetailDecoder {
         for b in &self.blocks {
             h = b.forward(&h, None)?;
         }
-        self.conv_out.forward(&silu(&self.norm.forward(&h)?)?)
+        self.conv_out.forward(&self.norm.forward_silu(&h)?)
     }
 }
 

@@ -6,7 +6,7 @@ use candle_nn::{Linear, VarBuilder};
 
 use super::config::EncoderConfig;
 use super::resblock::{ResBlock, norm};
-use crate::nn::{Conv3d, Conv3dConfig, GroupNorm, silu};
+use crate::nn::{Conv3d, Conv3dConfig, GroupNorm};
 
 /// The encoder network.
 #[derive(Clone, Debug)]
@@ -68,7 +68,7 @@ impl Module for Encoder {
                 h = down.forward(&h)?;
             }
         }
-        let h = silu(&self.norm.forward(&h)?)?;
+        let h = self.norm.forward_silu(&h)?;
         let pooled = h.flatten_from(2)?.mean(2)?;
         self.head.forward(&pooled)
     }

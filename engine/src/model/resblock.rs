@@ -16,12 +16,6 @@ pub struct Cond<'a> {
     pub z: &'a Tensor,
 }
 
-/// Reshapes `[batch, c]` to `[batch, c, 1, 1, 1]` for broadcasting over a volume.
-fn per_channel(t: &Tensor) -> Result<Tensor> {
-    let (b, c) = t.dims2()?;
-    t.reshape((b, c, 1, 1, 1))
-}
-
 /// The GroupNorm every block uses (eps 1e-5; tensors `weight`, `bias`).
 pub fn norm(vb: VarBuilder, channels: usize, groups: usize) -> Result<GroupNorm> {
     crate::nn::group_norm(
@@ -102,22 +96,24 @@ impl ResBlock {
 
     /// Applies the block; `cond` is required exactly when the block was built conditioned.
     pub fn forward(&self, x: &Tensor, cond: Option<Cond<'_>>) -> Result<Tensor> {
-        let h = self.conv1.forward(&silu(&self.norm1.forward(x)?)?)?;
-        let mut h = self.norm2.forward(&h)?;
-        match (&self.emb, &self.z, cond) {
+        let h = self.conv1.forward(&self.norm1.forward_silu(x)?)?;
+        // silu((norm2(h) (1 + scale) + shift) (1 + W z)), as one fused op with the affine
+        // folded per (batch item, channel).
+        let h = match (&self.emb, &self.z, cond) {
             (Some(emb_layer), Some(z_layer), Some(c)) => {
                 let ss = emb_layer.forward(&silu(c.emb)?)?;
                 let channels = ss.dim(1)? / 2;
-                let scale = per_channel(&ss.narrow(1, 0, channels)?)?;
-                let shift = per_channel(&ss.narrow(1, channels, channels)?)?;
-                h = h.broadcast_mul(&(scale + 1.0)?)?.broadcast_add(&shift)?;
-                let zs = per_channel(&z_layer.forward(c.z)?)?;
-                h = h.broadcast_mul(&(zs + 1.0)?)?;
+                let scale = ss.narrow(1, 0, channels)?;
+                let shift = ss.narrow(1, channels, channels)?;
+                let zm = (z_layer.forward(c.z)? + 1.0)?;
+                let mul = ((scale + 1.0)? * &zm)?;
+                let add = (shift * &zm)?;
+                self.norm2.forward_modulated_silu(&h, &mul, &add)?
             }
-            (None, None, None) => {}
+            (None, None, None) => self.norm2.forward_silu(&h)?,
             _ => candle_core::bail!("residual block conditioning does not match how it was built"),
-        }
-        let h = self.conv2.forward(&silu(&h)?)?;
+        };
+        let h = self.conv2.forward(&h)?;
         let skip = match &self.skip {
             Some(conv) => conv.forward(x)?,
             None => x.clone(),

@@ -262,7 +262,7 @@ impl UNet {
                 .ok_or_else(|| candle_core::Error::Msg("U-Net ran out of skips".into()))?;
             h = block.forward(&Tensor::cat(&[&h, &skip], 1)?, cond)?;
         }
-        self.out_conv.forward(&silu(&self.out_norm.forward(&h)?)?)
+        self.out_conv.forward(&self.out_norm.forward_silu(&h)?)
     }
 }
 

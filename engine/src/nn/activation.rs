@@ -24,7 +24,7 @@ pub fn silu(x: &Tensor) -> Result<Tensor> {
 }
 
 /// The element types the fused kernels run on, with their sigmoid.
-trait Sigmoid: num_traits::Float + Send + Sync {
+pub(super) trait Sigmoid: num_traits::Float + Send + Sync {
     /// `1 / (1 + exp(-x))`.
     fn sigmoid(self) -> Self;
 }

@@ -144,14 +144,14 @@ struct GroupNormBackward(GroupNormOp);
 
 /// Sizes of a group norm problem: channels, voxels per channel, groups.
 #[derive(Clone, Copy)]
-struct Dims {
-    c: usize,
-    v: usize,
-    groups: usize,
+pub(super) struct Dims {
+    pub(super) c: usize,
+    pub(super) v: usize,
+    pub(super) groups: usize,
 }
 
 impl Dims {
-    fn new(l: &Layout, groups: usize) -> Self {
+    pub(super) fn new(l: &Layout, groups: usize) -> Self {
         let d = l.dims();
         Self {
             c: d[1],
@@ -161,7 +161,7 @@ impl Dims {
     }
 
     /// Channels per group.
-    fn cg(&self) -> usize {
+    pub(super) fn cg(&self) -> usize {
         self.c / self.groups
     }
 }
@@ -170,27 +170,38 @@ fn slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<
     super::contiguous_slice(s, l, "group_norm", what)
 }
 
-/// Lanes of the f64 accumulators: independent partial sums, so the reductions vectorise
-/// instead of waiting on one dependency chain.
-const LANES: usize = 8;
+/// Lanes of the partial sums: independent accumulators, so the reductions vectorise instead of
+/// waiting on one dependency chain.
+pub(super) const LANES: usize = 16;
 
-/// `(sum f(x), sum f(x)^2)` over `x`, in f64 with [`LANES`] partial sums.
+/// Elements summed in the input's own type before the partial sums join the f64 totals: short
+/// enough that f32 rounding stays near f32's epsilon, long enough that the loop runs in full
+/// vector lanes.
+pub(super) const BLOCK: usize = 256;
+
+/// `(sum f(x), sum f(x)^2)` over `x` with `f(x) = x - shift`: [`LANES`] partial sums in `T`
+/// over each [`BLOCK`], the blocks' sums added in f64.
 fn sums<T: WithDType>(x: &[T], shift: f64) -> (f64, f64) {
-    let (mut s, mut s2) = ([0.0; LANES], [0.0; LANES]);
-    let chunks = x.chunks_exact(LANES);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for l in 0..LANES {
-            let v = c[l].to_f64() - shift;
-            s[l] += v;
-            s2[l] += v * v;
+    let shift_t = T::from_f64(shift);
+    let (mut s, mut s2) = (0.0, 0.0);
+    for block in x.chunks(BLOCK) {
+        let (mut ps, mut ps2) = ([T::zero(); LANES], [T::zero(); LANES]);
+        let chunks = block.chunks_exact(LANES);
+        let rest = chunks.remainder();
+        for c in chunks {
+            for l in 0..LANES {
+                let v = c[l] - shift_t;
+                ps[l] += v;
+                ps2[l] += v * v;
+            }
         }
-    }
-    let (mut s, mut s2) = (s.iter().sum::<f64>(), s2.iter().sum::<f64>());
-    for v in rest {
-        let v = v.to_f64() - shift;
-        s += v;
-        s2 += v * v;
+        for &v in rest {
+            let v = v - shift_t;
+            ps[0] += v;
+            ps2[0] += v * v;
+        }
+        s += ps.iter().map(|v| v.to_f64()).sum::<f64>();
+        s2 += ps2.iter().map(|v| v.to_f64()).sum::<f64>();
     }
     (s, s2)
 }
@@ -218,7 +229,7 @@ fn grad_sums<T: WithDType>(x: &[T], dy: &[T], mean: f64, rstd: f64) -> (f64, f64
 
 /// Mean and 1/sqrt(var + eps) of one group's values (one pass, shifted by the first value so
 /// the variance does not cancel catastrophically).
-fn stats<T: WithDType>(x: &[T], eps: f64) -> (f64, f64) {
+pub(super) fn stats<T: WithDType>(x: &[T], eps: f64) -> (f64, f64) {
     let n = x.len().max(1) as f64;
     let shift = x.first().map_or(0.0, |v| v.to_f64());
     let (s, s2) = sums(x, shift);

@@ -7,7 +7,9 @@
 //!   `conv3d` module docs for the layouts and [`CHUNK_ELEMS`] for the memory bound. Stride-2
 //!   downsampling is a [`Conv3d`] with [`Conv3dConfig::down`].
 //! - [`GroupNorm`] / [`group_norm`]: group norm over 5D volumes, fused on the CPU (candle-nn's
-//!   composed version elsewhere).
+//!   composed version elsewhere); [`GroupNorm::forward_silu`] and
+//!   [`GroupNorm::forward_modulated_silu`] fuse the SiLU after it and a per-sample affine
+//!   (`norm_silu`: the residual blocks' activations in one op).
 //! - [`upsample_nearest2x`] and [`avg_pool2x`]: resampling by 2 along each axis.
 //! - [`add_channel_bias`]: a per-channel bias in one parallel pass, its gradient one
 //!   parallel sum per channel (the convolutions' bias).
@@ -24,6 +26,7 @@ mod bias;
 mod conv3d;
 mod group_norm;
 mod im2col;
+mod norm_silu;
 pub mod optim;
 pub mod profile;
 mod resample;

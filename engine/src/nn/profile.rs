@@ -21,9 +21,10 @@ pub enum OpKind {
     ConvInputGrad,
     /// `conv3d` weight gradient.
     ConvWeightGrad,
-    /// Group norm forward (fused statistics, normalisation and affine).
+    /// Group norm forward (fused statistics, normalisation and affine; with the SiLU and the
+    /// per-sample affine where they are fused in, `GroupNorm::forward_silu`).
     GroupNormForward,
-    /// Group norm backward (input, scale and shift gradients).
+    /// Group norm backward (input, scale and shift gradients; through the SiLU where fused).
     GroupNormBackward,
     /// Nearest 2x upsampling and 2x average/sum pooling, forward and backward.
     Resample,
@@ -57,8 +58,8 @@ impl OpKind {
             Self::ConvForward => "conv3d forward",
             Self::ConvInputGrad => "conv3d input grad",
             Self::ConvWeightGrad => "conv3d weight grad",
-            Self::GroupNormForward => "group norm forward",
-            Self::GroupNormBackward => "group norm backward",
+            Self::GroupNormForward => "group norm (+ SiLU) forward",
+            Self::GroupNormBackward => "group norm (+ SiLU) backward",
             Self::Resample => "resample (up/pool)",
             Self::Silu => "SiLU forward + backward",
             Self::Bias => "conv bias forward + grad",
