@@ -98,12 +98,18 @@ impl CustomOp2 for BiasAdd {
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let dx = x.track_op().then(|| grad_res.clone());
         let db = if bias.track_op() {
-            Some(grad_res.contiguous()?.apply_op1_no_bwd(&ChannelSums)?)
+            Some(channel_sums(grad_res)?)
         } else {
             None
         };
         Ok((dx, db))
     }
+}
+
+/// Each channel's sum of `t` `[b, c, ...]` over the batch and its voxels, `[c]` (in f64; not
+/// differentiated): the gradient of a per-channel bias.
+pub(super) fn channel_sums(t: &Tensor) -> Result<Tensor> {
+    t.contiguous()?.apply_op1_no_bwd(&ChannelSums)
 }
 
 /// `[b, c, ...] -> [c]`: each channel's sum over the batch and its voxels (in f64).

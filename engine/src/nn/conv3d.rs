@@ -35,8 +35,11 @@
 //! differentiates itself but which is several times slower.
 
 use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, CustomOp2, DType, Layout, Module, Result, Shape, Tensor, bail};
+use candle_core::{
+    CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor, bail,
+};
 use candle_nn::{Init, VarBuilder};
+use rayon::prelude::*;
 
 use super::im2col::{ConvGeom, out_len};
 use super::profile::{self, OpKind};
@@ -170,21 +173,32 @@ impl Conv3d {
 }
 
 impl Module for Conv3d {
+    /// The convolution and its bias; on the CPU in f32/f64 one op, the bias added as the
+    /// direct path writes its output (no pass of its own) and its gradient one per-channel sum.
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let ys = conv3d(xs, &self.weight, self.cfg)?;
-        match &self.bias {
-            None => Ok(ys),
-            Some(bias) => {
-                let out = self.weight.dim(0)?;
-                if bias.dims() != [out] {
-                    bail!(
-                        "conv3d: bias has shape {:?}, expected [{out}] (the weight's out-channels)",
-                        bias.dims()
-                    );
-                }
-                super::add_channel_bias(&ys, bias)
-            }
+        let Some(bias) = &self.bias else {
+            return conv3d(xs, &self.weight, self.cfg);
+        };
+        let out = self.weight.dim(0)?;
+        if bias.dims() != [out] {
+            bail!(
+                "conv3d: bias has shape {:?}, expected [{out}] (the weight's out-channels)",
+                bias.dims()
+            );
         }
+        let g = geometry(xs.dims(), self.weight.dims(), self.cfg)?;
+        let fused = xs.device().is_cpu()
+            && matches!(xs.dtype(), DType::F32 | DType::F64)
+            && self.weight.dtype() == xs.dtype()
+            && bias.dtype() == xs.dtype();
+        if !fused {
+            return super::add_channel_bias(&conv3d(xs, &self.weight, self.cfg)?, bias);
+        }
+        xs.contiguous()?.apply_op3(
+            &self.weight.contiguous()?,
+            &bias.contiguous()?,
+            Conv3dOp::new(g),
+        )
     }
 }
 
@@ -337,7 +351,7 @@ impl CustomOp2 for Conv3dOp {
         if !l2.is_contiguous() {
             bail!("conv3d: weight must be contiguous");
         }
-        let y = match direct::forward(s1, l1, s2, l2, &g)? {
+        let y = match direct::forward(s1, l1, s2, l2, &g, None)? {
             Some(y) => y,
             None => dispatch!(s1.dtype(), forward(s1, l1, s2, l2, &g, self.budget))?,
         };
@@ -364,6 +378,90 @@ impl CustomOp2 for Conv3dOp {
         };
         Ok((dx, dw))
     }
+}
+
+/// `(x, w, bias) -> conv(x, w) + bias`: the layer with its bias in one op.
+impl CustomOp3 for Conv3dOp {
+    fn name(&self) -> &'static str {
+        "conv3d-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let _timer = profile::timer(OpKind::ConvForward);
+        let g = geometry(l1.dims(), l2.dims(), cfg_of(&self.g))?;
+        if !l2.is_contiguous() {
+            bail!("conv3d: weight must be contiguous");
+        }
+        if l3.dims() != [g.o] {
+            bail!("conv3d: bias has shape {:?}, expected [{}]", l3.dims(), g.o);
+        }
+        if s3.dtype() != s1.dtype() {
+            bail!(
+                "conv3d: the bias is {:?} but the input {:?}",
+                s3.dtype(),
+                s1.dtype()
+            );
+        }
+        let bias_f32 = match s3 {
+            CpuStorage::F32(_) => Some(super::contiguous_slice(s3, l3, "conv3d", "bias")?),
+            _ => None,
+        };
+        // The direct path adds the bias as it writes each output tile.
+        let y = match direct::forward(s1, l1, s2, l2, &g, bias_f32)? {
+            Some(y) => y,
+            None => {
+                let mut y = dispatch!(s1.dtype(), forward(s1, l1, s2, l2, &g, self.budget))?;
+                let vol = g.out_volume();
+                match &mut y {
+                    CpuStorage::F32(y) => {
+                        add_bias(y, super::contiguous_slice(s3, l3, "conv3d", "bias")?, vol)
+                    }
+                    CpuStorage::F64(y) => {
+                        add_bias(y, super::contiguous_slice(s3, l3, "conv3d", "bias")?, vol)
+                    }
+                    _ => bail!("conv3d: unsupported dtype {:?}", s1.dtype()),
+                }
+                y
+            }
+        };
+        Ok((y, (g.b, g.o, g.od, g.oh, g.ow).into()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        bias: &Tensor,
+        y: &Tensor,
+        dy: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw) = CustomOp2::bwd(self, x, w, y, dy)?;
+        let db = if bias.track_op() {
+            Some(super::bias::channel_sums(dy)?)
+        } else {
+            None
+        };
+        Ok((dx, dw, db))
+    }
+}
+
+/// Adds `bias[o]` to every voxel of output channel `o` of `y` (`[b, o, vol]`), in place.
+fn add_bias<T: candle_core::WithDType>(y: &mut [T], bias: &[T], vol: usize) {
+    let o = bias.len();
+    y.par_chunks_mut(vol).enumerate().for_each(|(plane, p)| {
+        let b = bias[plane % o];
+        for v in p {
+            *v += b;
+        }
+    });
 }
 
 fn cfg_of(g: &ConvGeom) -> Conv3dConfig {

@@ -247,8 +247,9 @@ fn forward_kernels(isa: Isa, g: &ConvGeom) -> Option<(Forward, Forward)> {
     ))
 }
 
-/// `y = conv(x, w)` (NCDHW in and out) with the packed weights `wpk` of [`pack_forward`].
-fn conv(isa: Isa, x: &[f32], wpk: &[f32], g: &ConvGeom) -> Option<Vec<f32>> {
+/// `y = conv(x, w) + bias` (NCDHW in and out; no bias if `None`) with the packed weights `wpk`
+/// of [`pack_forward`]. The bias is added as each tile is copied out.
+fn conv(isa: Isa, x: &[f32], wpk: &[f32], g: &ConvGeom, bias: Option<&[f32]>) -> Option<Vec<f32>> {
     if !supports(g) {
         return None;
     }
@@ -289,7 +290,14 @@ fn conv(isa: Isa, x: &[f32], wpk: &[f32], g: &ConvGeom) -> Option<Vec<f32>> {
                             .zip(tile[r * v * op..].chunks_exact(op))
                             .take(v)
                         {
-                            dv.copy_from_slice(&tv[..o]);
+                            match bias {
+                                Some(bias) => {
+                                    for ((d, &t), &b) in dv.iter_mut().zip(tv).zip(bias) {
+                                        *d = t + b;
+                                    }
+                                }
+                                None => dv.copy_from_slice(&tv[..o]),
+                            }
                         }
                     }
                 }
@@ -378,6 +386,7 @@ pub(crate) fn forward(
     w: &CpuStorage,
     wl: &Layout,
     g: &ConvGeom,
+    bias: Option<&[f32]>,
 ) -> Result<Option<CpuStorage>> {
     let Some(isa) = applies(x, g) else {
         return Ok(None);
@@ -385,9 +394,18 @@ pub(crate) fn forward(
     let x = contiguous::<f32>(x, xl, "input")?;
     let w = contiguous::<f32>(w, wl, "weight")?;
     let y = if is_pointwise(g) {
-        pointwise(isa, x, (g.b, g.c, g.in_volume()), &pack_forward(w, g), g.o)
+        pointwise(isa, x, (g.b, g.c, g.in_volume()), &pack_forward(w, g), g.o).map(|mut y| {
+            if let Some(bias) = bias {
+                let vol = g.in_volume();
+                y.par_chunks_mut(vol).enumerate().for_each(|(plane, p)| {
+                    let b = bias[plane % g.o];
+                    p.iter_mut().for_each(|v| *v += b);
+                });
+            }
+            y
+        })
     } else {
-        conv(isa, x, &pack_forward(w, g), g)
+        conv(isa, x, &pack_forward(w, g), g, bias)
     };
     Ok(y.map(|y| {
         record(isa);
@@ -417,7 +435,7 @@ pub(crate) fn backward_input(
             &pack_flipped(w, g),
             g.c,
         ),
-        Some(gt) => conv(isa, dy, &pack_flipped(w, g), &gt),
+        Some(gt) => conv(isa, dy, &pack_flipped(w, g), &gt, None),
         None => input_grad_by_residue(isa, dy, w, g),
     };
     Ok(dx.map(|dx| {

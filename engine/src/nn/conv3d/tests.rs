@@ -489,3 +489,50 @@ fn layer_with_and_without_bias(isa: direct::Isa) {
         }
     }
 }
+
+/// The layer's fused convolution + bias op against the convolution followed by the separate
+/// bias op: values and the gradients of input, weight and bias, on the direct path (3^3 and
+/// pointwise, f32), on im2col (more than 48 channels) and in f64.
+#[test]
+fn fused_bias_matches_the_separate_bias_op() {
+    let cases: [([usize; 5], [usize; 5], DType, f64); 4] = [
+        ([2, 8, 5, 6, 7], [16, 8, 3, 3, 3], DType::F32, 1e-4),
+        ([2, 8, 5, 6, 7], [12, 8, 1, 1, 1], DType::F32, 1e-4),
+        ([1, 50, 4, 4, 4], [52, 50, 3, 3, 3], DType::F32, 1e-3),
+        ([2, 3, 4, 4, 4], [4, 3, 3, 3, 3], DType::F64, 1e-10),
+    ];
+    for (i, (dx, dw, dtype, tol)) in cases.into_iter().enumerate() {
+        let to = |t: Tensor| t.to_dtype(dtype).unwrap();
+        let x = Var::from_tensor(&to(tensor(&dx, 90 + i as u64))).unwrap();
+        let w = Var::from_tensor(&to(tensor(&dw, 95 + i as u64))).unwrap();
+        let b = Var::from_tensor(&to(tensor(&[dw[0]], 99 + i as u64))).unwrap();
+        let cfg = Conv3dConfig::same(dw[2]);
+        let layer = Conv3d::from_tensors(w.as_tensor().clone(), Some(b.as_tensor().clone()), cfg);
+        let fused = layer.forward(&x).unwrap();
+        let separate = crate::nn::add_channel_bias(&conv3d(&x, &w, cfg).unwrap(), &b).unwrap();
+        let flat = |t: &Tensor| crate::nn::testing::flat(&t.to_dtype(DType::F64).unwrap());
+        let scale = |v: &[f64]| v.iter().fold(1.0f64, |m, a| m.max(a.abs()));
+        let close = |a: &Tensor, e: &Tensor, what: &str| {
+            let (a, e) = (flat(a), flat(e));
+            let err = max_abs_diff(&a, &e) / scale(&e);
+            assert!(err < tol, "case {i} {what}: relative error {err}");
+        };
+        close(&fused, &separate, "values");
+        let r = to(tensor(fused.dims(), 120 + i as u64));
+        let g1 = (&fused * &r)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let g2 = (&separate * &r)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        for (v, what) in [(&x, "dx"), (&w, "dw"), (&b, "dbias")] {
+            close(g1.get(v).unwrap(), g2.get(v).unwrap(), what);
+        }
+    }
+}
