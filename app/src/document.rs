@@ -129,6 +129,17 @@ impl Document {
         }
     }
 
+    /// The present shape's bounding-box size in the opened file's own units (the canonical
+    /// surface's extent through the document's frame); `None` for an empty surface.
+    pub fn size_in_input_units(&self) -> Option<glam::Vec3> {
+        let positions = &self.current().mesh.positions;
+        let first = *positions.first()?;
+        let (lo, hi) = positions
+            .iter()
+            .fold((first, first), |(lo, hi), &p| (lo.min(p), hi.max(p)));
+        Some((hi - lo) / self.frame.scale)
+    }
+
     /// A file name for exports: the source's stem, or "shape".
     pub fn export_stem(&self) -> String {
         self.source

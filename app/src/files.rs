@@ -1,5 +1,5 @@
 //! Files: reading a mesh or voxel file into a TSDF on a background thread (the UI keeps
-//! drawing and shows the progress), writing the current mesh as GLB/glTF/OBJ/STL in the
+//! drawing and shows the progress), writing the current mesh as GLB/glTF/OBJ/STL/PLY in the
 //! shape's own frame, and the native dialogs (rfd) that pick the paths. The editor's methods
 //! that take a path ([`crate::editor::EditorApp::open_path`],
 //! [`crate::editor::EditorApp::save_as`]) bypass the dialogs, for tests.
@@ -160,6 +160,7 @@ pub fn save_dialog(suggested_name: &str) -> Option<PathBuf> {
         .add_filter("glTF", &["gltf"])
         .add_filter("Wavefront OBJ", &["obj"])
         .add_filter("STL", &["stl"])
+        .add_filter("PLY", &["ply"])
         .add_filter("Latent (reopen and edit later)", &[LATENT_EXTENSION])
         .save_file()
 }

@@ -20,7 +20,7 @@ fn main() -> std::process::ExitCode {
             sigpipe::reset();
             cns_edit_app::cli::run(command)
         }
-        None => cns_edit_app::editor::run(cli.res),
+        None => cns_edit_app::editor::run(cli.res, cli.file),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -61,3 +61,96 @@ fn the_delete_key_and_the_menu_run_the_same_command() {
     );
     assert_eq!(by_key.state().document().history.entries().len(), 1);
 }
+
+/// `cns-edit FILE`: the editor starts on FILE (here a torus written as PLY, which also checks
+/// that a PLY the engine writes opens again) in place of the demo shape, and its bounding box
+/// in the file's own units is in the status bar.
+#[test]
+fn the_editor_opens_the_file_it_was_started_with() {
+    if !has_gpu("the_editor_opens_the_file_it_was_started_with") {
+        return;
+    }
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("ring.ply");
+    // 4 units across (x and z), 1 unit tall: the canonical frame rescales it, the status bar
+    // reports the file's own size.
+    let torus = cns_edit_engine::geometry::primitives::torus(Vec3::ZERO, 1.5, 0.5, 48, 24);
+    cns_edit_engine::geometry::export::save_mesh(&torus, &path, false).expect("ply written");
+    let mut init = cns_edit_app::editor::EditorInit::new(None).expect("init");
+    init.open = Some(path.clone());
+    let mut harness = cns_edit_tests::editor::harness_with(init);
+    cns_edit_tests::editor::wait_idle(&mut harness);
+    assert_eq!(
+        harness.state().document().source.as_deref(),
+        Some(path.as_path())
+    );
+    let size = harness
+        .state()
+        .document()
+        .size_in_input_units()
+        .expect("a surface");
+    // The surface extracted from the 128^3 TSDF is within a cell or two of the torus's box.
+    for (got, want) in size.to_array().into_iter().zip([4.0, 1.0, 4.0]) {
+        assert!((got - want).abs() < 0.08, "size {size} vs 4 x 1 x 4");
+    }
+    harness.run_steps(2);
+    harness.get_by_label_contains("Size ");
+}
+
+/// The command palette: Ctrl+Shift+P opens it with the keyboard in its field, typed words
+/// filter the one command list, Enter runs the chosen command (here Keyboard shortcuts, whose
+/// window lists the palette's own shortcut), a command that cannot run now is refused with a
+/// message, Esc closes it.
+#[test]
+fn the_command_palette_finds_and_runs_commands() {
+    if !has_gpu("the_command_palette_finds_and_runs_commands") {
+        return;
+    }
+    let mut harness = harness(None);
+    harness.key_press_modifiers(
+        egui::Modifiers::COMMAND | egui::Modifiers::SHIFT,
+        egui::Key::P,
+    );
+    harness.run_steps(2);
+    assert!(harness.state().palette().is_some(), "Ctrl+Shift+P opens it");
+    harness
+        .get_by_role(egui::accesskit::Role::TextInput)
+        .type_text("keyboard");
+    harness.run_steps(2);
+    assert_eq!(
+        harness.state().palette().map(|p| p.query.as_str()),
+        Some("keyboard")
+    );
+    harness.key_press(egui::Key::Enter);
+    harness.run_steps(2);
+    assert!(
+        harness.state().palette().is_none(),
+        "running a command closes it"
+    );
+    assert!(harness.state().shortcuts_window_open());
+    harness.get_by_label("Command palette…");
+    // Undo with an empty history cannot run: the palette says so and stays open.
+    harness.key_press_modifiers(
+        egui::Modifiers::COMMAND | egui::Modifiers::SHIFT,
+        egui::Key::P,
+    );
+    harness.run_steps(2);
+    harness
+        .get_by_role(egui::accesskit::Role::TextInput)
+        .type_text("undo");
+    harness.run_steps(2);
+    harness.key_press(egui::Key::Enter);
+    harness.run_steps(2);
+    assert!(
+        notification_texts(&harness)
+            .iter()
+            .any(|t| t.contains("Undo cannot run now")),
+        "{:?}",
+        notification_texts(&harness)
+    );
+    assert!(harness.state().palette().is_some());
+    harness.key_press(egui::Key::Escape);
+    harness.run_steps(2);
+    assert!(harness.state().palette().is_none(), "Esc closes it");
+    assert_eq!(harness.state().document().history.entries().len(), 1);
+}

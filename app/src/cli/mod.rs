@@ -21,13 +21,18 @@ pub mod train;
 
 /// CNS-Edit: edit 3D shapes in a learned shape space.
 ///
-/// Without a subcommand, opens the editor window. Subcommands run headless.
+/// Without a subcommand, opens the editor window (on FILE if given). Subcommands run headless.
 #[derive(Debug, Parser)]
 #[command(name = "cns-edit", version, about, long_about = None)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct Cli {
     /// Headless command to run; none opens the editor.
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// A shape (mesh, voxels), latent (.cnslatent) or session (.cnssession) to open in the
+    /// editor in place of the demo shape.
+    #[arg(value_name = "FILE")]
+    pub file: Option<std::path::PathBuf>,
     /// The editor's document resolution: opened shapes are held as an exact TSDF on a
     /// `res`^3 grid (64-256), shown, picked and exported at it.
     #[arg(long, default_value_t = cns_edit_engine::edit::composite::DEFAULT_RESOLUTION)]
@@ -204,4 +209,32 @@ fn extension(path: &Path) -> String {
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `cns-edit FILE` opens the editor on FILE; subcommands parse as before; a missing FILE is
+    /// refused before a window opens.
+    #[test]
+    fn a_file_argument_opens_the_editor_and_subcommands_still_parse() {
+        let cli = Cli::try_parse_from(["cns-edit", "chair.glb"]).expect("parses");
+        assert!(cli.command.is_none());
+        assert_eq!(cli.file.as_deref(), Some(Path::new("chair.glb")));
+        let cli = Cli::try_parse_from(["cns-edit", "--res", "96", "chair.glb"]).expect("parses");
+        assert_eq!((cli.res, cli.file.is_some()), (96, true));
+        let cli = Cli::try_parse_from(["cns-edit", "info", "x.obj"]).expect("parses");
+        assert!(matches!(cli.command, Some(Command::Info(_))) && cli.file.is_none());
+        assert!(Cli::try_parse_from(["cns-edit", "a.obj", "b.obj"]).is_err());
+        let err = crate::editor::run(
+            crate::editor::DEFAULT_RESOLUTION,
+            Some("/nonexistent/x.obj".into()),
+        )
+        .expect_err("a missing file");
+        assert!(
+            err.to_string().contains("/nonexistent/x.obj: no such file"),
+            "{err}"
+        );
+    }
 }

@@ -1,7 +1,7 @@
 //! Every command of the editor's menus and shortcuts, in one list ([`Command`]): its label,
-//! shortcut, whether it can run now and what it does. The menus, the keyboard and the
-//! buttons beside the history all go through [`EditorApp::run_command`], so a command
-//! behaves the same however it is given.
+//! shortcut, whether it can run now and what it does. The menus, the keyboard, the command
+//! palette and the buttons beside the history all go through [`EditorApp::run_command`], so a
+//! command behaves the same however it is given.
 
 use super::*;
 
@@ -26,10 +26,14 @@ pub enum Command {
     Cancel,
     /// Frame the shape in the viewport.
     FrameShape,
+    /// Open the command palette (type to find any command).
+    CommandPalette,
+    /// Show every shortcut and viewport gesture.
+    KeyboardShortcuts,
 }
 
 /// The menus and the commands in each, in order (`None`: a separator).
-pub const MENUS: [(&str, &[Option<Command>]); 3] = [
+pub const MENUS: [(&str, &[Option<Command>]); 4] = [
     (
         "File",
         &[
@@ -51,11 +55,18 @@ pub const MENUS: [(&str, &[Option<Command>]); 3] = [
         ],
     ),
     ("View", &[Some(Command::FrameShape)]),
+    (
+        "Help",
+        &[
+            Some(Command::CommandPalette),
+            Some(Command::KeyboardShortcuts),
+        ],
+    ),
 ];
 
 impl Command {
     /// Every command.
-    pub const ALL: [Command; 9] = [
+    pub const ALL: [Command; 11] = [
         Self::Open,
         Self::SaveAs,
         Self::Quit,
@@ -65,6 +76,8 @@ impl Command {
         Self::ClearRegion,
         Self::Cancel,
         Self::FrameShape,
+        Self::CommandPalette,
+        Self::KeyboardShortcuts,
     ];
 
     /// The label in the menus.
@@ -79,6 +92,8 @@ impl Command {
             Self::ClearRegion => "Clear region",
             Self::Cancel => "Cancel",
             Self::FrameShape => "Frame shape",
+            Self::CommandPalette => "Command palette…",
+            Self::KeyboardShortcuts => "Keyboard shortcuts",
         }
     }
 
@@ -88,7 +103,9 @@ impl Command {
             Self::Open => {
                 "Open a mesh (OBJ, STL, PLY, OFF, glTF/GLB), voxels (binvox), a latent or a session"
             }
-            Self::SaveAs => "Save the shape as GLB, glTF, OBJ or STL, its latent, or the session",
+            Self::SaveAs => {
+                "Save the shape as GLB, glTF, OBJ, STL or PLY, its latent, or the session"
+            }
             Self::Quit => "Close the editor (asks first when there are unsaved changes)",
             Self::Undo => "Go back one step in the history",
             Self::Redo => "Go forward one step in the history",
@@ -96,6 +113,8 @@ impl Command {
             Self::ClearRegion => "Unpaint the whole region",
             Self::Cancel => "Stop the running job; the document stays as it was",
             Self::FrameShape => "Fit the shape in the viewport",
+            Self::CommandPalette => "Find and run any command by typing part of its name",
+            Self::KeyboardShortcuts => "List every shortcut and viewport gesture",
         }
     }
 
@@ -114,6 +133,11 @@ impl Command {
             Self::DeleteRegion => plain(Key::Delete),
             Self::Cancel => plain(Key::Escape),
             Self::FrameShape => plain(Key::F),
+            Self::CommandPalette => Some(KeyboardShortcut::new(
+                Modifiers::COMMAND.plus(Modifiers::SHIFT),
+                Key::P,
+            )),
+            Self::KeyboardShortcuts => plain(Key::F1),
             Self::Quit | Self::ClearRegion => None,
         }
     }
@@ -131,7 +155,12 @@ impl EditorApp {
     pub fn command_enabled(&self, command: Command) -> bool {
         let busy = self.is_busy();
         match command {
-            Command::Open | Command::SaveAs | Command::Quit | Command::FrameShape => true,
+            Command::Open
+            | Command::SaveAs
+            | Command::Quit
+            | Command::FrameShape
+            | Command::CommandPalette
+            | Command::KeyboardShortcuts => true,
             Command::Undo => !busy && self.doc.history.can_undo(),
             Command::Redo => !busy && self.doc.history.can_redo(),
             Command::DeleteRegion => !busy,
@@ -163,6 +192,8 @@ impl EditorApp {
             Command::ClearRegion => self.tools.mask.clear(),
             Command::Cancel => self.cancel(),
             Command::FrameShape => self.viewport.request_frame(),
+            Command::CommandPalette => self.palette = Some(palette::Palette::default()),
+            Command::KeyboardShortcuts => self.shortcuts_window = true,
         }
     }
 

@@ -44,18 +44,27 @@ mod files_ui;
 mod gestures;
 mod jobs;
 mod overlays;
+mod palette;
 mod panels;
 
 pub use commands::Command;
 use gestures::{GIZMO_GRAB_PX, Gesture};
+pub use palette::{Palette, matches as palette_matches};
 
 /// Resolution of the document's exact TSDF (shown, picked, exported; the model sees it
 /// resampled to its own), unless `cns-edit --res` says otherwise.
 pub const DEFAULT_RESOLUTION: usize = composite::DEFAULT_RESOLUTION;
 
-/// Opens the editor window with the document at `resolution`^3 and blocks until it is closed.
-pub fn run(resolution: usize) -> Result<()> {
+/// Opens the editor window with the document at `resolution`^3, on the demo shape or on `open`
+/// (a shape, latent or session; checked to exist before the window opens), and blocks until it
+/// is closed.
+pub fn run(resolution: usize, open: Option<PathBuf>) -> Result<()> {
     composite::check_resolution(resolution, "--res")?;
+    if let Some(path) = &open
+        && !path.exists()
+    {
+        anyhow::bail!("{}: no such file or folder", path.display());
+    }
     let model_dir = engine_link::default_model_dir();
     let model = match LoadedModel::load(&model_dir) {
         Ok(model) => Some(model),
@@ -66,6 +75,7 @@ pub fn run(resolution: usize) -> Result<()> {
     };
     let mut init = EditorInit::with_resolution(model, resolution)?;
     init.recovery_dir = autosave::default_root();
+    init.open = open;
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("cns-edit")
@@ -108,6 +118,8 @@ pub struct EditorInit {
     /// Where unsaved work is autosaved and looked for after a crash ([`autosave`]); `None`
     /// turns crash recovery off (the tests' default).
     pub recovery_dir: Option<PathBuf>,
+    /// A file to open at start-up in place of the demo shape (`cns-edit FILE`).
+    pub open: Option<PathBuf>,
 }
 
 impl EditorInit {
@@ -140,6 +152,7 @@ impl EditorInit {
             model,
             model_missing,
             recovery_dir: None,
+            open: None,
         })
     }
 }
@@ -187,6 +200,10 @@ pub struct EditorApp {
     autosave: Option<Autosaver>,
     /// An autosave of an editor that did not close cleanly, offered back until answered.
     recovery: Option<Recoverable>,
+    /// The command palette, while open.
+    palette: Option<palette::Palette>,
+    /// Whether the Keyboard shortcuts window is open.
+    shortcuts_window: bool,
 }
 impl EditorApp {
     /// An editor showing `init.volume`, rendering through eframe's wgpu state in `cc`; with a
@@ -285,12 +302,17 @@ impl EditorApp {
             representation: init.representation.clone(),
             autosave,
             recovery,
+            palette: None,
+            shortcuts_window: false,
         };
         let first = app.doc.current();
         let prepared = prepare_scene(first.volume.clone(), &first.mesh);
         app.frame_on_show = true;
         app.install_scene(first.id, prepared);
-        app.load_default_shape(&default_label, default_latent.as_deref());
+        match &init.open {
+            Some(path) => app.open_path(path, &cc.egui_ctx),
+            None => app.load_default_shape(&default_label, default_latent.as_deref()),
+        }
         app
     }
 
@@ -525,6 +547,8 @@ impl eframe::App for EditorApp {
         let rect = viewport_rect.unwrap_or_else(|| ctx.content_rect());
         self.notifications.notifications_ui(&ctx, rect);
         self.recovery_ui(&ctx);
+        self.palette_ui(&ctx);
+        self.shortcuts_window_ui(&ctx);
         self.quit_prompt_ui(&ctx);
         self.autosave();
         self.ui_ms = started.elapsed().as_secs_f32() * 1e3;

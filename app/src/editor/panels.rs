@@ -247,12 +247,38 @@ impl EditorApp {
                 ""
             };
             ui.label(format!("{}³ TSDF, {encoded}{dirty}", state.volume.n));
+            if let Some(size) = self.doc.size_in_input_units() {
+                ui.separator();
+                ui.label(format!(
+                    "Size {} × {} × {}",
+                    length(size.x),
+                    length(size.y),
+                    length(size.z)
+                ))
+                .on_hover_text(
+                    "The shape's bounding box (x × y × z) in the units of the file it came from",
+                );
+            }
 
             if let Some(notice) = &self.adapter_notice {
                 ui.separator();
                 ui.colored_label(ui.visuals().warn_fg_color, notice);
             }
         });
+    }
+}
+
+/// A length with four significant digits, without trailing zeros ("4", "0.1234", "1235").
+pub(super) fn length(v: f32) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let digits = (3 - v.abs().log10().floor() as i32).max(0) as usize;
+    let text = format!("{v:.digits$}");
+    if text.contains('.') {
+        text.trim_end_matches('0').trim_end_matches('.').to_owned()
+    } else {
+        text
     }
 }
 
@@ -292,4 +318,19 @@ pub(super) fn vec3_ui(ui: &mut egui::Ui, label: &str, v: &mut Vec3) {
             );
         }
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::length;
+
+    #[test]
+    fn lengths_show_four_significant_digits() {
+        assert_eq!(length(4.0), "4");
+        assert_eq!(length(3.98765), "3.988");
+        assert_eq!(length(0.123456), "0.1235");
+        assert_eq!(length(1234.56), "1235");
+        assert_eq!(length(250000.0), "250000");
+        assert_eq!(length(0.0), "0");
+    }
 }

@@ -1,4 +1,4 @@
-//! Mesh export: binary and embedded glTF 2.0, Wavefront OBJ and binary STL.
+//! Mesh export: binary and embedded glTF 2.0, Wavefront OBJ, binary STL and binary PLY.
 //!
 //! [`save_mesh`] picks the format from the file extension, checks the mesh, fills in normals
 //! when it has none, and writes the file atomically (see [`super::atomic`]), so a failed export
@@ -6,6 +6,7 @@
 
 mod gltf;
 mod obj;
+mod ply;
 mod stl;
 
 use std::borrow::Cow;
@@ -19,10 +20,10 @@ use super::mesh::TriMesh;
 use crate::{Error, Result};
 
 /// The supported export formats, by file extension (lower case, without the dot).
-const EXTENSIONS: &[&str] = &["glb", "gltf", "obj", "stl"];
+const EXTENSIONS: &[&str] = &["glb", "gltf", "obj", "stl", "ply"];
 
 /// [`EXTENSIONS`] as one string for error messages.
-const SUPPORTED: &str = ".glb, .gltf, .obj, .stl";
+const SUPPORTED: &str = ".glb, .gltf, .obj, .stl, .ply";
 
 /// The file extensions [`save_mesh`] understands (lower case, without the dot).
 pub fn export_extensions() -> &'static [&'static str] {
@@ -36,6 +37,7 @@ enum Format {
     Gltf,
     Obj,
     Stl,
+    Ply,
 }
 
 impl Format {
@@ -46,6 +48,7 @@ impl Format {
             "gltf" => Some(Self::Gltf),
             "obj" => Some(Self::Obj),
             "stl" => Some(Self::Stl),
+            "ply" => Some(Self::Ply),
             _ => None,
         }
     }
@@ -56,7 +59,8 @@ impl Format {
 /// - `.glb`: binary glTF 2.0 (one mesh, one node, one scene; positions, normals, u32 indices);
 /// - `.gltf`: the same as JSON with the buffer embedded as a base64 data URI (one file);
 /// - `.obj`: Wavefront OBJ with `v`, `vn` and `f a//a b//b c//c` lines;
-/// - `.stl`: binary STL (face normals from the triangle winding).
+/// - `.stl`: binary STL (face normals from the triangle winding);
+/// - `.ply`: binary little-endian PLY (positions, vertex normals, triangles).
 ///
 /// A mesh without normals gets area-weighted vertex normals ([`TriMesh::compute_normals`]);
 /// given normals are normalised. Errors: [`Error::UnknownFormat`] for another extension,
@@ -88,6 +92,7 @@ pub fn encode_mesh(mesh: &TriMesh, path: &Path) -> Result<Vec<u8>> {
         Format::Gltf => gltf::write_gltf(&mesh, &name, &mut out),
         Format::Obj => obj::write_obj(&mesh, &mut out),
         Format::Stl => stl::write_stl(&mesh, &mut out),
+        Format::Ply => ply::write_ply(&mesh, &mut out),
     }
     .map_err(|e| Error::io(path, e))?;
     Ok(out)

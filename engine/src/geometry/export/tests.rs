@@ -317,6 +317,38 @@ fn stl_round_trip() {
     }
 }
 
+/// A PLY written here reads back through the importer with the same vertices and triangles,
+/// and its header says what the module promises.
+#[test]
+fn ply_round_trip_through_the_importer() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, mesh) in [("sphere.PLY", sphere_mesh()), ("cube.ply", cube_mesh())] {
+        let path = dir.path().join(name);
+        save_mesh(&mesh, &path, false).unwrap();
+        let bytes = fs::read(&path).unwrap();
+        let end = bytes
+            .windows(11)
+            .position(|w| w == b"end_header\n")
+            .expect("a header")
+            + 11;
+        let header = std::str::from_utf8(&bytes[..end]).unwrap();
+        assert!(header.starts_with("ply\nformat binary_little_endian 1.0\n"));
+        assert!(header.contains(&format!("element vertex {}\n", mesh.positions.len())));
+        assert!(header.contains(&format!("element face {}\n", mesh.triangles.len())));
+        assert_eq!(
+            bytes.len() - end,
+            24 * mesh.positions.len() + 13 * mesh.triangles.len()
+        );
+        let crate::geometry::import::LoadedShape::Mesh(back) =
+            crate::geometry::import::load_shape(&path).unwrap()
+        else {
+            panic!("{name} read back as voxels");
+        };
+        assert_eq!(back.positions, mesh.positions, "floats round-trip exactly");
+        assert_eq!(back.triangles, mesh.triangles);
+    }
+}
+
 #[test]
 fn refuses_to_overwrite_unless_asked() {
     let dir = tempfile::tempdir().unwrap();
@@ -348,7 +380,7 @@ fn extension_is_case_insensitive() {
 #[test]
 fn unknown_extension_lists_the_supported_ones() {
     let dir = tempfile::tempdir().unwrap();
-    for name in ["cube.ply", "cube", "cube.glb.tmp"] {
+    for name in ["cube.3mf", "cube", "cube.glb.tmp"] {
         let path = dir.path().join(name);
         let err = save_mesh(&cube_mesh(), &path, false).unwrap_err();
         match &err {
