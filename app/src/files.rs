@@ -141,9 +141,17 @@ pub fn is_shape_file(path: &Path) -> bool {
         .is_some_and(|e| import::shape_extensions().contains(&e.to_ascii_lowercase().as_str()))
 }
 
-/// The native "open" dialog for shape files.
-pub fn open_dialog() -> Option<PathBuf> {
-    rfd::FileDialog::new()
+/// A dialog that starts in `folder` when it is given and still there.
+fn dialog_in(folder: Option<&Path>) -> rfd::FileDialog {
+    match folder.filter(|f| f.is_dir()) {
+        Some(f) => rfd::FileDialog::new().set_directory(f),
+        None => rfd::FileDialog::new(),
+    }
+}
+
+/// The native "open" dialog for shape files, starting in `folder` (the last one used).
+pub fn open_dialog(folder: Option<&Path>) -> Option<PathBuf> {
+    dialog_in(folder)
         .set_title("Open a shape")
         .add_filter("Shapes", import::shape_extensions())
         .add_filter("Saved latents", &[LATENT_EXTENSION])
@@ -151,9 +159,9 @@ pub fn open_dialog() -> Option<PathBuf> {
         .pick_file()
 }
 
-/// The native "save as" dialog for mesh exports.
-pub fn save_dialog(suggested_name: &str) -> Option<PathBuf> {
-    rfd::FileDialog::new()
+/// The native "save as" dialog for mesh exports, starting in `folder` (the last one used).
+pub fn save_dialog(suggested_name: &str, folder: Option<&Path>) -> Option<PathBuf> {
+    dialog_in(folder)
         .set_title("Save the shape as")
         .set_file_name(suggested_name)
         .add_filter("glTF binary", &["glb"])

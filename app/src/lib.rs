@@ -12,5 +12,6 @@ pub mod notifications;
 pub mod picking;
 pub mod progress;
 pub mod session;
+pub mod settings;
 pub mod tools;
 pub mod viewport;

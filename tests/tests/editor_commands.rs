@@ -154,3 +154,66 @@ fn the_command_palette_finds_and_runs_commands() {
     assert!(harness.state().palette().is_none(), "Esc closes it");
     assert_eq!(harness.state().document().history.entries().len(), 1);
 }
+
+/// Settings survive a restart: the tool, the brush radius, the Result setting and the recent
+/// files go through eframe's storage (`App::save`) into a second editor, whose File > Open
+/// Recent lists the file the first one opened and opens it again when clicked.
+#[test]
+fn settings_and_recent_files_survive_a_restart() {
+    if !has_gpu("settings_and_recent_files_survive_a_restart") {
+        return;
+    }
+    use cns_edit_app::settings::Settings;
+    use eframe::App;
+    #[derive(Default)]
+    struct Memory(std::collections::HashMap<String, String>);
+    impl eframe::Storage for Memory {
+        fn get_string(&self, key: &str) -> Option<String> {
+            self.0.get(key).cloned()
+        }
+        fn set_string(&mut self, key: &str, value: String) {
+            self.0.insert(key.to_owned(), value);
+        }
+        fn remove_string(&mut self, key: &str) {
+            self.0.remove(key);
+        }
+        fn flush(&mut self) {}
+    }
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("ball.stl");
+    let ball = cns_edit_engine::geometry::primitives::sphere(Vec3::ZERO, 1.0, 24, 48);
+    cns_edit_engine::geometry::export::save_mesh(&ball, &path, false).expect("stl written");
+
+    let mut init = cns_edit_app::editor::EditorInit::new(None).expect("init");
+    init.open = Some(path.clone());
+    init.settings = Some(Settings::default());
+    let mut first = cns_edit_tests::editor::harness_with(init);
+    cns_edit_tests::editor::wait_idle(&mut first);
+    first.state_mut().tools_mut().tool = Tool::Drag;
+    first.state_mut().tools_mut().brush_radius = 0.2;
+    let mut storage = Memory::default();
+    first.state_mut().save(&mut storage);
+    let stored = Settings::load(Some(&storage));
+    assert_eq!(stored.tool, Tool::Drag);
+    assert_eq!(stored.brush_radius, 0.2);
+    assert_eq!(stored.recent.len(), 1);
+    assert_eq!(stored.recent[0], path);
+    assert_eq!(stored.last_folder.as_deref(), Some(dir.path()));
+
+    let mut init = cns_edit_app::editor::EditorInit::new(None).expect("init");
+    init.settings = Some(stored);
+    let mut second = cns_edit_tests::editor::harness_with(init);
+    assert_eq!(second.state().tools().tool, Tool::Drag);
+    assert_eq!(second.state().tools().brush_radius, 0.2);
+    assert!(second.state().document().source.is_none(), "the demo shape");
+    second.get_by_label("File").click();
+    second.run_steps(2);
+    second.get_by_label("Open Recent").hover();
+    second.run_steps(2);
+    second.get_by_label("ball.stl").click();
+    cns_edit_tests::editor::wait_idle(&mut second);
+    assert_eq!(
+        second.state().document().source.as_deref(),
+        Some(path.as_path())
+    );
+}

@@ -20,6 +20,7 @@ impl EditorApp {
             match session::load_session(path) {
                 Ok(doc) => {
                     self.doc = doc;
+                    self.settings.remember(path);
                     self.reset_tools();
                     self.show_current(true);
                     self.notifications
@@ -90,7 +91,7 @@ impl EditorApp {
 
     pub(super) fn save_as_dialog(&mut self) {
         let name = format!("{}.glb", self.doc.export_stem());
-        let Some(path) = files::save_dialog(&name) else {
+        let Some(path) = files::save_dialog(&name, self.settings.last_folder.as_deref()) else {
             return;
         };
         if path.exists()
@@ -101,8 +102,9 @@ impl EditorApp {
         {
             return;
         }
-        if let Err(e) = self.save_as(&path, true) {
-            self.notifications.error(format!("Save failed: {e:#}"));
+        match self.save_as(&path, true) {
+            Ok(()) => self.settings.remember_folder(&path),
+            Err(e) => self.notifications.error(format!("Save failed: {e:#}")),
         }
     }
 
@@ -154,9 +156,43 @@ impl EditorApp {
     }
 
     pub(super) fn open_dialog(&mut self, ctx: &egui::Context) {
-        if let Some(path) = files::open_dialog() {
+        if let Some(path) = files::open_dialog(self.settings.last_folder.as_deref()) {
             self.open_path(&path, ctx);
         }
+    }
+
+    /// File > Open Recent: the recent files, newest first (a file that has gone is shown
+    /// greyed, with why), and Clear.
+    pub(super) fn recent_menu(&mut self, ui: &mut egui::Ui) {
+        ui.menu_button("Open Recent", |ui| {
+            if self.settings.recent.is_empty() {
+                ui.weak("No recent files");
+                return;
+            }
+            let mut chosen = None;
+            for path in &self.settings.recent {
+                let name = path.file_name().map_or_else(
+                    || path.display().to_string(),
+                    |n| n.to_string_lossy().into_owned(),
+                );
+                let exists = path.exists();
+                let item = ui
+                    .add_enabled(exists, egui::Button::new(name))
+                    .on_hover_text(path.display().to_string())
+                    .on_disabled_hover_text(format!("{} is no longer there", path.display()));
+                if item.clicked() {
+                    chosen = Some(path.clone());
+                }
+            }
+            ui.separator();
+            if ui.button("Clear recent files").clicked() {
+                self.settings.recent.clear();
+            }
+            if let Some(path) = chosen {
+                let ctx = ui.ctx().clone();
+                self.open_path(&path, &ctx);
+            }
+        });
     }
 
     pub(super) fn dropped_files(&mut self, ctx: &egui::Context) {

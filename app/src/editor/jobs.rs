@@ -69,6 +69,7 @@ impl EditorApp {
                             );
                             let label = format!("Open {name}");
                             let state = DocState::from_volume(Arc::new(file.volume));
+                            self.settings.remember(&file.path);
                             self.doc =
                                 Document::new(label.clone(), state, Some(file.path), file.frame);
                             self.reset_tools();
@@ -112,6 +113,7 @@ impl EditorApp {
                     .map_or_else(|| "latent".into(), |s| s.to_string_lossy().into_owned());
                 let frame = shape.latent.frame.unwrap_or(CanonicalFrame::IDENTITY);
                 let state = DocState::from_shape(*shape);
+                self.settings.remember(&path);
                 self.doc = Document::new(format!("Open {name}"), state, Some(path), frame);
                 self.reset_tools();
                 self.show_current(true);

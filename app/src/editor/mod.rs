@@ -34,6 +34,7 @@ use crate::files::{self, LoadPoll, LoadTask};
 use crate::notifications::{Level, Notifications};
 use crate::picking::{Pick, Picker};
 use crate::session;
+use crate::settings::Settings;
 use crate::tools::{self, Axis, DragPoints, Gizmo, RegionOp, Tool, ToolState};
 use crate::viewport::{
     Marker, PreviewMesh, RegionOverlay, SdfRenderer, SdfScene, Viewport, adapter,
@@ -120,6 +121,8 @@ pub struct EditorInit {
     pub recovery_dir: Option<PathBuf>,
     /// A file to open at start-up in place of the demo shape (`cns-edit FILE`).
     pub open: Option<PathBuf>,
+    /// The settings to start with; `None` reads those eframe stored (the tests pass their own).
+    pub settings: Option<Settings>,
 }
 
 impl EditorInit {
@@ -153,6 +156,7 @@ impl EditorInit {
             model_missing,
             recovery_dir: None,
             open: None,
+            settings: None,
         })
     }
 }
@@ -204,6 +208,9 @@ pub struct EditorApp {
     palette: Option<palette::Palette>,
     /// Whether the Keyboard shortcuts window is open.
     shortcuts_window: bool,
+    /// The recent files and the last folder (the other persisted settings live in the
+    /// tools, the Result setting and the viewport; [`EditorApp::settings`] gathers them).
+    settings: Settings,
 }
 impl EditorApp {
     /// An editor showing `init.volume`, rendering through eframe's wgpu state in `cc`; with a
@@ -304,7 +311,13 @@ impl EditorApp {
             recovery,
             palette: None,
             shortcuts_window: false,
+            settings: Settings::default(),
         };
+        let settings = init
+            .settings
+            .clone()
+            .unwrap_or_else(|| Settings::load(cc.storage));
+        app.apply_settings(settings);
         let first = app.doc.current();
         let prepared = prepare_scene(first.volume.clone(), &first.mesh);
         app.frame_on_show = true;
@@ -340,6 +353,27 @@ impl EditorApp {
             }
         }
         self.encode_current(label);
+    }
+
+    /// The settings as they are now (what [`eframe::App::save`] stores).
+    pub fn settings(&self) -> Settings {
+        Settings {
+            tool: self.tools.tool,
+            brush_radius: self.tools.brush_radius,
+            edit_mode: self.edit_mode,
+            show_grid: self.viewport.settings.show_grid,
+            ..self.settings.clone()
+        }
+    }
+
+    /// Takes over `settings` (tool, brush, Result setting, grid, recent files, last folder).
+    pub fn apply_settings(&mut self, settings: Settings) {
+        let settings = settings.sanitized();
+        self.tools.tool = settings.tool;
+        self.tools.brush_radius = settings.brush_radius;
+        self.edit_mode = settings.edit_mode;
+        self.viewport.settings.show_grid = settings.show_grid;
+        self.settings = settings;
     }
 
     /// The document.
@@ -505,6 +539,11 @@ fn prepare_scene(volume: Arc<Volume>, mesh: &cns_edit_engine::geometry::TriMesh)
 
 /// The Result setting's name of `mode`.
 impl eframe::App for EditorApp {
+    /// The settings that survive a restart (eframe calls this now and then and on exit).
+    fn save(&mut self, storage: &mut dyn eframe::Storage) {
+        self.settings().store(storage);
+    }
+
     /// A clean exit: the autosave goes (the quit prompt has asked about unsaved work).
     fn on_exit(&mut self) {
         if let Some(saver) = self.autosave.take() {

@@ -17,6 +17,9 @@ impl EditorApp {
                                 ui.separator();
                             }
                         }
+                        if *item == Some(Command::Open) {
+                            self.recent_menu(ui);
+                        }
                         if *item == Some(Command::SaveAs) {
                             ui.separator();
                             self.session_dialogs(ui);

@@ -16,7 +16,7 @@ use glam::{Quat, Vec3};
 pub use mask::RegionMask;
 
 /// What the left mouse button does in the viewport.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Tool {
     /// Navigate only.
     Orbit,
