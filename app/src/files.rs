@@ -173,6 +173,15 @@ pub fn save_dialog(suggested_name: &str, folder: Option<&Path>) -> Option<PathBu
         .save_file()
 }
 
+/// The native "save" dialog for a viewport screenshot (PNG), starting in `folder`.
+pub fn screenshot_dialog(suggested_name: &str, folder: Option<&Path>) -> Option<PathBuf> {
+    dialog_in(folder)
+        .set_title("Save a screenshot of the viewport")
+        .set_file_name(suggested_name)
+        .add_filter("PNG image", &["png"])
+        .save_file()
+}
+
 /// Asks the user a yes/no question in a native dialog.
 pub fn confirm(title: &str, question: &str) -> bool {
     rfd::MessageDialog::new()

@@ -217,3 +217,50 @@ fn settings_and_recent_files_survive_a_restart() {
         Some(path.as_path())
     );
 }
+
+/// View > Save screenshot writes the viewport as a PNG: it decodes, has the viewport's size,
+/// and shows the shape (not one flat colour); the status says where it went.
+#[test]
+fn a_screenshot_of_the_viewport_is_a_png() {
+    if !has_gpu("a_screenshot_of_the_viewport_is_a_png") {
+        return;
+    }
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("view.png");
+    let mut harness = harness(None);
+    cns_edit_tests::editor::wait_idle(&mut harness);
+    harness.run_steps(2);
+    let ctx = harness.ctx.clone();
+    harness.state_mut().save_screenshot(path.clone(), &ctx);
+    for _ in 0..10 {
+        harness.step();
+        if !harness.state().screenshot_pending() {
+            break;
+        }
+    }
+    assert!(
+        !harness.state().screenshot_pending(),
+        "the screenshot arrived"
+    );
+    let image = image::open(&path).expect("a PNG").to_rgba8();
+    // The viewport: the window less the 260 and 200 point side panels, at 1 pixel per point.
+    assert_eq!(image.width(), 1280 - 260 - 200, "{:?}", image.dimensions());
+    assert!(
+        image.height() > 600 && image.height() < 800,
+        "{:?}",
+        image.dimensions()
+    );
+    let first = *image.get_pixel(0, 0);
+    let differing = image.pixels().filter(|p| **p != first).count();
+    assert!(
+        differing > (image.width() * image.height()) as usize / 20,
+        "the image is nearly one colour ({differing} other pixels)"
+    );
+    assert!(
+        notification_texts(&harness)
+            .iter()
+            .any(|t| t.contains("screenshot") && t.contains("view.png")),
+        "{:?}",
+        notification_texts(&harness)
+    );
+}

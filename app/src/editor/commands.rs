@@ -26,6 +26,8 @@ pub enum Command {
     Cancel,
     /// Frame the shape in the viewport.
     FrameShape,
+    /// Save the viewport as a PNG (a dialog).
+    SaveScreenshot,
     /// Open the command palette (type to find any command).
     CommandPalette,
     /// Show every shortcut and viewport gesture.
@@ -54,7 +56,10 @@ pub const MENUS: [(&str, &[Option<Command>]); 4] = [
             Some(Command::Cancel),
         ],
     ),
-    ("View", &[Some(Command::FrameShape)]),
+    (
+        "View",
+        &[Some(Command::FrameShape), Some(Command::SaveScreenshot)],
+    ),
     (
         "Help",
         &[
@@ -66,7 +71,7 @@ pub const MENUS: [(&str, &[Option<Command>]); 4] = [
 
 impl Command {
     /// Every command.
-    pub const ALL: [Command; 11] = [
+    pub const ALL: [Command; 12] = [
         Self::Open,
         Self::SaveAs,
         Self::Quit,
@@ -76,6 +81,7 @@ impl Command {
         Self::ClearRegion,
         Self::Cancel,
         Self::FrameShape,
+        Self::SaveScreenshot,
         Self::CommandPalette,
         Self::KeyboardShortcuts,
     ];
@@ -92,6 +98,7 @@ impl Command {
             Self::ClearRegion => "Clear region",
             Self::Cancel => "Cancel",
             Self::FrameShape => "Frame shape",
+            Self::SaveScreenshot => "Save screenshot…",
             Self::CommandPalette => "Command palette…",
             Self::KeyboardShortcuts => "Keyboard shortcuts",
         }
@@ -113,6 +120,7 @@ impl Command {
             Self::ClearRegion => "Unpaint the whole region",
             Self::Cancel => "Stop the running job; the document stays as it was",
             Self::FrameShape => "Fit the shape in the viewport",
+            Self::SaveScreenshot => "Save the viewport as you see it as a PNG image",
             Self::CommandPalette => "Find and run any command by typing part of its name",
             Self::KeyboardShortcuts => "List every shortcut and viewport gesture",
         }
@@ -138,7 +146,7 @@ impl Command {
                 Key::P,
             )),
             Self::KeyboardShortcuts => plain(Key::F1),
-            Self::Quit | Self::ClearRegion => None,
+            Self::Quit | Self::ClearRegion | Self::SaveScreenshot => None,
         }
     }
 
@@ -166,6 +174,7 @@ impl EditorApp {
             Command::DeleteRegion => !busy,
             Command::ClearRegion => !self.tools.mask.is_empty(),
             Command::Cancel => busy,
+            Command::SaveScreenshot => self.viewport_rect.is_some() && self.screenshot.is_none(),
         }
     }
 
@@ -192,6 +201,7 @@ impl EditorApp {
             Command::ClearRegion => self.tools.mask.clear(),
             Command::Cancel => self.cancel(),
             Command::FrameShape => self.viewport.request_frame(),
+            Command::SaveScreenshot => self.screenshot_dialog(ctx),
             Command::CommandPalette => self.palette = Some(palette::Palette::default()),
             Command::KeyboardShortcuts => self.shortcuts_window = true,
         }

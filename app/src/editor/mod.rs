@@ -47,6 +47,7 @@ mod jobs;
 mod overlays;
 mod palette;
 mod panels;
+mod screenshot;
 
 pub use commands::Command;
 use gestures::{GIZMO_GRAB_PX, Gesture};
@@ -208,6 +209,8 @@ pub struct EditorApp {
     palette: Option<palette::Palette>,
     /// Whether the Keyboard shortcuts window is open.
     shortcuts_window: bool,
+    /// A screenshot being taken.
+    screenshot: Option<screenshot::PendingScreenshot>,
     /// The recent files and the last folder (the other persisted settings live in the
     /// tools, the Result setting and the viewport; [`EditorApp::settings`] gathers them).
     settings: Settings,
@@ -312,6 +315,7 @@ impl EditorApp {
             palette: None,
             shortcuts_window: false,
             settings: Settings::default(),
+            screenshot: None,
         };
         let settings = init
             .settings
@@ -556,6 +560,7 @@ impl eframe::App for EditorApp {
         let ctx = ui.ctx().clone();
         self.poll_background(&ctx);
         self.poll_scene();
+        self.poll_screenshot();
         self.update_preview();
         self.dropped_files(&ctx);
         self.shortcuts(&ctx);
