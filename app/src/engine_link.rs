@@ -15,6 +15,7 @@ use cns_edit_engine::edit::{EditConfig, EditEngine, ShapeLatent, ShapeState};
 use cns_edit_engine::geometry::Volume;
 use cns_edit_engine::model::weights::ShapeModel;
 use cns_edit_engine::ops::Operation;
+use cns_edit_engine::ops::symmetry::MirrorAxis;
 use cns_edit_engine::worker::{Event, JobId, Worker};
 
 pub use crate::assets::MODEL_DIR_ENV;
@@ -208,17 +209,24 @@ impl EngineLink {
         )
     }
 
-    /// Runs `ops` on `shape` in `mode`; `label` names the result in the history.
+    /// Runs `ops` on `shape` in `mode` (mirrored across `symmetry`'s plane when given);
+    /// `label` names the result in the history.
     pub fn edit(
         &mut self,
         label: String,
         shape: Arc<ShapeState>,
         ops: Vec<Operation>,
         mode: CompositeMode,
+        symmetry: Option<MirrorAxis>,
     ) -> Result<JobId> {
         self.submit(
             JobKind::Edit(label),
-            EngineRequest::Edit { shape, ops, mode },
+            EngineRequest::Edit {
+                shape,
+                ops,
+                mode,
+                symmetry,
+            },
         )
     }
 

@@ -203,6 +203,7 @@ fn main() {
                 shape: current.clone(),
                 ops: vec![op],
                 mode: CompositeMode::default(),
+                symmetry: None,
             })
             .expect("submits");
         if rng.next() < cancel_share {

@@ -292,6 +292,7 @@ fn cancel_stops_an_edit_within_one_step() {
             shape: shape.clone(),
             ops: vec![Operation::Delete { region: left_end() }],
             mode: CompositeMode::Composite,
+            symmetry: None,
         })
         .expect("submits");
     let event = worker
@@ -348,6 +349,7 @@ fn worker_survives_a_panicking_edit() {
             shape: broken,
             ops: vec![Operation::Delete { region: left_end() }],
             mode: CompositeMode::Composite,
+            symmetry: None,
         })
         .expect("submits");
     let event = final_event(&worker, &mut 0);

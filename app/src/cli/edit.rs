@@ -196,25 +196,31 @@ pub fn edit(args: &EditArgs) -> Result<()> {
     let progress = Progress::new("edit");
     let mut preview_error = None;
     let names: Vec<&str> = spec.operations.iter().map(|op| op.name()).collect();
-    let result = engine.apply_detailed(&shape, &spec.operations, spec.protect.as_ref(), &mut |p| {
-        progress.set(
-            &format!("step {}/{} loss {:.4}", p.step, p.max_steps, p.loss),
-            p.step as f32 / p.max_steps as f32,
-        );
-        if let (Some(dir), Some(mesh)) = (&args.previews, &p.preview)
-            && preview_error.is_none()
-            && !mesh.is_empty()
-        {
-            let path = dir.join(format!("step_{:03}.{ext}", p.step));
-            let mesh = in_frame(mesh, shape.latent.frame, args.canonical);
-            if let Err(e) = export::save_mesh(&mesh, &path, args.force) {
-                // Stop at once: the previews were asked for.
-                preview_error = Some(e);
-                return Err(cns_edit_engine::Error::Cancelled);
+    let result = engine.apply_symmetric(
+        &shape,
+        &spec.operations,
+        spec.protect.as_ref(),
+        spec.symmetry,
+        &mut |p| {
+            progress.set(
+                &format!("step {}/{} loss {:.4}", p.step, p.max_steps, p.loss),
+                p.step as f32 / p.max_steps as f32,
+            );
+            if let (Some(dir), Some(mesh)) = (&args.previews, &p.preview)
+                && preview_error.is_none()
+                && !mesh.is_empty()
+            {
+                let path = dir.join(format!("step_{:03}.{ext}", p.step));
+                let mesh = in_frame(mesh, shape.latent.frame, args.canonical);
+                if let Err(e) = export::save_mesh(&mesh, &path, args.force) {
+                    // Stop at once: the previews were asked for.
+                    preview_error = Some(e);
+                    return Err(cns_edit_engine::Error::Cancelled);
+                }
             }
-        }
-        Ok(())
-    });
+            Ok(())
+        },
+    );
     progress.finish();
     if let Some(e) = preview_error {
         return Err(e).context("writing a preview mesh (the edit was stopped)");

@@ -4,6 +4,7 @@
 //! change, the offer to restore one an earlier editor left).
 
 use super::*;
+use cns_edit_engine::measure::edit_quality::{SYMMETRIC_IOU, mirror_plane};
 
 impl EditorApp {
     /// Opens a mesh or voxel file (no dialog): read and converted on a background thread,
@@ -115,6 +116,15 @@ impl EditorApp {
         self.tools.drag = None;
         self.tools.pivot = None;
         self.gesture = None;
+        self.detect_symmetry();
+    }
+
+    /// Measures the document's best mirror plane and turns Symmetric mode on when the shape
+    /// is symmetric about it (mirror IoU >= [`SYMMETRIC_IOU`]), off otherwise.
+    pub(super) fn detect_symmetry(&mut self) {
+        let (axis, iou) = mirror_plane(&self.doc.current().volume);
+        self.mirror_plane = Some((axis, iou));
+        self.symmetry = (iou >= SYMMETRIC_IOU).then_some(axis);
     }
 
     pub(super) fn session_dialogs(&mut self, ui: &mut egui::Ui) {

@@ -28,7 +28,11 @@ impl EditorApp {
             );
             return;
         };
-        if let Err(e) = engine.edit(label, shape, vec![op], self.edit_mode) {
+        let label = match self.symmetry {
+            Some(axis) => format!("{label} (mirrored in {})", axis.name()),
+            None => label,
+        };
+        if let Err(e) = engine.edit(label, shape, vec![op], self.edit_mode, self.symmetry) {
             self.notifications.error(format!("{e:#}"));
         }
     }

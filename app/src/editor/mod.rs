@@ -39,6 +39,7 @@ use crate::tools::{self, Axis, DragPoints, Gizmo, RegionOp, Tool, ToolState};
 use crate::viewport::{
     Marker, PreviewMesh, RegionOverlay, SdfRenderer, SdfScene, Viewport, adapter,
 };
+use cns_edit_engine::ops::symmetry::MirrorAxis;
 
 mod commands;
 mod files_ui;
@@ -211,6 +212,10 @@ pub struct EditorApp {
     shortcuts_window: bool,
     /// A screenshot being taken.
     screenshot: Option<screenshot::PendingScreenshot>,
+    /// Symmetric mode: the mirror plane edits are mirrored across, when on.
+    symmetry: Option<MirrorAxis>,
+    /// The document's best mirror plane and its mirror IoU, measured when it was opened.
+    mirror_plane: Option<(MirrorAxis, f64)>,
     /// The recent files and the last folder (the other persisted settings live in the
     /// tools, the Result setting and the viewport; [`EditorApp::settings`] gathers them).
     settings: Settings,
@@ -316,12 +321,15 @@ impl EditorApp {
             shortcuts_window: false,
             settings: Settings::default(),
             screenshot: None,
+            symmetry: None,
+            mirror_plane: None,
         };
         let settings = init
             .settings
             .clone()
             .unwrap_or_else(|| Settings::load(cc.storage));
         app.apply_settings(settings);
+        app.detect_symmetry();
         let first = app.doc.current();
         let prepared = prepare_scene(first.volume.clone(), &first.mesh);
         app.frame_on_show = true;
@@ -378,6 +386,22 @@ impl EditorApp {
         self.edit_mode = settings.edit_mode;
         self.viewport.settings.show_grid = settings.show_grid;
         self.settings = settings;
+    }
+
+    /// Symmetric mode's mirror plane, when it is on.
+    pub fn symmetry(&self) -> Option<MirrorAxis> {
+        self.symmetry
+    }
+
+    /// Turns Symmetric mode on (about `axis`) or off.
+    pub fn set_symmetry(&mut self, axis: Option<MirrorAxis>) {
+        self.symmetry = axis;
+        self.update_overlays();
+    }
+
+    /// The document's best mirror plane and its mirror IoU (measured when it was opened).
+    pub fn mirror_plane(&self) -> Option<(MirrorAxis, f64)> {
+        self.mirror_plane
     }
 
     /// The document.

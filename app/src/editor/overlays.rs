@@ -12,17 +12,85 @@ const REGION_COLOR: egui::Color32 = egui::Color32::from_rgb(255, 120, 40);
 
 impl EditorApp {
     pub(super) fn update_overlays(&mut self) {
-        let revision = self.tools.mask.revision();
+        // The region shown changes with the mask and with the mirror of Symmetric mode.
+        let revision =
+            self.tools.mask.revision() * 4 + self.symmetry.map_or(0, |a| 1 + a.index() as u64);
         if self.shown_region != Some(revision) {
             self.viewport.region = (!self.tools.mask.is_empty()).then(|| {
-                Arc::new(RegionOverlay::new(
-                    self.tools.mask.n(),
-                    self.tools.mask.texels(),
-                ))
+                let n = self.tools.mask.n();
+                let mut texels = self.tools.mask.texels();
+                if let Some(axis) = self.symmetry {
+                    texels = mirrored_union(&texels, n, axis);
+                }
+                Arc::new(RegionOverlay::new(n, texels))
             });
             self.shown_region = Some(revision);
         }
-        self.viewport.markers = markers(&self.tools, self.hover, self.gesture);
+        let mut drawn = markers(&self.tools, self.hover, self.gesture);
+        if let Some(axis) = self.symmetry {
+            // The mirror side, dimmed: where the mirrored edit will act.
+            let mirrored: Vec<Marker> = drawn
+                .iter()
+                .map(|m| dim(m.mapped(|p| axis.reflect(p), |d| axis.reflect(d))))
+                .collect();
+            drawn.extend(mirrored);
+        }
+        self.viewport.markers = drawn;
+    }
+}
+
+/// The texels of an `n`^3 mask (x-major) with their mirror images across `axis`'s plane
+/// added: the region Symmetric mode will act on.
+fn mirrored_union(texels: &[u8], n: usize, axis: MirrorAxis) -> Vec<u8> {
+    (0..texels.len())
+        .map(|idx| {
+            let mut c = [idx / (n * n), (idx / n) % n, idx % n];
+            c[axis.index()] = n - 1 - c[axis.index()];
+            texels[idx].max(texels[(c[0] * n + c[1]) * n + c[2]])
+        })
+        .collect()
+}
+
+/// `m` in a fainter colour (the mirrored markers of Symmetric mode).
+fn dim(m: Marker) -> Marker {
+    let fade = |c: egui::Color32| c.gamma_multiply(0.55);
+    match m {
+        Marker::Point { at, color, radius } => Marker::Point {
+            at,
+            color: fade(color),
+            radius,
+        },
+        Marker::Ring { at, radius, color } => Marker::Ring {
+            at,
+            radius,
+            color: fade(color),
+        },
+        Marker::Circle {
+            at,
+            axis,
+            radius,
+            color,
+        } => Marker::Circle {
+            at,
+            axis,
+            radius,
+            color: fade(color),
+        },
+        Marker::Line { from, to, color } => Marker::Line {
+            from,
+            to,
+            color: fade(color),
+        },
+        Marker::Arrow { from, to, color } => Marker::Arrow {
+            from,
+            to,
+            color: fade(color),
+        },
+        Marker::Box { min, max, color } => Marker::Box {
+            min,
+            max,
+            color: fade(color),
+        },
     }
 }
 

@@ -4,6 +4,7 @@
 
 use super::jobs::kind_label;
 use super::*;
+use cns_edit_engine::measure::edit_quality::SYMMETRIC_IOU;
 
 impl EditorApp {
     pub(super) fn menu_ui(&mut self, ui: &mut egui::Ui) {
@@ -44,7 +45,10 @@ impl EditorApp {
         ui.separator();
         match self.tools.tool {
             Tool::Brush | Tool::Box => {
-                ui.add(egui::Slider::new(&mut self.tools.brush_radius, 0.01..=0.4).text("Radius"));
+                ui.add(
+                    egui::Slider::new(&mut self.tools.brush_radius, crate::settings::BRUSH_RADIUS)
+                        .text("Radius"),
+                );
                 ui.checkbox(&mut self.tools.erase, "Erase");
             }
             Tool::Drag => match self.tools.drag {
@@ -62,6 +66,21 @@ impl EditorApp {
                 }
             },
             Tool::Orbit | Tool::Pivot => {}
+        }
+        if let Some((axis, iou)) = self.mirror_plane {
+            let mut on = self.symmetry.is_some();
+            let toggle = ui
+                .checkbox(&mut on, format!("Symmetric (mirror in {})", axis.name()))
+                .on_hover_text(format!(
+                    "Every edit is mirrored across the plane {} = 0 and the result kept \
+                     symmetric where it changed; the region, handles and gizmos show their \
+                     mirror images. This shape's mirror IoU about that plane: {iou:.3} (on by \
+                     default from {SYMMETRIC_IOU}).",
+                    axis.name()
+                ));
+            if toggle.changed() {
+                self.set_symmetry(on.then_some(axis));
+            }
         }
         ui.label(format!("Region: {} cells", self.tools.mask.count()));
         if ui.button("Clear region").clicked() {

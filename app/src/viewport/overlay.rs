@@ -94,6 +94,54 @@ pub enum Marker {
     },
 }
 
+impl Marker {
+    /// The marker with every point mapped by `point` and every direction by `direction`
+    /// (Symmetric mode draws the tool's markers again through the mirror).
+    pub fn mapped(&self, point: impl Fn(Vec3) -> Vec3, direction: impl Fn(Vec3) -> Vec3) -> Self {
+        match *self {
+            Marker::Point { at, color, radius } => Marker::Point {
+                at: point(at),
+                color,
+                radius,
+            },
+            Marker::Ring { at, radius, color } => Marker::Ring {
+                at: point(at),
+                radius,
+                color,
+            },
+            Marker::Circle {
+                at,
+                axis,
+                radius,
+                color,
+            } => Marker::Circle {
+                at: point(at),
+                axis: direction(axis),
+                radius,
+                color,
+            },
+            Marker::Line { from, to, color } => Marker::Line {
+                from: point(from),
+                to: point(to),
+                color,
+            },
+            Marker::Arrow { from, to, color } => Marker::Arrow {
+                from: point(from),
+                to: point(to),
+                color,
+            },
+            Marker::Box { min, max, color } => {
+                let (a, b) = (point(min), point(max));
+                Marker::Box {
+                    min: a.min(b),
+                    max: a.max(b),
+                    color,
+                }
+            }
+        }
+    }
+}
+
 /// How many line segments draw a [`Marker::Circle`].
 pub const CIRCLE_SEGMENTS: usize = 64;
 

@@ -286,13 +286,7 @@ impl ShapeTensors {
 /// The volume mirrored along x (cell `(i, j, k)` takes the value of `(n - 1 - i, j, k)`), i.e.
 /// the shape reflected through the plane `x = 0` of the canonical frame.
 pub fn mirror_x(volume: &Volume) -> Volume {
-    let n = volume.n;
-    let slab = n * n;
-    let mut data = Vec::with_capacity(volume.data.len());
-    for i in (0..n).rev() {
-        data.extend_from_slice(&volume.data[i * slab..(i + 1) * slab]);
-    }
-    Volume { n, data }
+    volume.mirrored(0)
 }
 
 /// Per-channel mean and standard deviation: `normalized = (raw - mean) / std`.

@@ -9,6 +9,7 @@ use super::{EditEngine, ShapeLatent, ShapeState};
 use crate::Result;
 use crate::geometry::Volume;
 use crate::ops::Operation;
+use crate::ops::symmetry::MirrorAxis;
 use crate::worker::{Backend, JobContext};
 
 /// What the UI asks the engine for.
@@ -31,6 +32,8 @@ pub enum EngineRequest {
         ops: Vec<Operation>,
         /// What the result is made of.
         mode: CompositeMode,
+        /// Symmetric mode's mirror plane, if on.
+        symmetry: Option<MirrorAxis>,
     },
 }
 
@@ -68,11 +71,16 @@ impl Backend for EngineBackend {
             EngineRequest::Decode { latent, exact } => {
                 self.engine.from_latent_with(&latent, exact, &mut load_step)
             }
-            EngineRequest::Edit { shape, ops, mode } => {
+            EngineRequest::Edit {
+                shape,
+                ops,
+                mode,
+                symmetry,
+            } => {
                 let mut config = self.engine.config().clone();
                 config.composite.mode = mode;
                 self.engine.set_config(config);
-                self.edit(&shape, &ops, ctx)
+                self.edit(&shape, &ops, symmetry, ctx)
             }
         }
     }
@@ -83,13 +91,16 @@ impl EngineBackend {
         &self,
         shape: &ShapeState,
         ops: &[Operation],
+        symmetry: Option<MirrorAxis>,
         ctx: &JobContext<ShapeState>,
     ) -> Result<ShapeState> {
-        let (state, outcome) = self.engine.apply_detailed(shape, ops, None, &mut |p| {
-            ctx.check_cancelled()?;
-            ctx.progress(p.step, p.max_steps, p.loss, p.preview);
-            Ok(())
-        })?;
+        let (state, outcome) =
+            self.engine
+                .apply_symmetric(shape, ops, None, symmetry, &mut |p| {
+                    ctx.check_cancelled()?;
+                    ctx.progress(p.step, p.max_steps, p.loss, p.preview);
+                    Ok(())
+                })?;
         tracing::info!(
             job = ctx.job(),
             steps = outcome.steps,

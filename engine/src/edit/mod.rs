@@ -29,6 +29,7 @@ use crate::diffusion::{NoiseSchedule, SeededRng, randn, respaced_timesteps};
 use crate::geometry::{TriMesh, Volume, marching_cubes};
 use crate::model::ShapeModel;
 use crate::model::generate::RefineConfig;
+use crate::ops::symmetry::MirrorAxis;
 use crate::ops::{self, EditTargets, Operation, Region};
 use crate::{Error, Result};
 use composite::{CompositeMode, CompositeReport, CompositeSettings, Compositor};
@@ -396,6 +397,30 @@ impl EditEngine {
     ) -> Result<ShapeState> {
         self.apply_detailed(shape, ops, None, on_step)
             .map(|(state, _)| state)
+    }
+
+    /// [`Self::apply_detailed`] in Symmetric mode, or plain when `symmetry` is `None`: `ops`
+    /// with their mirror images across the plane as one edit, and the result made symmetric
+    /// on the cells the edit changed and their mirrors ([`crate::ops::symmetry`]); the record
+    /// counts the mirrored operations' steps too.
+    pub fn apply_symmetric(
+        &self,
+        shape: &ShapeState,
+        ops: &[Operation],
+        protect: Option<&Region>,
+        symmetry: Option<MirrorAxis>,
+        on_step: &mut dyn FnMut(EditProgress) -> Result<()>,
+    ) -> Result<(ShapeState, EditOutcome)> {
+        let Some(axis) = symmetry else {
+            return self.apply_detailed(shape, ops, protect, on_step);
+        };
+        let all = crate::ops::symmetry::with_mirrors(ops, axis);
+        let (state, outcome) = self.apply_detailed(shape, &all, protect, on_step)?;
+        let volume = crate::ops::symmetry::symmetrize_changes(&shape.volume, &state.volume, axis);
+        Ok((
+            ShapeState::new(state.latent, Arc::new(volume), state.model_volume),
+            outcome,
+        ))
     }
 
     /// [`Self::apply`] with an optional protected region (F kept at F0 there, an extra L1

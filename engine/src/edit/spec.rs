@@ -11,6 +11,7 @@
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+use crate::ops::symmetry::MirrorAxis;
 use crate::ops::{Operation, Region};
 use crate::{Error, Result};
 
@@ -22,6 +23,11 @@ pub struct EditSpec {
     /// A region whose features are held at their start values.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub protect: Option<Region>,
+    /// Symmetric mode: the plane (`"x"`, `"y"` or `"z"`: `x = 0` ... of the canonical frame)
+    /// the operations are mirrored across, optimised together, the result made symmetric
+    /// where the edit changed it ([`crate::ops::symmetry`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub symmetry: Option<MirrorAxis>,
 }
 
 /// The most operations one edit may have (each costs the optimisation's targets and memory;
@@ -152,13 +158,28 @@ pub fn parse(text: &str) -> Result<EditSpec> {
             parse_region(p, "field `protect`").map(Some)
         }
     };
-    let (list, protect) = match value {
-        Value::Array(items) => (items, None),
+    let take_symmetry = |map: &mut serde_json::Map<String, Value>| match map.remove("symmetry") {
+        None | Some(Value::Null) => Ok(None),
+        Some(Value::String(name)) if MirrorAxis::parse(&name).is_some() => {
+            Ok(MirrorAxis::parse(&name))
+        }
+        Some(other) => Err(invalid(format!(
+            "field `symmetry` must be \"x\", \"y\" or \"z\" (the mirror plane x = 0, y = 0 \
+             or z = 0), got {other}"
+        ))),
+    };
+    let (list, protect, symmetry) = match value {
+        Value::Array(items) => (items, None, None),
         Value::Object(mut map) if map.contains_key("operations") => {
-            check_fields("edit spec", map.keys(), &["operations", "protect"])?;
+            check_fields(
+                "edit spec",
+                map.keys(),
+                &["operations", "protect", "symmetry"],
+            )?;
             let protect = take_protect(&mut map)?;
+            let symmetry = take_symmetry(&mut map)?;
             match map.remove("operations") {
-                Some(Value::Array(items)) => (items, protect),
+                Some(Value::Array(items)) => (items, protect, symmetry),
                 _ => {
                     return Err(invalid(
                         "field `operations` must be a list of operations".into(),
@@ -167,9 +188,10 @@ pub fn parse(text: &str) -> Result<EditSpec> {
             }
         }
         Value::Object(mut map) => {
-            // One operation; `protect` may sit beside its fields.
+            // One operation; `protect` and `symmetry` may sit beside its fields.
             let protect = take_protect(&mut map)?;
-            (vec![Value::Object(map)], protect)
+            let symmetry = take_symmetry(&mut map)?;
+            (vec![Value::Object(map)], protect, symmetry)
         }
         other => {
             return Err(invalid(format!(
@@ -196,6 +218,7 @@ pub fn parse(text: &str) -> Result<EditSpec> {
     Ok(EditSpec {
         operations,
         protect,
+        symmetry,
     })
 }
 
@@ -209,6 +232,36 @@ pub fn load(path: &std::path::Path) -> Result<EditSpec> {
 mod tests {
     use super::*;
     use glam::Vec3;
+
+    #[test]
+    fn symmetry_names_the_mirror_plane() {
+        let bx = r#"{"kind": "box", "min": [-0.9, -0.6, -0.4], "max": [-0.6, 0.6, 0.4]}"#;
+        let one = parse(&format!(
+            r#"{{"op": "delete", "region": {bx}, "symmetry": "x"}}"#
+        ))
+        .expect("one operation with symmetry");
+        assert_eq!(one.symmetry, Some(MirrorAxis::X));
+        let listed = parse(&format!(
+            r#"{{"operations": [{{"op": "delete", "region": {bx}}}], "symmetry": "Z"}}"#
+        ))
+        .expect("the list form");
+        assert_eq!(listed.symmetry, Some(MirrorAxis::Z));
+        assert_eq!(
+            parse(&format!(r#"{{"op": "delete", "region": {bx}}}"#))
+                .expect("none")
+                .symmetry,
+            None
+        );
+        let err = parse(&format!(
+            r#"{{"op": "delete", "region": {bx}, "symmetry": "w"}}"#
+        ))
+        .expect_err("not a plane")
+        .to_string();
+        assert!(
+            err.contains("field `symmetry`") && err.contains("\"w\""),
+            "{err}"
+        );
+    }
 
     #[test]
     fn parses_the_three_forms() {

@@ -16,6 +16,26 @@ pub struct Volume {
 }
 
 impl Volume {
+    /// The volume reflected through the plane `x_axis = 0` (`axis` 0, 1, 2 for x, y, z): cell
+    /// `i` along that axis takes the value of cell `n - 1 - i` (cell-centred over [-1, 1], so
+    /// the reflection is exact). Panics for an axis above 2.
+    pub fn mirrored(&self, axis: usize) -> Volume {
+        assert!(axis < 3, "axis {axis} is not 0, 1 or 2");
+        let n = self.n;
+        let data = (0..self.data.len())
+            .map(|idx| {
+                let (i, j, k) = (idx / (n * n), (idx / n) % n, idx % n);
+                let [i, j, k] = match axis {
+                    0 => [n - 1 - i, j, k],
+                    1 => [i, n - 1 - j, k],
+                    _ => [i, j, n - 1 - k],
+                };
+                self.data[(i * n + j) * n + k]
+            })
+            .collect();
+        Volume { n, data }
+    }
+
     /// A volume of `n^3` cells all holding `value`.
     pub fn filled(n: usize, value: f32) -> Self {
         Self {

@@ -26,6 +26,7 @@ use crate::diffusion::SeededRng;
 use crate::geometry::components::count_components;
 use crate::geometry::{Volume, marching_cubes};
 use crate::ops::geometry::{EditZone, in_target};
+use crate::ops::symmetry::MirrorAxis;
 use crate::ops::{Operation, Region};
 
 /// Occupied cells of `volume` whose centres satisfy `keep`.
@@ -262,6 +263,27 @@ pub fn preservation(
 pub fn mirror_iou(volume: &Volume) -> f64 {
     iou_where(volume, &mirror_x(volume), |_| true)
 }
+
+/// Mirror symmetry about `axis`'s plane through the canonical origin: occupancy IoU of the
+/// volume with its reflection.
+pub fn mirror_iou_about(volume: &Volume, axis: MirrorAxis) -> f64 {
+    iou_where(volume, &volume.mirrored(axis.index()), |_| true)
+}
+
+/// The axis plane the shape is most symmetric about, with its mirror IoU (x first on a tie:
+/// benches and chairs are left-right symmetric).
+pub fn mirror_plane(volume: &Volume) -> (MirrorAxis, f64) {
+    MirrorAxis::ALL
+        .into_iter()
+        .map(|a| (a, mirror_iou_about(volume, a)))
+        .fold((MirrorAxis::X, f64::NEG_INFINITY), |best, c| {
+            if c.1 > best.1 { c } else { best }
+        })
+}
+
+/// The mirror IoU at and above which the editor turns Symmetric mode on for a shape (the
+/// issue's figure: benches and chairs of the data sets measure 0.95 and more in x).
+pub const SYMMETRIC_IOU: f64 = 0.9;
 
 /// Symmetry error of an edit: how much mirror IoU the result lost against the input (0: as
 /// symmetric as before; negative: more symmetric).

@@ -18,6 +18,7 @@
 pub mod drag;
 pub mod geometry;
 pub mod reconnect;
+pub mod symmetry;
 pub mod warp;
 
 use candle_core::Tensor;
