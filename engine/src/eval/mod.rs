@@ -47,15 +47,19 @@ pub enum Method {
     Wavelet,
     /// The exact geometric proposal alone ([`crate::ops::geometry::proposal`]; `warp` before).
     Geometry,
+    /// The composite in Symmetric mode about x ([`EditEngine::apply_symmetric`]), on the
+    /// cases marked symmetric only (its rows average those).
+    Symmetric,
 }
 
 impl Method {
     /// Every method, in report order.
-    pub const ALL: [Method; 4] = [
+    pub const ALL: [Method; 5] = [
         Method::Composite,
         Method::Model,
         Method::Wavelet,
         Method::Geometry,
+        Method::Symmetric,
     ];
 
     /// The method's name on the command line and in reports.
@@ -65,6 +69,7 @@ impl Method {
             Method::Model => "model",
             Method::Wavelet => "wavelet",
             Method::Geometry => "geometry",
+            Method::Symmetric => "symmetric",
         }
     }
 
@@ -100,7 +105,7 @@ impl Method {
 
     /// Whether the method runs the coupled optimisation.
     fn uses_model(self) -> bool {
-        matches!(self, Method::Composite | Method::Model)
+        matches!(self, Method::Composite | Method::Model | Method::Symmetric)
     }
 }
 
@@ -315,6 +320,21 @@ impl<'a> Evaluator<'a> {
             )?;
             model_edit = Some((edited, outcome, start.elapsed().as_secs_f64()));
         }
+        let mut symmetric_edit = None;
+        if methods.contains(&Method::Symmetric) && case.symmetric {
+            let state = prepared.state.as_ref().ok_or_else(|| {
+                Error::Invalid("the shape was not encoded for the model methods".into())
+            })?;
+            let start = Instant::now();
+            let (edited, outcome) = engine.apply_symmetric(
+                state,
+                &case.operations,
+                case.protect.as_ref(),
+                Some(crate::ops::symmetry::MirrorAxis::X),
+                &mut |p| on_step("symmetric edit", p.step, p.max_steps),
+            )?;
+            symmetric_edit = Some((edited, outcome, start.elapsed().as_secs_f64()));
+        }
         // The proposal is the geometry method's result and defines the zone every method is
         // measured in: made once per case.
         let proposal_start = Instant::now();
@@ -324,6 +344,9 @@ impl<'a> Evaluator<'a> {
         let zone = quality::CaseZone::new(input, &proposal, &case.operations, seam_band);
         let mut runs = Vec::with_capacity(methods.len());
         for method in methods {
+            if method == Method::Symmetric && !case.symmetric {
+                continue;
+            }
             let start = Instant::now();
             let mut report = None;
             let (volume, recon, steps, secs): (Volume, &Volume, Option<usize>, Option<f64>) =
@@ -344,6 +367,18 @@ impl<'a> Evaluator<'a> {
                         (
                             edited.model_volume.resampled(input.n),
                             recon,
+                            Some(outcome.steps),
+                            Some(*secs),
+                        )
+                    }
+                    (Method::Symmetric, _) => {
+                        let (edited, outcome, secs) = symmetric_edit.as_ref().ok_or_else(|| {
+                            Error::Invalid("the symmetric edit did not run".into())
+                        })?;
+                        report = Some(outcome.composite);
+                        (
+                            Volume::clone(&edited.volume),
+                            input,
                             Some(outcome.steps),
                             Some(*secs),
                         )
