@@ -76,6 +76,15 @@ fn open_bench(test: &str) -> Option<(Harness<'static, EditorApp>, PathBuf)> {
         **shown, exact.volume,
         "the document is the file's TSDF at 128^3, unchanged by the model"
     );
+    // The bench is mirror-symmetric, so Symmetric mode came on; these tests check the
+    // composite's guarantees for the one operation the user gave (Symmetric mode's mirrored
+    // edits are `editor_symmetry.rs`'s).
+    assert!(
+        harness.state().symmetry().is_some(),
+        "{:?}",
+        harness.state().mirror_plane()
+    );
+    harness.state_mut().set_symmetry(None);
     Some((harness, path))
 }
 

@@ -1,7 +1,7 @@
 //! Symmetric mode in the editor (egui_kittest, the shipped model with few steps): the demo
 //! bench opens with Symmetric on about x (its mirror IoU is measured on load); a delete of one
-//! end and a drag of one corner act on both sides, and the result's mirror IoU stays within
-//! 0.01 of the input's; the toggle turns it off and a one-sided delete then breaks the
+//! end, a copy of one leg sideways and a drag of one seat corner act on both sides, and the
+//! result's mirror IoU stays within 0.01 of the input's after each; the toggle turns it off and a one-sided delete then breaks the
 //! symmetry (so the check can fail). Skipped without a wgpu adapter or the model (listed by
 //! `scripts/test.sh`), failing instead when `CNS_REQUIRE_GPU` / `CNS_REQUIRE_MODEL` is set.
 
@@ -55,13 +55,6 @@ fn symmetric_edits_act_on_both_sides_and_keep_the_mirror() {
     harness.state_mut().apply();
     wait_idle(&mut harness);
     let after = harness.state().document().current().volume.clone();
-    assert!(
-        history_labels(&harness)
-            .last()
-            .is_some_and(|l| l.contains("mirrored in x")),
-        "{:?}",
-        history_labels(&harness)
-    );
     let (l0, r0) = (
         solid_in(&before, left_min, left_max),
         solid_in(&before, right_min, right_max),
@@ -84,9 +77,50 @@ fn symmetric_edits_act_on_both_sides_and_keep_the_mirror() {
         "mirror IoU {before_iou:.4} -> {after_iou:.4}"
     );
 
+    // A copy of a front leg sideways and a drag of a seat corner upwards: each mirrored, the
+    // result as symmetric as the input.
+    let tools = harness.state_mut().tools_mut();
+    tools.mask.clear();
+    tools
+        .mask
+        .fill_box(Vec3::new(-0.6, -0.55, -0.4), Vec3::new(-0.35, -0.08, -0.1));
+    tools.op = RegionOp::Copy;
+    tools.displacement = Vec3::new(0.15, 0.0, 0.0);
+    harness.state_mut().apply();
+    wait_idle(&mut harness);
+    let copied = harness.state().document().current().volume.clone();
+    let copied_iou = mirror_iou_about(&copied, MirrorAxis::X);
+    assert!(
+        (copied_iou - before_iou).abs() <= 0.01,
+        "copy: mirror IoU {before_iou:.4} -> {copied_iou:.4}"
+    );
+    let tools = harness.state_mut().tools_mut();
+    tools.mask.clear();
+    tools.tool = Tool::Drag;
+    tools.drag = Some(cns_edit_app::tools::DragPoints {
+        handle: Vec3::new(-0.5, 0.05, 0.28),
+        target: Vec3::new(-0.5, 0.25, 0.28),
+    });
+    harness.state_mut().apply();
+    wait_idle(&mut harness);
+    let dragged = harness.state().document().current().volume.clone();
+    let dragged_iou = mirror_iou_about(&dragged, MirrorAxis::X);
+    assert!(
+        (dragged_iou - before_iou).abs() <= 0.01,
+        "drag: mirror IoU {before_iou:.4} -> {dragged_iou:.4}"
+    );
+    assert_eq!(
+        history_labels(&harness).len(),
+        4,
+        "{:?}",
+        history_labels(&harness)
+    );
+
     // Symmetric off: a one-sided delete of a back leg breaks the mirror.
     harness.state_mut().set_symmetry(None);
     let tools = harness.state_mut().tools_mut();
+    tools.tool = Tool::Brush;
+    tools.op = RegionOp::Delete;
     tools.mask.clear();
     tools
         .mask
@@ -96,11 +130,12 @@ fn symmetric_edits_act_on_both_sides_and_keep_the_mirror() {
     let one_sided = harness.state().document().current().volume.clone();
     let one_sided_iou = mirror_iou_about(&one_sided, MirrorAxis::X);
     eprintln!(
-        "mirror IoU {before_iou:.4} -> symmetric delete {after_iou:.4} -> one-sided delete \
-         {one_sided_iou:.4}; left end {l0} -> {l1} cells, right end {r0} -> {r1}"
+        "mirror IoU {before_iou:.4} -> symmetric delete {after_iou:.4}, copy {copied_iou:.4}, \
+         drag {dragged_iou:.4} -> one-sided delete {one_sided_iou:.4}; left end {l0} -> {l1} \
+         cells, right end {r0} -> {r1}"
     );
     assert!(
-        one_sided_iou < after_iou - 0.01,
-        "a one-sided edit lowers the mirror IoU: {after_iou:.4} -> {one_sided_iou:.4}"
+        one_sided_iou < dragged_iou - 0.01,
+        "a one-sided edit lowers the mirror IoU: {dragged_iou:.4} -> {one_sided_iou:.4}"
     );
 }

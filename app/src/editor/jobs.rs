@@ -28,10 +28,6 @@ impl EditorApp {
             );
             return;
         };
-        let label = match self.symmetry {
-            Some(axis) => format!("{label} (mirrored in {})", axis.name()),
-            None => label,
-        };
         if let Err(e) = engine.edit(label, shape, vec![op], self.edit_mode, self.symmetry) {
             self.notifications.error(format!("{e:#}"));
         }

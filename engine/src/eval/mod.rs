@@ -89,7 +89,7 @@ impl Method {
         for part in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
             let Some(m) = Method::from_name(part) else {
                 return Err(Error::Invalid(format!(
-                    "unknown method {part:?} (expected composite, model, wavelet or geometry)"
+                    "unknown method {part:?} (expected composite, model, wavelet, geometry or symmetric)"
                 )));
             };
             wanted.push(m);
