@@ -24,6 +24,9 @@ pub struct DocState {
     pub mesh: Arc<TriMesh>,
     /// The engine's view of the shape (latent included), once encoded; edits need it.
     pub shape: Option<Arc<ShapeState>>,
+    /// The surface's bounding box (canonical frame), `None` when it is empty: measured once
+    /// here, shown every frame.
+    pub bounds: Option<(glam::Vec3, glam::Vec3)>,
 }
 
 impl DocState {
@@ -33,6 +36,7 @@ impl DocState {
         Self {
             id: NEXT_STATE_ID.fetch_add(1, Ordering::Relaxed),
             volume,
+            bounds: mesh.bounds(),
             mesh,
             shape: None,
         }
@@ -43,6 +47,7 @@ impl DocState {
         Self {
             id: NEXT_STATE_ID.fetch_add(1, Ordering::Relaxed),
             volume: shape.volume.clone(),
+            bounds: shape.mesh.bounds(),
             mesh: shape.mesh.clone(),
             shape: Some(Arc::new(shape)),
         }
@@ -132,11 +137,7 @@ impl Document {
     /// The present shape's bounding-box size in the opened file's own units (the canonical
     /// surface's extent through the document's frame); `None` for an empty surface.
     pub fn size_in_input_units(&self) -> Option<glam::Vec3> {
-        let positions = &self.current().mesh.positions;
-        let first = *positions.first()?;
-        let (lo, hi) = positions
-            .iter()
-            .fold((first, first), |(lo, hi), &p| (lo.min(p), hi.max(p)));
+        let (lo, hi) = self.current().bounds?;
         Some((hi - lo) / self.frame.scale)
     }
 

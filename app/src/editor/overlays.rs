@@ -3,6 +3,7 @@
 //! the drag's handle, target and arrow, the gizmo of the region operation).
 
 use super::*;
+use cns_edit_engine::geometry::volume::mirror_index;
 
 const HOVER_COLOR: egui::Color32 = egui::Color32::from_rgb(250, 250, 250);
 const HANDLE_COLOR: egui::Color32 = egui::Color32::from_rgb(255, 210, 40);
@@ -43,55 +44,15 @@ impl EditorApp {
 /// added: the region Symmetric mode will act on.
 fn mirrored_union(texels: &[u8], n: usize, axis: MirrorAxis) -> Vec<u8> {
     (0..texels.len())
-        .map(|idx| {
-            let mut c = [idx / (n * n), (idx / n) % n, idx % n];
-            c[axis.index()] = n - 1 - c[axis.index()];
-            texels[idx].max(texels[(c[0] * n + c[1]) * n + c[2]])
-        })
+        .map(|idx| texels[idx].max(texels[mirror_index(n, idx, axis.index())]))
         .collect()
 }
 
 /// `m` in a fainter colour (the mirrored markers of Symmetric mode).
-fn dim(m: Marker) -> Marker {
-    let fade = |c: egui::Color32| c.gamma_multiply(0.55);
-    match m {
-        Marker::Point { at, color, radius } => Marker::Point {
-            at,
-            color: fade(color),
-            radius,
-        },
-        Marker::Ring { at, radius, color } => Marker::Ring {
-            at,
-            radius,
-            color: fade(color),
-        },
-        Marker::Circle {
-            at,
-            axis,
-            radius,
-            color,
-        } => Marker::Circle {
-            at,
-            axis,
-            radius,
-            color: fade(color),
-        },
-        Marker::Line { from, to, color } => Marker::Line {
-            from,
-            to,
-            color: fade(color),
-        },
-        Marker::Arrow { from, to, color } => Marker::Arrow {
-            from,
-            to,
-            color: fade(color),
-        },
-        Marker::Box { min, max, color } => Marker::Box {
-            min,
-            max,
-            color: fade(color),
-        },
-    }
+fn dim(mut m: Marker) -> Marker {
+    let color = m.color_mut();
+    *color = color.gamma_multiply(0.55);
+    m
 }
 
 /// The markers drawn over the viewport for the tool state: the hovered surface point (and

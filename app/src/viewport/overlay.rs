@@ -95,6 +95,18 @@ pub enum Marker {
 }
 
 impl Marker {
+    /// Its colour.
+    pub fn color_mut(&mut self) -> &mut egui::Color32 {
+        match self {
+            Marker::Point { color, .. }
+            | Marker::Ring { color, .. }
+            | Marker::Circle { color, .. }
+            | Marker::Line { color, .. }
+            | Marker::Arrow { color, .. }
+            | Marker::Box { color, .. } => color,
+        }
+    }
+
     /// The marker with every point mapped by `point` and every direction by `direction`
     /// (Symmetric mode draws the tool's markers again through the mirror).
     pub fn mapped(&self, point: impl Fn(Vec3) -> Vec3, direction: impl Fn(Vec3) -> Vec3) -> Self {

@@ -15,23 +15,24 @@ pub struct Volume {
     pub data: Vec<f32>,
 }
 
+/// The flat index (x-major, as [`Volume::data`]) of the mirror image of cell `idx` of an
+/// `n`^3 grid through the plane `axis = 0` (`axis` 0, 1, 2 for x, y, z): that axis's cell
+/// index `i` becomes `n - 1 - i`. Panics for an axis above 2.
+pub fn mirror_index(n: usize, idx: usize, axis: usize) -> usize {
+    assert!(axis < 3, "axis {axis} is not 0, 1 or 2");
+    let mut c = [idx / (n * n), (idx / n) % n, idx % n];
+    c[axis] = n - 1 - c[axis];
+    (c[0] * n + c[1]) * n + c[2]
+}
+
 impl Volume {
     /// The volume reflected through the plane `x_axis = 0` (`axis` 0, 1, 2 for x, y, z): cell
     /// `i` along that axis takes the value of cell `n - 1 - i` (cell-centred over [-1, 1], so
-    /// the reflection is exact). Panics for an axis above 2.
+    /// the reflection is exact; [`mirror_index`]). Panics for an axis above 2.
     pub fn mirrored(&self, axis: usize) -> Volume {
-        assert!(axis < 3, "axis {axis} is not 0, 1 or 2");
         let n = self.n;
         let data = (0..self.data.len())
-            .map(|idx| {
-                let (i, j, k) = (idx / (n * n), (idx / n) % n, idx % n);
-                let [i, j, k] = match axis {
-                    0 => [n - 1 - i, j, k],
-                    1 => [i, n - 1 - j, k],
-                    _ => [i, j, n - 1 - k],
-                };
-                self.data[(i * n + j) * n + k]
-            })
+            .map(|idx| self.data[mirror_index(n, idx, axis)])
             .collect();
         Volume { n, data }
     }

@@ -31,6 +31,19 @@ pub fn add_channel_bias(x: &Tensor, bias: &Tensor) -> Result<Tensor> {
     x.contiguous()?.apply_op2(&bias.contiguous()?, BiasAdd)
 }
 
+/// Adds `bias[c]` to every voxel of channel `c` of `y` (`[b, c, vol]`, `vol` voxels per
+/// channel), in place, parallel over the channel planes (a convolution's output gets its
+/// bias this way where its kernel does not add it).
+pub(super) fn add_bias_in_place<T: WithDType>(y: &mut [T], bias: &[T], vol: usize) {
+    let c = bias.len();
+    y.par_chunks_mut(vol).enumerate().for_each(|(plane, p)| {
+        let b = bias[plane % c];
+        for v in p {
+            *v += b;
+        }
+    });
+}
+
 /// `(batch, channels, voxels per channel)` of a `[b, c, ...]` layout.
 fn planes(l: &Layout) -> (usize, usize, usize) {
     let d = l.dims();

@@ -39,8 +39,8 @@ use candle_core::{
     CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor, bail,
 };
 use candle_nn::{Init, VarBuilder};
-use rayon::prelude::*;
 
+use super::bias::add_bias_in_place;
 use super::im2col::{ConvGeom, out_len};
 use super::profile::{self, OpKind};
 
@@ -346,16 +346,7 @@ impl CustomOp2 for Conv3dOp {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let _timer = profile::timer(OpKind::ConvForward);
-        let g = geometry(l1.dims(), l2.dims(), cfg_of(&self.g))?;
-        if !l2.is_contiguous() {
-            bail!("conv3d: weight must be contiguous");
-        }
-        let y = match direct::forward(s1, l1, s2, l2, &g, None)? {
-            Some(y) => y,
-            None => dispatch!(s1.dtype(), forward(s1, l1, s2, l2, &g, self.budget))?,
-        };
-        Ok((y, (g.b, g.o, g.od, g.oh, g.ow).into()))
+        self.forward_storage(s1, l1, s2, l2, None)
     }
 
     fn bwd(
@@ -395,44 +386,7 @@ impl CustomOp3 for Conv3dOp {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let _timer = profile::timer(OpKind::ConvForward);
-        let g = geometry(l1.dims(), l2.dims(), cfg_of(&self.g))?;
-        if !l2.is_contiguous() {
-            bail!("conv3d: weight must be contiguous");
-        }
-        if l3.dims() != [g.o] {
-            bail!("conv3d: bias has shape {:?}, expected [{}]", l3.dims(), g.o);
-        }
-        if s3.dtype() != s1.dtype() {
-            bail!(
-                "conv3d: the bias is {:?} but the input {:?}",
-                s3.dtype(),
-                s1.dtype()
-            );
-        }
-        let bias_f32 = match s3 {
-            CpuStorage::F32(_) => Some(super::contiguous_slice(s3, l3, "conv3d", "bias")?),
-            _ => None,
-        };
-        // The direct path adds the bias as it writes each output tile.
-        let y = match direct::forward(s1, l1, s2, l2, &g, bias_f32)? {
-            Some(y) => y,
-            None => {
-                let mut y = dispatch!(s1.dtype(), forward(s1, l1, s2, l2, &g, self.budget))?;
-                let vol = g.out_volume();
-                match &mut y {
-                    CpuStorage::F32(y) => {
-                        add_bias(y, super::contiguous_slice(s3, l3, "conv3d", "bias")?, vol)
-                    }
-                    CpuStorage::F64(y) => {
-                        add_bias(y, super::contiguous_slice(s3, l3, "conv3d", "bias")?, vol)
-                    }
-                    _ => bail!("conv3d: unsupported dtype {:?}", s1.dtype()),
-                }
-                y
-            }
-        };
-        Ok((y, (g.b, g.o, g.od, g.oh, g.ow).into()))
+        self.forward_storage(s1, l1, s2, l2, Some((s3, l3)))
     }
 
     fn bwd(
@@ -453,15 +407,62 @@ impl CustomOp3 for Conv3dOp {
     }
 }
 
-/// Adds `bias[o]` to every voxel of output channel `o` of `y` (`[b, o, vol]`), in place.
-fn add_bias<T: candle_core::WithDType>(y: &mut [T], bias: &[T], vol: usize) {
-    let o = bias.len();
-    y.par_chunks_mut(vol).enumerate().for_each(|(plane, p)| {
-        let b = bias[plane % o];
-        for v in p {
-            *v += b;
+impl Conv3dOp {
+    /// `conv(x, w)`, plus the bias `[o]` when given (both ops' forward): the direct path adds
+    /// it as it writes each output tile, im2col after.
+    fn forward_storage(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        bias: Option<(&CpuStorage, &Layout)>,
+    ) -> Result<(CpuStorage, Shape)> {
+        let _timer = profile::timer(OpKind::ConvForward);
+        let g = geometry(l1.dims(), l2.dims(), cfg_of(&self.g))?;
+        if !l2.is_contiguous() {
+            bail!("conv3d: weight must be contiguous");
         }
-    });
+        if let Some((s3, l3)) = bias {
+            if l3.dims() != [g.o] {
+                bail!("conv3d: bias has shape {:?}, expected [{}]", l3.dims(), g.o);
+            }
+            if s3.dtype() != s1.dtype() {
+                bail!(
+                    "conv3d: the bias is {:?} but the input {:?}",
+                    s3.dtype(),
+                    s1.dtype()
+                );
+            }
+        }
+        let bias_f32 = match bias {
+            Some((s3 @ CpuStorage::F32(_), l3)) => {
+                Some(super::contiguous_slice(s3, l3, "conv3d", "bias")?)
+            }
+            _ => None,
+        };
+        let y = match direct::forward(s1, l1, s2, l2, &g, bias_f32)? {
+            Some(y) => y,
+            None => {
+                let mut y = dispatch!(s1.dtype(), forward(s1, l1, s2, l2, &g, self.budget))?;
+                if let Some((s3, l3)) = bias {
+                    let vol = g.out_volume();
+                    use super::contiguous_slice as slice;
+                    match &mut y {
+                        CpuStorage::F32(y) => {
+                            add_bias_in_place(y, slice(s3, l3, "conv3d", "bias")?, vol)
+                        }
+                        CpuStorage::F64(y) => {
+                            add_bias_in_place(y, slice(s3, l3, "conv3d", "bias")?, vol)
+                        }
+                        _ => bail!("conv3d: unsupported dtype {:?}", s1.dtype()),
+                    }
+                }
+                y
+            }
+        };
+        Ok((y, (g.b, g.o, g.od, g.oh, g.ow).into()))
+    }
 }
 
 fn cfg_of(g: &ConvGeom) -> Conv3dConfig {

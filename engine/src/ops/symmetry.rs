@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{Operation, Region};
 use crate::geometry::Volume;
+use crate::geometry::volume::mirror_index;
 
 /// An axis whose plane through the canonical frame's origin a mirror reflects through.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -76,11 +77,7 @@ impl Region {
             Region::Mask { n, cells } => {
                 let n = *n;
                 let mirrored = (0..cells.len())
-                    .map(|idx| {
-                        let mut c = [idx / (n * n), (idx / n) % n, idx % n];
-                        c[axis.index()] = n - 1 - c[axis.index()];
-                        cells[(c[0] * n + c[1]) * n + c[2]]
-                    })
+                    .map(|idx| cells[mirror_index(n, idx, axis.index())])
                     .collect();
                 Region::Mask { n, cells: mirrored }
             }

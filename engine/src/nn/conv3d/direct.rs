@@ -396,11 +396,7 @@ pub(crate) fn forward(
     let y = if is_pointwise(g) {
         pointwise(isa, x, (g.b, g.c, g.in_volume()), &pack_forward(w, g), g.o).map(|mut y| {
             if let Some(bias) = bias {
-                let vol = g.in_volume();
-                y.par_chunks_mut(vol).enumerate().for_each(|(plane, p)| {
-                    let b = bias[plane % g.o];
-                    p.iter_mut().for_each(|v| *v += b);
-                });
+                super::super::bias::add_bias_in_place(&mut y, bias, g.in_volume());
             }
             y
         })
