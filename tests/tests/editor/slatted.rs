@@ -1,6 +1,6 @@
 //! The three journeys on a slatted park bench of the validation split (`19d52509`, from
 //! `../shared/data/shapenet-bench`: thin slats, 46 pieces at 128^3), through the editor's
-//! real UI as in `editor_journeys.rs`, with the model at few steps (the mechanics and the
+//! real UI as in `journeys.rs`, with the model at few steps (the mechanics and the
 //! composite's guarantees, not the model's quality):
 //!
 //! - opening the file shows the file's own exact TSDF at 128^3, bit for bit (not the
@@ -78,7 +78,7 @@ fn open_bench(test: &str) -> Option<(Harness<'static, EditorApp>, PathBuf)> {
     );
     // The bench is mirror-symmetric, so Symmetric mode came on; these tests check the
     // composite's guarantees for the one operation the user gave (Symmetric mode's mirrored
-    // edits are `editor_symmetry.rs`'s).
+    // edits are `symmetry.rs`'s).
     assert!(
         harness.state().symmetry().is_some(),
         "{:?}",
