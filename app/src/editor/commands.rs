@@ -22,6 +22,8 @@ pub enum Command {
     DeleteRegion,
     /// Clear the painted region.
     ClearRegion,
+    /// Add the parts alike those in the region (the other legs).
+    SelectSimilarParts,
     /// Cancel the running job.
     Cancel,
     /// Frame the shape in the viewport.
@@ -53,6 +55,7 @@ pub const MENUS: [(&str, &[Option<Command>]); 4] = [
             None,
             Some(Command::DeleteRegion),
             Some(Command::ClearRegion),
+            Some(Command::SelectSimilarParts),
             Some(Command::Cancel),
         ],
     ),
@@ -71,7 +74,7 @@ pub const MENUS: [(&str, &[Option<Command>]); 4] = [
 
 impl Command {
     /// Every command.
-    pub const ALL: [Command; 12] = [
+    pub const ALL: [Command; 13] = [
         Self::Open,
         Self::SaveAs,
         Self::Quit,
@@ -79,6 +82,7 @@ impl Command {
         Self::Redo,
         Self::DeleteRegion,
         Self::ClearRegion,
+        Self::SelectSimilarParts,
         Self::Cancel,
         Self::FrameShape,
         Self::SaveScreenshot,
@@ -96,6 +100,7 @@ impl Command {
             Self::Redo => "Redo",
             Self::DeleteRegion => "Delete region",
             Self::ClearRegion => "Clear region",
+            Self::SelectSimilarParts => "Select similar parts",
             Self::Cancel => "Cancel",
             Self::FrameShape => "Frame shape",
             Self::SaveScreenshot => "Save screenshot…",
@@ -118,6 +123,9 @@ impl Command {
             Self::Redo => "Go forward one step in the history",
             Self::DeleteRegion => "Delete the painted region of the shape (Apply with Delete)",
             Self::ClearRegion => "Unpaint the whole region",
+            Self::SelectSimilarParts => {
+                "Add to the region the parts alike those it holds (the other legs of a bench)"
+            }
             Self::Cancel => "Stop the running job; the document stays as it was",
             Self::FrameShape => "Fit the shape in the viewport",
             Self::SaveScreenshot => "Save the viewport as you see it as a PNG image",
@@ -146,7 +154,9 @@ impl Command {
                 Key::P,
             )),
             Self::KeyboardShortcuts => plain(Key::F1),
-            Self::Quit | Self::ClearRegion | Self::SaveScreenshot => None,
+            Self::Quit | Self::ClearRegion | Self::SelectSimilarParts | Self::SaveScreenshot => {
+                None
+            }
         }
     }
 
@@ -173,6 +183,7 @@ impl EditorApp {
             Command::Redo => !busy && self.doc.history.can_redo(),
             Command::DeleteRegion => !busy,
             Command::ClearRegion => !self.tools.mask.is_empty(),
+            Command::SelectSimilarParts => !busy && !self.tools.mask.is_empty(),
             Command::Cancel => busy,
             Command::SaveScreenshot => self.viewport_rect.is_some() && self.screenshot.is_none(),
         }
@@ -199,6 +210,10 @@ impl EditorApp {
                 self.apply();
             }
             Command::ClearRegion => self.tools.mask.clear(),
+            Command::SelectSimilarParts => {
+                let added = self.select_similar_parts();
+                tracing::info!(added, "selected similar parts");
+            }
             Command::Cancel => self.cancel(),
             Command::FrameShape => self.viewport.request_frame(),
             Command::SaveScreenshot => self.screenshot_dialog(ctx),

@@ -72,6 +72,10 @@ impl EditorApp {
                     });
                     Some(Gesture::Dragging)
                 }
+                (Tool::Part, Some(hit)) => {
+                    self.select_part_at(hit.point, shift);
+                    None
+                }
                 (Tool::Pivot, Some(hit)) => {
                     self.tools.pivot = Some(hit.point);
                     None

@@ -48,6 +48,7 @@ mod jobs;
 mod overlays;
 mod palette;
 mod panels;
+mod part_select;
 mod screenshot;
 
 pub use commands::Command;
@@ -216,6 +217,8 @@ pub struct EditorApp {
     symmetry: Option<MirrorAxis>,
     /// The document's best mirror plane and its mirror IoU, measured when it was opened.
     mirror_plane: Option<(MirrorAxis, f64)>,
+    /// The parts of the document state with this id, once the Select-part tool needed them.
+    parts: Option<(u64, Arc<cns_edit_engine::geometry::parts::Parts>)>,
     /// The recent files and the last folder (the other persisted settings live in the
     /// tools, the Result setting and the viewport; [`EditorApp::settings`] gathers them).
     settings: Settings,
@@ -323,6 +326,7 @@ impl EditorApp {
             screenshot: None,
             symmetry: None,
             mirror_plane: None,
+            parts: None,
         };
         let settings = init
             .settings
@@ -455,6 +459,11 @@ impl EditorApp {
         let rect = self.viewport_rect?;
         let aspect = rect.width() / rect.height().max(1.0);
         crate::viewport::overlay::project(self.viewport.camera.clip_from_world(aspect), rect, p)
+    }
+
+    /// Where the viewport's camera is, world units.
+    pub fn camera_eye(&self) -> Vec3 {
+        self.viewport.camera.eye()
     }
 
     /// Milliseconds the last frame's UI code took (the engine runs elsewhere).

@@ -65,6 +65,10 @@ impl EditorApp {
                     ui.label("Press on the surface to place a handle.");
                 }
             },
+            Tool::Part => {
+                ui.checkbox(&mut self.tools.erase, "Erase");
+                self.command_button(ui, Command::SelectSimilarParts);
+            }
             Tool::Orbit | Tool::Pivot => {}
         }
         if let Some((axis, iou)) = self.mirror_plane {

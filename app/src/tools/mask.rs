@@ -130,6 +130,29 @@ impl RegionMask {
         changed
     }
 
+    /// Sets the cells for which `pick` is true (x-major index): added to the region, or
+    /// with `erase` removed from it; with `replace` the region is first cleared (ignored when
+    /// erasing). Returns how many cells changed.
+    pub fn select(&mut self, pick: impl Fn(usize) -> bool, replace: bool, erase: bool) -> usize {
+        let mut changed = 0;
+        for (index, cell) in self.cells.iter_mut().enumerate() {
+            let picked = pick(index);
+            let value = if erase {
+                *cell && !picked
+            } else {
+                picked || (*cell && !replace)
+            };
+            if *cell != value {
+                *cell = value;
+                changed += 1;
+            }
+        }
+        if changed > 0 {
+            self.revision += 1;
+        }
+        changed
+    }
+
     /// Clears the mask.
     pub fn clear(&mut self) {
         if !self.is_empty() {
@@ -218,6 +241,21 @@ mod tests {
         assert_eq!(m.texels().iter().filter(|&&t| t == 255).count(), 1);
         m.clear();
         assert!(m.is_empty() && m.bounds().is_none());
+    }
+
+    #[test]
+    fn select_replaces_adds_and_erases() {
+        let mut m = RegionMask::new(4);
+        assert_eq!(m.select(|i| i < 10, true, false), 10);
+        assert_eq!(m.select(|i| (5..20).contains(&i), false, false), 10);
+        assert_eq!(m.count(), 20);
+        let rev = m.revision();
+        assert_eq!(m.select(|i| i < 20, false, false), 0);
+        assert_eq!(m.revision(), rev);
+        assert_eq!(m.select(|i| i < 5, false, true), 5);
+        assert_eq!(m.count(), 15);
+        assert_eq!(m.select(|i| i == 63, true, false), 16);
+        assert!(m.cells()[63] && m.count() == 1);
     }
 
     #[test]

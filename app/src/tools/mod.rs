@@ -24,6 +24,8 @@ pub enum Tool {
     Brush,
     /// Drag a box on the surface to add it to the region.
     Box,
+    /// Click a part (a leg, a slat, the seat) to select it as the region.
+    Part,
     /// Press on a surface point (the handle) and drag it to a target.
     Drag,
     /// Click on the surface to place the anchor (resize) or pivot (rotate).
@@ -32,7 +34,14 @@ pub enum Tool {
 
 impl Tool {
     /// Every tool, in panel order.
-    pub const ALL: [Tool; 5] = [Tool::Orbit, Tool::Brush, Tool::Box, Tool::Drag, Tool::Pivot];
+    pub const ALL: [Tool; 6] = [
+        Tool::Orbit,
+        Tool::Brush,
+        Tool::Box,
+        Tool::Part,
+        Tool::Drag,
+        Tool::Pivot,
+    ];
 
     /// The button label.
     pub fn label(self) -> &'static str {
@@ -40,6 +49,7 @@ impl Tool {
             Tool::Orbit => "Orbit",
             Tool::Brush => "Brush",
             Tool::Box => "Box region",
+            Tool::Part => "Select part",
             Tool::Drag => "Drag",
             Tool::Pivot => "Anchor / pivot",
         }
@@ -56,6 +66,9 @@ impl Tool {
             }
             Tool::Box => {
                 "Box region: drag across the surface to add the box between the two points to the region."
+            }
+            Tool::Part => {
+                "Select part: click a part to make it the region (Shift+click adds, Erase removes); Select similar parts adds the parts alike it."
             }
             Tool::Drag => {
                 "Drag: press on a surface point and drag to its target (camera plane; Shift: along the main axis)."

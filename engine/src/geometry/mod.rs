@@ -11,6 +11,7 @@ pub mod frame;
 pub mod import;
 pub mod marching_cubes;
 pub mod mesh;
+pub mod parts;
 pub mod pipeline;
 pub mod primitives;
 pub mod tsdf;

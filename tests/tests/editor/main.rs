@@ -1,12 +1,13 @@
 //! The editor's end-to-end tests, one test binary (each binary links the whole app, so one
-//! binary instead of six keeps the suite's build small and its links few): the three journeys
-//! and the viewport handles (`journeys`), commands, palette, settings and screenshots
-//! (`commands`), the preview renderer (`preview`), crash recovery (`recovery`), the slatted
-//! bench's edits (`slatted`) and Symmetric mode (`symmetry`).
+//! binary instead of seven keeps the suite's build small and its links few): the three
+//! journeys and the viewport handles (`journeys`), commands, palette, settings and screenshots
+//! (`commands`), the Select-part tool (`parts`), the preview renderer (`preview`), crash
+//! recovery (`recovery`), the slatted bench's edits (`slatted`) and Symmetric mode
+//! (`symmetry`).
 
 mod commands;
 mod journeys;
-
+mod parts;
 mod preview;
 mod recovery;
 mod slatted;
