@@ -11,8 +11,10 @@ use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::representation::RepresentationConfig;
 use cns_edit_engine::edit::backend::{EngineBackend, EngineRequest};
 use cns_edit_engine::edit::composite::CompositeMode;
+use cns_edit_engine::edit::model_fit::{FitLimits, ModelFit};
 use cns_edit_engine::edit::{EditConfig, EditEngine, ShapeLatent, ShapeState};
 use cns_edit_engine::geometry::Volume;
+use cns_edit_engine::model::prior::LatentPrior;
 use cns_edit_engine::model::weights::ShapeModel;
 use cns_edit_engine::ops::Operation;
 use cns_edit_engine::ops::symmetry::MirrorAxis;
@@ -40,6 +42,41 @@ pub struct LoadedModel {
     engine: EditEngine,
     /// The folder it came from.
     pub dir: PathBuf,
+    /// What opened shapes are judged by (the code prior and the validation split's limits).
+    pub fit: FitReference,
+}
+
+/// How the editor tells whether the model knows an opened shape: the model's code prior and
+/// the limits measured on its validation split (`cns-edit fit-limits`), each when the model
+/// folder has them.
+#[derive(Clone, Debug, Default)]
+pub struct FitReference {
+    /// The code prior (`prior.safetensors`).
+    pub prior: Option<LatentPrior>,
+    /// The limits (`fit_limits.json`).
+    pub limits: Option<FitLimits>,
+}
+
+impl FitReference {
+    /// Reads what `dir` has; a missing or unreadable file leaves its part out (logged).
+    pub fn load(dir: &Path) -> Self {
+        let prior = LatentPrior::load(dir)
+            .inspect_err(|e| tracing::warn!("no code prior for the fit check: {e}"))
+            .ok();
+        let limits = FitLimits::load(dir)
+            .inspect_err(|e| tracing::warn!("no fit limits: {e}"))
+            .ok()
+            .flatten();
+        Self { prior, limits }
+    }
+
+    /// How well the model knows `state` (just loaded), and why it falls outside the limits
+    /// when it does.
+    pub fn judge(&self, state: &ShapeState) -> (ModelFit, Option<String>) {
+        let fit = ModelFit::of(state, self.prior.as_ref());
+        let why = self.limits.as_ref().and_then(|l| l.judge(&fit));
+        (fit, why)
+    }
 }
 
 impl LoadedModel {
@@ -56,6 +93,7 @@ impl LoadedModel {
         Ok(Self {
             engine,
             dir: dir.to_path_buf(),
+            fit: FitReference::load(dir),
         })
     }
 
@@ -119,6 +157,8 @@ pub enum JobResult {
 pub struct EngineLink {
     worker: Worker<EngineRequest, ShapeState>,
     resolution: usize,
+    category: String,
+    fit: FitReference,
     running: Option<RunningJob>,
     /// The newest preview mesh of the running edit.
     pub preview: Option<Arc<cns_edit_engine::geometry::TriMesh>>,
@@ -129,10 +169,14 @@ impl EngineLink {
     /// `ctx.request_repaint()`).
     pub fn start(model: LoadedModel, wake: impl Fn() + Send + Sync + 'static) -> Result<Self> {
         let resolution = model.resolution();
+        let category = model.category().to_owned();
+        let fit = model.fit;
         let worker = Worker::spawn(EngineBackend::new(model.engine), wake)?;
         Ok(Self {
             worker,
             resolution,
+            category,
+            fit,
             running: None,
             preview: None,
         })
@@ -141,6 +185,16 @@ impl EngineLink {
     /// The TSDF resolution the model works at.
     pub fn resolution(&self) -> usize {
         self.resolution
+    }
+
+    /// The shape category the model was trained on.
+    pub fn category(&self) -> &str {
+        &self.category
+    }
+
+    /// What opened shapes are judged by.
+    pub fn fit_reference(&self) -> &FitReference {
+        &self.fit
     }
 
     /// The job in flight.

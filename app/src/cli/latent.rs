@@ -64,12 +64,21 @@ pub struct DecodeArgs {
 }
 
 fn engine(model: Option<&PathBuf>, refine_steps: Option<usize>) -> Result<EditEngine> {
-    let (_, model) = crate::assets::load_model(model.map(PathBuf::as_path), "bench")?;
+    Ok(engine_with_fit(model, refine_steps)?.0)
+}
+
+/// The engine and what opened shapes are judged by (the model folder's prior and limits).
+fn engine_with_fit(
+    model: Option<&PathBuf>,
+    refine_steps: Option<usize>,
+) -> Result<(EditEngine, crate::engine_link::FitReference)> {
+    let (dir, model) = crate::assets::load_model(model.map(PathBuf::as_path), "bench")?;
     let mut config = EditConfig::default();
     if let Some(steps) = refine_steps {
         config.refine_steps = steps;
     }
-    Ok(EditEngine::new(model, config)?)
+    let fit = crate::engine_link::FitReference::load(&dir);
+    Ok((EditEngine::new(model, config)?, fit))
 }
 
 /// Runs `cns-edit encode`.
@@ -88,8 +97,19 @@ pub fn encode(args: &EncodeArgs) -> Result<()> {
             bail!("{}: file exists (use --force to overwrite)", path.display());
         }
     }
-    let engine = engine(args.model.as_ref(), args.refine_steps)?;
+    let (engine, fit) = engine_with_fit(args.model.as_ref(), args.refine_steps)?;
     let state = load_input(&engine, &args.input, args.res)?;
+    let (measured, unfamiliar) = fit.judge(&state);
+    println!(
+        "model fit: reconstruction IoU {:.4}, code distance {}",
+        measured.recon_iou,
+        measured
+            .code_distance
+            .map_or("-".into(), |d| format!("{d:.3}"))
+    );
+    if let Some(why) = unfamiliar {
+        println!("warning: the model does not know this shape well: {why}");
+    }
     let latent_bytes = state.latent.encode(Some(&state.volume), &args.out)?;
     match &args.mesh {
         Some(mesh) => {

@@ -14,6 +14,7 @@ pub mod edit;
 pub mod eval;
 pub mod eval_recon;
 pub mod export_model;
+pub mod fit_limits;
 pub mod latent;
 pub mod render;
 pub mod sample;
@@ -58,6 +59,9 @@ pub enum Command {
     ExportModel(crate::cli::export_model::ExportArgs),
     /// Reconstruct the validation split and report IoU, Chamfer distance and time per shape.
     EvalRecon(crate::cli::eval_recon::EvalReconArgs),
+    /// Measure how well the model knows its validation shapes; write the limits the editor
+    /// judges opened shapes by.
+    FitLimits(crate::cli::fit_limits::FitLimitsArgs),
     /// Run an edit benchmark suite with our method and the baselines: CSV, markdown, renders.
     Eval(crate::cli::eval::EvalArgs),
     /// Draw new shapes from a model's prior: meshes and a PNG grid.
@@ -102,6 +106,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Decode(args) => crate::cli::latent::decode(&args),
         Command::ExportModel(args) => crate::cli::export_model::export_model(&args),
         Command::EvalRecon(args) => crate::cli::eval_recon::eval_recon(&args),
+        Command::FitLimits(args) => crate::cli::fit_limits::fit_limits(&args),
         Command::Eval(args) => crate::cli::eval::eval(&args),
         Command::Sample(args) => crate::cli::sample::sample(&args),
         Command::Render(args) => crate::cli::render::render(&args),

@@ -116,6 +116,7 @@ impl EditorApp {
         self.tools.drag = None;
         self.tools.pivot = None;
         self.gesture = None;
+        self.model_fit = None;
         self.detect_symmetry();
     }
 

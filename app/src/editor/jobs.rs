@@ -91,11 +91,28 @@ impl EditorApp {
         match result {
             JobResult::Done(JobKind::Encode(label), shape, secs) => {
                 if self.encoding_for.take() == Some(self.doc.current().id) {
+                    let (fit, unfamiliar) = engine.fit_reference().judge(&shape);
+                    let category = engine.category().to_owned();
                     self.doc
                         .replace_current(label, DocState::from_shape(*shape));
                     self.show_current(false);
                     self.notifications
                         .info(format!("Ready to edit ({secs:.1} s)."));
+                    tracing::info!(
+                        recon_iou = fit.recon_iou,
+                        code_distance = fit.code_distance,
+                        unfamiliar = unfamiliar.is_some(),
+                        "how well the model knows the shape"
+                    );
+                    if let Some(why) = &unfamiliar {
+                        self.notifications
+                            .push(Level::Warning, unfamiliar_message(&category, why));
+                    }
+                    self.model_fit = Some(FitReport {
+                        fit,
+                        unfamiliar,
+                        category,
+                    });
                 }
             }
             JobResult::Done(JobKind::Edit(label), shape, secs) => {
@@ -166,4 +183,24 @@ pub(super) fn kind_label(kind: &JobKind) -> String {
         JobKind::Edit(label) => label.clone(),
         JobKind::Decode(path) => format!("Decoding {}", path.display()),
     }
+}
+
+/// How well the model knows the document's shape, measured when it was encoded.
+#[derive(Clone, Debug)]
+pub(super) struct FitReport {
+    /// The measures.
+    pub fit: cns_edit_engine::edit::model_fit::ModelFit,
+    /// Why the shape lies outside the model's limits, when it does.
+    pub unfamiliar: Option<String>,
+    /// The category the model knows.
+    pub category: String,
+}
+
+/// The warning shown when the model does not know the shape: what it means and the way out.
+pub(super) fn unfamiliar_message(category: &str, why: &str) -> String {
+    format!(
+        "The {category} model does not know this shape well: {why}. Edits keep your shape \
+         exactly outside the region, but what the model adds around an edit may look like a \
+         {category}; the Result setting Geometry only edits without the model."
+    )
 }

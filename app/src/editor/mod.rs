@@ -217,6 +217,8 @@ pub struct EditorApp {
     symmetry: Option<MirrorAxis>,
     /// The document's best mirror plane and its mirror IoU, measured when it was opened.
     mirror_plane: Option<(MirrorAxis, f64)>,
+    /// How well the model knows the document's shape (measured when it was encoded).
+    model_fit: Option<jobs::FitReport>,
     /// The parts of the document state with this id, once the Select-part tool needed them.
     parts: Option<(u64, Arc<cns_edit_engine::geometry::parts::Parts>)>,
     /// The recent files and the last folder (the other persisted settings live in the
@@ -327,6 +329,7 @@ impl EditorApp {
             symmetry: None,
             mirror_plane: None,
             parts: None,
+            model_fit: None,
         };
         let settings = init
             .settings
@@ -459,6 +462,24 @@ impl EditorApp {
         let rect = self.viewport_rect?;
         let aspect = rect.width() / rect.height().max(1.0);
         crate::viewport::overlay::project(self.viewport.camera.clip_from_world(aspect), rect, p)
+    }
+
+    /// The model's reconstruction IoU of the document's shape and, when it falls outside the
+    /// model's limits, why (measured when the shape was encoded).
+    pub fn model_fit(&self) -> Option<(f64, Option<&str>)> {
+        self.model_fit
+            .as_ref()
+            .map(|r| (r.fit.recon_iou, r.unfamiliar.as_deref()))
+    }
+
+    /// What an edit's result is made of (the Result setting beside Apply).
+    pub fn edit_mode(&self) -> CompositeMode {
+        self.edit_mode
+    }
+
+    /// Sets the Result setting.
+    pub fn set_edit_mode(&mut self, mode: CompositeMode) {
+        self.edit_mode = mode;
     }
 
     /// Where the viewport's camera is, world units.

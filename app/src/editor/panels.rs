@@ -162,6 +162,24 @@ impl EditorApp {
                     .response
                     .on_hover_text("What the result is made of");
             });
+            if let Some(report) = &self.model_fit
+                && let Some(why) = &report.unfamiliar
+                && self.edit_mode != CompositeMode::Geometry
+            {
+                let text = jobs::unfamiliar_message(&report.category, why);
+                ui.colored_label(
+                    ui.visuals().warn_fg_color,
+                    "The model does not know this shape well.",
+                )
+                .on_hover_text(text);
+                if ui
+                    .button("Use Geometry only")
+                    .on_hover_text("Edit without the model: the exact geometric edit alone")
+                    .clicked()
+                {
+                    self.edit_mode = CompositeMode::Geometry;
+                }
+            }
         });
         self.job_ui(ui);
     }
@@ -273,6 +291,31 @@ impl EditorApp {
                 ""
             };
             ui.label(format!("{}³ TSDF, {encoded}{dirty}", state.volume.n));
+            if let Some(report) = &self.model_fit {
+                ui.separator();
+                let text = format!("Model fit IoU {:.2}", report.fit.recon_iou);
+                let hover = match &report.unfamiliar {
+                    Some(why) => jobs::unfamiliar_message(&report.category, why),
+                    None => format!(
+                        "How well the {} model reconstructs this shape (occupancy IoU of its \
+                         decode at the model's resolution){}: within what it knows",
+                        report.category,
+                        report
+                            .fit
+                            .code_distance
+                            .map_or(String::new(), |d| format!(", code distance {d:.2}"))
+                    ),
+                };
+                if report.unfamiliar.is_some() {
+                    ui.colored_label(
+                        ui.visuals().warn_fg_color,
+                        format!("{text} · unfamiliar shape"),
+                    )
+                    .on_hover_text(hover);
+                } else {
+                    ui.label(text).on_hover_text(hover);
+                }
+            }
             if let Some(size) = self.doc.size_in_input_units() {
                 ui.separator();
                 ui.label(format!(

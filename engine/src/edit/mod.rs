@@ -12,6 +12,7 @@
 pub mod backend;
 pub mod composite;
 pub mod latent;
+pub mod model_fit;
 pub mod session_file;
 pub mod spec;
 

@@ -66,6 +66,45 @@ pub fn cuboid(min: Vec3, max: Vec3) -> TriMesh {
     TriMesh::new(positions, triangles)
 }
 
+/// A closed cylinder about the Y axis through `center`: `radius`, `height`, `segments` sides,
+/// outward CCW.
+pub fn cylinder(center: Vec3, radius: f32, height: f32, segments: usize) -> TriMesh {
+    let segments = segments.max(3);
+    let half = 0.5 * height;
+    let mut positions = Vec::with_capacity(2 * segments + 2);
+    for s in 0..segments {
+        let a = TAU * s as f32 / segments as f32;
+        let (x, z) = (radius * a.cos(), radius * a.sin());
+        positions.push(center + Vec3::new(x, -half, z));
+        positions.push(center + Vec3::new(x, half, z));
+    }
+    positions.push(center - Vec3::Y * half);
+    positions.push(center + Vec3::Y * half);
+    let (bottom, top) = ((2 * segments) as u32, (2 * segments + 1) as u32);
+    let mut triangles = Vec::with_capacity(4 * segments);
+    for s in 0..segments {
+        let (a, b) = ((2 * s) as u32, (2 * ((s + 1) % segments)) as u32);
+        triangles.push([a, a + 1, b + 1]);
+        triangles.push([a, b + 1, b]);
+        triangles.push([bottom, a, b]);
+        triangles.push([top, b + 1, a + 1]);
+    }
+    TriMesh::new(positions, triangles)
+}
+
+/// Several closed meshes as one (overlapping parts stay separate shells: the TSDF takes
+/// their union).
+pub fn soup(parts: impl IntoIterator<Item = TriMesh>) -> TriMesh {
+    let mut mesh = TriMesh::default();
+    for part in parts {
+        let base = mesh.positions.len() as u32;
+        mesh.positions.extend(part.positions);
+        mesh.triangles
+            .extend(part.triangles.iter().map(|t| t.map(|i| i + base)));
+    }
+    mesh
+}
+
 /// A torus about the Y axis: ring radius `major`, tube radius `minor`, outward CCW.
 pub fn torus(center: Vec3, major: f32, minor: f32, rings: usize, sides: usize) -> TriMesh {
     let mut positions = Vec::with_capacity(rings * sides);
@@ -140,15 +179,7 @@ pub fn demo_shape(category: &str) -> TriMesh {
 
 /// Boxes `(min, max)` as one mesh of overlapping closed cuboids.
 fn box_soup(boxes: &[(Vec3, Vec3)]) -> TriMesh {
-    let mut mesh = TriMesh::default();
-    for &(lo, hi) in boxes {
-        let part = cuboid(lo, hi);
-        let base = mesh.positions.len() as u32;
-        mesh.positions.extend(part.positions);
-        mesh.triangles
-            .extend(part.triangles.iter().map(|t| t.map(|i| i + base)));
-    }
-    mesh
+    soup(boxes.iter().map(|&(lo, hi)| cuboid(lo, hi)))
 }
 
 /// Exact signed distance to a sphere.
@@ -181,6 +212,7 @@ mod tests {
             sphere(Vec3::ZERO, 0.5, 16, 32),
             cuboid(Vec3::splat(-0.3), Vec3::new(0.4, 0.2, 0.5)),
             torus(Vec3::ZERO, 0.5, 0.2, 32, 16),
+            cylinder(Vec3::new(0.1, 0.0, -0.2), 0.3, 0.8, 24),
         ] {
             let s = m.stats();
             assert!(s.watertight, "{s:?}");

@@ -83,6 +83,26 @@ impl LatentPrior {
         })
     }
 
+    /// How far code `z` lies from the prior: the Mahalanobis distance over the square root of
+    /// the dimension (about 1 for a code drawn from the prior, larger the further out), or
+    /// `None` when `z` has another length.
+    pub fn code_distance(&self, z: &[f32]) -> Option<f64> {
+        let d = self.dim();
+        if z.len() != d {
+            return None;
+        }
+        // Solve L y = z - mean by forward substitution; the distance squared is |y|^2.
+        let mut y = vec![0f64; d];
+        for i in 0..d {
+            let mut v = f64::from(z[i]) - f64::from(self.mean[i]);
+            for (j, yj) in y.iter().enumerate().take(i) {
+                v -= f64::from(self.scale_tril[i * d + j]) * yj;
+            }
+            y[i] = v / f64::from(self.scale_tril[i * d + i]);
+        }
+        Some((y.iter().map(|v| v * v).sum::<f64>() / d as f64).sqrt())
+    }
+
     /// Draws `count` codes as a `[count, d]` tensor.
     pub fn sample(
         &self,
@@ -220,6 +240,33 @@ mod tests {
         assert!((v1 - 1.25).abs() < 0.12, "var(z1) = {v1}");
         // The constant dimension keeps only the variance floor (1e-6 of the mean variance).
         assert!(rows.iter().all(|r| (r[2] - 3.0).abs() < 1e-2));
+    }
+
+    #[test]
+    fn code_distance_is_about_one_for_its_own_samples_and_grows_outside() {
+        let mut rng = SeededRng::new(9);
+        let codes: Vec<Vec<f32>> = (0..3000)
+            .map(|_| {
+                let (a, b) = rng.standard_normal_pair();
+                vec![2.0 * a as f32, (a + 0.1 * b) as f32 - 1.0]
+            })
+            .collect();
+        let prior = LatentPrior::fit(&codes, 0.0).unwrap();
+        let mean_sq = codes
+            .iter()
+            .map(|c| prior.code_distance(c).unwrap().powi(2))
+            .sum::<f64>()
+            / codes.len() as f64;
+        assert!(
+            (mean_sq - 1.0).abs() < 0.05,
+            "mean squared distance {mean_sq}"
+        );
+        assert_eq!(prior.code_distance(&prior.mean.clone()), Some(0.0));
+        // Along the correlation the spread is wide; across it a small step is far out.
+        let along = prior.code_distance(&[2.0, 0.0]).unwrap();
+        let across = prior.code_distance(&[0.0, -0.5]).unwrap();
+        assert!(across > 2.0 * along, "along {along}, across {across}");
+        assert_eq!(prior.code_distance(&[0.0]), None);
     }
 
     #[test]

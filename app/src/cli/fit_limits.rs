@@ -1,0 +1,121 @@
+//! `cns-edit fit-limits`: measures how well a model knows the shapes of its validation split
+//! (never trained on), each loaded through the editor's own path (encoder, z refinement, x_t,
+//! decode, with the default edit settings), and with `--write` stores the limits the editor
+//! judges opened shapes by ([`FitLimits`], `fit_limits.json` in the model folder).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use cns_edit_engine::data::representation;
+use cns_edit_engine::edit::model_fit::{FitLimits, LIMITS_FILE, ModelFit};
+use cns_edit_engine::edit::{EditConfig, EditEngine};
+use cns_edit_engine::model::prior::LatentPrior;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::cli::dataset::load_dataset;
+
+/// Arguments of `cns-edit fit-limits`.
+#[derive(Debug, Args)]
+pub struct FitLimitsArgs {
+    /// Model folder (default: the shipped bench model); its category picks the data.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The data folder (holding `shapenet-bench/`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Dataset cache folder (default: `~/.cache/cns-edit`).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Measure only the first N validation shapes.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Load only the first N shapes of the dataset (quick checks).
+    #[arg(long)]
+    pub max_shapes: Option<usize>,
+    /// Write the limits into the model folder (`fit_limits.json`).
+    #[arg(long)]
+    pub write: bool,
+    /// Replace a `fit_limits.json` already there.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// Runs `cns-edit fit-limits`.
+pub fn fit_limits(args: &FitLimitsArgs) -> Result<()> {
+    let (dir, model) = crate::assets::load_model(args.model.as_deref(), "bench")?;
+    let prior = match LatentPrior::load(&dir) {
+        Ok(prior) => Some(prior),
+        Err(e) => {
+            tracing::warn!("no code prior, the IoU alone is measured: {e}");
+            None
+        }
+    };
+    if args.write && !args.force && dir.join(LIMITS_FILE).exists() {
+        bail!(
+            "{} exists: pass --force to replace it",
+            dir.join(LIMITS_FILE).display()
+        );
+    }
+    let rep = model.config.representation.clone();
+    let dataset = load_dataset(
+        &args.data,
+        &model.config.category,
+        args.cache.as_deref(),
+        &rep,
+        args.max_shapes,
+    )?;
+    let split = dataset.validation();
+    let count = args.limit.unwrap_or(split.len()).min(split.len());
+    if count == 0 {
+        bail!("the validation split is empty");
+    }
+    let engine = EditEngine::new(model, EditConfig::default())?;
+    let bar = ProgressBar::new(count as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "fit-limits [{bar:30}] {pos}/{len} shapes ({elapsed}, eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let mut fits = Vec::with_capacity(count);
+    for i in 0..count {
+        let shape = representation::decode(split.coarse(i), Some(split.fine(i)), &rep)?;
+        let state = engine
+            .from_volume(&shape, &mut |_, _| Ok(()))
+            .with_context(|| format!("loading validation shape {}", split.ids()[i]))?;
+        let fit = ModelFit::of(&state, prior.as_ref());
+        bar.suspend(|| {
+            println!(
+                "{:<40} IoU {:.4}  code distance {}",
+                split.ids()[i],
+                fit.recon_iou,
+                fit.code_distance.map_or("-".into(), |d| format!("{d:.3}"))
+            )
+        });
+        fits.push(fit);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let limits = FitLimits::from_fits(&fits)?;
+    println!(
+        "{count} validation shapes, model {}: IoU median {:.4}, limit {:.4}; code distance median {}, limit {}",
+        dir.display(),
+        limits.median_recon_iou,
+        limits.min_recon_iou,
+        limits
+            .median_code_distance
+            .map_or("-".into(), |d| format!("{d:.3}")),
+        limits
+            .max_code_distance
+            .map_or("-".into(), |d| format!("{d:.3}")),
+    );
+    if args.write {
+        limits
+            .save(&dir, args.force)
+            .with_context(|| format!("writing {}", dir.join(LIMITS_FILE).display()))?;
+        println!("wrote {}", dir.join(LIMITS_FILE).display());
+    }
+    Ok(())
+}

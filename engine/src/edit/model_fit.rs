@@ -1,0 +1,216 @@
+//! How well the model knows a shape, measured when the shape is loaded: its reconstruction
+//! IoU (the latent's decode against the shape itself, at the model's resolution) and how far
+//! its code lies from the code prior. A model trained on benches pushes an airplane toward a
+//! bench; the editor says so instead of editing silently.
+//!
+//! The limits are not guessed: `cns-edit fit-limits` loads every validation shape (never
+//! trained on) through the editor's own load path and writes [`FitLimits`] into the model
+//! folder ([`LIMITS_FILE`]) from the spread it measured. A shape is unfamiliar when its IoU is
+//! below what all but [`TAIL`] of the validation shapes reach, or its code further out than
+//! all but that share of theirs.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::ShapeState;
+use crate::geometry::atomic::write_atomic;
+use crate::measure;
+use crate::model::prior::LatentPrior;
+use crate::{Error, Result};
+
+/// File name of the limits inside a model folder.
+pub const LIMITS_FILE: &str = "fit_limits.json";
+
+/// The share of validation shapes each limit lets fall outside (so at most twice this share
+/// of shapes like the training data is called unfamiliar).
+pub const TAIL: f64 = 0.025;
+
+/// How well the model knows one shape.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelFit {
+    /// Occupancy IoU of the latent's decode against the shape, at the model's resolution.
+    pub recon_iou: f64,
+    /// The code's distance under the prior ([`LatentPrior::code_distance`]), when the model
+    /// has a prior.
+    pub code_distance: Option<f64>,
+}
+
+impl ModelFit {
+    /// Measures `state` (just loaded: its decode `model_volume` against its `volume`).
+    pub fn of(state: &ShapeState, prior: Option<&LatentPrior>) -> ModelFit {
+        let model = &state.model_volume;
+        let shape = state.volume.resampled(model.n);
+        ModelFit {
+            recon_iou: measure::iou(&shape, model),
+            code_distance: prior.and_then(|p| p.code_distance(&state.latent.z)),
+        }
+    }
+}
+
+/// The limits of the shapes a model knows, measured on its validation split.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitLimits {
+    /// Shapes reconstructed worse than this are unfamiliar.
+    pub min_recon_iou: f64,
+    /// Codes further out than this are unfamiliar (none without a prior).
+    pub max_code_distance: Option<f64>,
+    /// How many validation shapes the limits were measured on.
+    pub shapes: usize,
+    /// The validation shapes' median IoU and code distance, for the explanation.
+    pub median_recon_iou: f64,
+    /// See [`Self::median_recon_iou`].
+    pub median_code_distance: Option<f64>,
+}
+
+impl FitLimits {
+    /// The limits of `fits` (the validation split's): the [`TAIL`] quantile of the IoUs from
+    /// below and of the code distances from above.
+    pub fn from_fits(fits: &[ModelFit]) -> Result<FitLimits> {
+        if fits.is_empty() {
+            return Err(Error::Invalid("fit limits need at least one shape".into()));
+        }
+        let ious: Vec<f64> = fits.iter().map(|f| f.recon_iou).collect();
+        let distances: Vec<f64> = fits.iter().filter_map(|f| f.code_distance).collect();
+        let with_distances = distances.len() == fits.len();
+        Ok(FitLimits {
+            min_recon_iou: quantile(&ious, TAIL),
+            max_code_distance: with_distances.then(|| quantile(&distances, 1.0 - TAIL)),
+            shapes: fits.len(),
+            median_recon_iou: quantile(&ious, 0.5),
+            median_code_distance: with_distances.then(|| quantile(&distances, 0.5)),
+        })
+    }
+
+    /// Why `fit` lies outside the limits, or `None` when it is within them.
+    pub fn judge(&self, fit: &ModelFit) -> Option<String> {
+        let mut why = Vec::new();
+        if fit.recon_iou < self.min_recon_iou {
+            why.push(format!(
+                "it reconstructs it with IoU {:.2}, below the {:.2} that {:.0}% of its \
+                 validation shapes reach (median {:.2})",
+                fit.recon_iou,
+                self.min_recon_iou,
+                100.0 * (1.0 - TAIL),
+                self.median_recon_iou
+            ));
+        }
+        if let (Some(d), Some(max)) = (fit.code_distance, self.max_code_distance)
+            && d > max
+        {
+            why.push(format!(
+                "its code lies {d:.2} from the codes it knows, beyond the {max:.2} of {:.0}% \
+                 of its validation shapes (median {:.2})",
+                100.0 * (1.0 - TAIL),
+                self.median_code_distance.unwrap_or(f64::NAN)
+            ));
+        }
+        (!why.is_empty()).then(|| why.join("; "))
+    }
+
+    /// Reads `dir/fit_limits.json`; `Ok(None)` when the model has none.
+    pub fn load(dir: &Path) -> Result<Option<FitLimits>> {
+        let path = dir.join(LIMITS_FILE);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(Error::import(&path, format!("cannot read it: {e}"))),
+        };
+        let limits: FitLimits = serde_json::from_str(&text)
+            .map_err(|e| Error::import(&path, format!("not valid fit limits: {e}")))?;
+        let finite =
+            limits.min_recon_iou.is_finite() && limits.max_code_distance.is_none_or(f64::is_finite);
+        if !finite || !(0.0..=1.0).contains(&limits.min_recon_iou) {
+            return Err(Error::import(
+                &path,
+                format!(
+                    "min_recon_iou must lie in [0, 1] and max_code_distance be finite (got {} and {:?})",
+                    limits.min_recon_iou, limits.max_code_distance
+                ),
+            ));
+        }
+        Ok(Some(limits))
+    }
+
+    /// Writes `dir/fit_limits.json` atomically (replacing one there only with `overwrite`).
+    pub fn save(&self, dir: &Path, overwrite: bool) -> Result<()> {
+        let json = serde_json::to_string_pretty(self)
+            .map_err(|e| Error::Invalid(format!("fit limits: {e}")))?;
+        write_atomic(&dir.join(LIMITS_FILE), overwrite, |w| {
+            w.write_all(json.as_bytes())?;
+            w.write_all(b"\n")
+        })
+    }
+}
+
+/// The `q` quantile of `values` (nearest rank on the sorted values).
+fn quantile(values: &[f64], q: f64) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = (q * (v.len() - 1) as f64).round() as usize;
+    v[rank.min(v.len() - 1)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fit(recon_iou: f64, code_distance: f64) -> ModelFit {
+        ModelFit {
+            recon_iou,
+            code_distance: Some(code_distance),
+        }
+    }
+
+    #[test]
+    fn limits_come_from_the_tails_and_judge_both_measures() {
+        // 41 shapes: IoU 0.60 ..= 1.00 in steps of 0.01, distances 1.0 ..= 3.0.
+        let fits: Vec<ModelFit> = (0..=40)
+            .map(|i| fit(0.6 + 0.01 * i as f64, 1.0 + 0.05 * i as f64))
+            .collect();
+        let limits = FitLimits::from_fits(&fits).unwrap();
+        assert!((limits.min_recon_iou - 0.61).abs() < 1e-9, "{limits:?}");
+        assert!((limits.max_code_distance.unwrap() - 2.95).abs() < 1e-9);
+        assert!((limits.median_recon_iou - 0.8).abs() < 1e-9);
+        assert_eq!(limits.judge(&fit(0.8, 2.0)), None);
+        let low = limits.judge(&fit(0.4, 2.0)).expect("IoU below the limit");
+        assert!(low.contains("IoU 0.40") && !low.contains("code"), "{low}");
+        let far = limits.judge(&fit(0.9, 5.0)).expect("code beyond the limit");
+        assert!(far.contains("5.00") && !far.contains("IoU"), "{far}");
+        assert!(limits.judge(&fit(0.4, 5.0)).unwrap().contains("; "));
+        // Without a prior only the IoU is judged.
+        let no_prior = FitLimits::from_fits(&[ModelFit {
+            recon_iou: 0.9,
+            code_distance: None,
+        }])
+        .unwrap();
+        assert_eq!(no_prior.max_code_distance, None);
+        assert_eq!(no_prior.judge(&fit(0.95, 100.0)), None);
+        assert!(FitLimits::from_fits(&[]).is_err());
+    }
+
+    #[test]
+    fn limits_round_trip_and_bad_files_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(FitLimits::load(dir.path()).unwrap(), None);
+        let limits = FitLimits::from_fits(&[fit(0.7, 1.0), fit(0.9, 2.0)]).unwrap();
+        limits.save(dir.path(), false).unwrap();
+        assert_eq!(FitLimits::load(dir.path()).unwrap(), Some(limits.clone()));
+        assert!(
+            limits.save(dir.path(), false).is_err(),
+            "no silent overwrite"
+        );
+        limits.save(dir.path(), true).unwrap();
+        std::fs::write(dir.path().join(LIMITS_FILE), "{\"min_recon_iou\": 3}").unwrap();
+        let err = FitLimits::load(dir.path()).unwrap_err().to_string();
+        assert!(err.contains(LIMITS_FILE), "{err}");
+        let bad = serde_json::to_string(&FitLimits {
+            min_recon_iou: 1.5,
+            ..limits
+        })
+        .unwrap();
+        std::fs::write(dir.path().join(LIMITS_FILE), bad).unwrap();
+        let err = FitLimits::load(dir.path()).unwrap_err().to_string();
+        assert!(err.contains("min_recon_iou"), "{err}");
+    }
+}
