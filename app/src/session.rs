@@ -124,6 +124,7 @@ pub fn load_session(dir: &Path) -> Result<Document> {
                 volume: state.volume,
                 mesh: state.mesh,
                 model_volume,
+                denoising_error: None,
             });
         }
         match &mut history {

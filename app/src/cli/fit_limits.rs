@@ -88,10 +88,12 @@ pub fn fit_limits(args: &FitLimitsArgs) -> Result<()> {
         let fit = ModelFit::of(&state, prior.as_ref());
         bar.suspend(|| {
             println!(
-                "{:<40} IoU {:.4}  code distance {}",
+                "{:<40} IoU {:.4}  code distance {}  denoising error {}",
                 split.ids()[i],
                 fit.recon_iou,
-                fit.code_distance.map_or("-".into(), |d| format!("{d:.3}"))
+                fit.code_distance.map_or("-".into(), |d| format!("{d:.3}")),
+                fit.denoising_error
+                    .map_or("-".into(), |e| format!("{e:.4}"))
             )
         });
         fits.push(fit);

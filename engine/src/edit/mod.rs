@@ -120,6 +120,10 @@ pub struct ShapeState {
     /// What the latent decodes to, at the model's resolution (the reconstruction edits
     /// measure the model's change against).
     pub model_volume: Arc<Volume>,
+    /// The diffusion loss of the shape under the encoder's own code, measured when it was
+    /// loaded ([`model_fit::FIT_TIMESTEPS`]); `None` for states made otherwise (edits,
+    /// decoded latents).
+    pub denoising_error: Option<f64>,
 }
 
 impl ShapeState {
@@ -132,6 +136,7 @@ impl ShapeState {
             volume,
             mesh,
             model_volume,
+            denoising_error: None,
         }
     }
 }
@@ -299,6 +304,9 @@ impl EditEngine {
         let model_input = tsdf.resampled(self.layout.resolution);
         let x0 = self.model.coarse_of(&model_input, &self.device)?;
         let z0 = self.model.encode(&x0)?;
+        let denoising_error =
+            self.model
+                .denoising_error(&x0, &z0, &model_fit::FIT_TIMESTEPS, model_fit::FIT_SEED)?;
         let z = self.refine_z(&x0, &z0, &mut || tick(on_step))?;
         let x_t = self.x_t_of(&x0, &z, &mut || tick(on_step))?;
         let latent = ShapeLatent {
@@ -307,7 +315,10 @@ impl EditEngine {
         };
         let model_volume =
             self.decode_volume(&x_t, &z, self.config.cns.t, &mut || tick(on_step))?;
-        Ok(ShapeState::new(latent, tsdf, Arc::new(model_volume)))
+        Ok(ShapeState {
+            denoising_error: Some(denoising_error),
+            ..ShapeState::new(latent, tsdf, Arc::new(model_volume))
+        })
     }
 
     /// Decodes a saved latent; the state shows the decode (no exact shape).

@@ -1,7 +1,14 @@
 //! How well the model knows a shape, measured when the shape is loaded: its reconstruction
-//! IoU (the latent's decode against the shape itself, at the model's resolution) and how far
-//! its code lies from the code prior. A model trained on benches pushes an airplane toward a
-//! bench; the editor says so instead of editing silently.
+//! IoU (the latent's decode against the shape itself, at the model's resolution), how far its
+//! code lies from the code prior, and its denoising error (the diffusion loss of the shape
+//! under the encoder's own code, before refinement fits the code to it: the likelihood proxy
+//! of a diffusion model). A model trained on benches pushes a torus toward a bench; the
+//! editor says so instead of editing silently.
+//!
+//! Measured on the shipped bench model (session 10): refinement and the inversion at t = 200
+//! reconstruct almost anything (a torus at IoU 0.99, an airplane at 0.97), so the IoU only
+//! catches what the model cannot even reproduce; the denoising error is what separates
+//! shapes unlike benches (validation benches 0.07-0.17, a torus 0.25).
 //!
 //! The limits are not guessed: `cns-edit fit-limits` loads every validation shape (never
 //! trained on) through the editor's own load path and writes [`FitLimits`] into the model
@@ -22,6 +29,12 @@ use crate::{Error, Result};
 /// File name of the limits inside a model folder.
 pub const LIMITS_FILE: &str = "fit_limits.json";
 
+/// The timesteps of the denoising error (one noised copy each, one batched U-Net call).
+pub const FIT_TIMESTEPS: [usize; 6] = [25, 75, 150, 250, 400, 600];
+
+/// The seed of the denoising error's noise (fixed: the same shape always measures the same).
+pub const FIT_SEED: u64 = 7;
+
 /// The share of validation shapes each limit lets fall outside (so at most twice this share
 /// of shapes like the training data is called unfamiliar).
 pub const TAIL: f64 = 0.025;
@@ -34,6 +47,9 @@ pub struct ModelFit {
     /// The code's distance under the prior ([`LatentPrior::code_distance`]), when the model
     /// has a prior.
     pub code_distance: Option<f64>,
+    /// The denoising error at load ([`ShapeState::denoising_error`]).
+    #[serde(default)]
+    pub denoising_error: Option<f64>,
 }
 
 impl ModelFit {
@@ -44,6 +60,7 @@ impl ModelFit {
         ModelFit {
             recon_iou: measure::iou(&shape, model),
             code_distance: prior.and_then(|p| p.code_distance(&state.latent.z)),
+            denoising_error: state.denoising_error,
         }
     }
 }
@@ -61,6 +78,12 @@ pub struct FitLimits {
     pub median_recon_iou: f64,
     /// See [`Self::median_recon_iou`].
     pub median_code_distance: Option<f64>,
+    /// Shapes with a larger denoising error are unfamiliar (none when not measured).
+    #[serde(default)]
+    pub max_denoising_error: Option<f64>,
+    /// See [`Self::median_recon_iou`].
+    #[serde(default)]
+    pub median_denoising_error: Option<f64>,
 }
 
 impl FitLimits {
@@ -73,12 +96,16 @@ impl FitLimits {
         let ious: Vec<f64> = fits.iter().map(|f| f.recon_iou).collect();
         let distances: Vec<f64> = fits.iter().filter_map(|f| f.code_distance).collect();
         let with_distances = distances.len() == fits.len();
+        let errors: Vec<f64> = fits.iter().filter_map(|f| f.denoising_error).collect();
+        let with_errors = errors.len() == fits.len();
         Ok(FitLimits {
             min_recon_iou: quantile(&ious, TAIL),
             max_code_distance: with_distances.then(|| quantile(&distances, 1.0 - TAIL)),
             shapes: fits.len(),
             median_recon_iou: quantile(&ious, 0.5),
             median_code_distance: with_distances.then(|| quantile(&distances, 0.5)),
+            max_denoising_error: with_errors.then(|| quantile(&errors, 1.0 - TAIL)),
+            median_denoising_error: with_errors.then(|| quantile(&errors, 0.5)),
         })
     }
 
@@ -103,6 +130,16 @@ impl FitLimits {
                  of its validation shapes (median {:.2})",
                 100.0 * (1.0 - TAIL),
                 self.median_code_distance.unwrap_or(f64::NAN)
+            ));
+        }
+        if let (Some(e), Some(max)) = (fit.denoising_error, self.max_denoising_error)
+            && e > max
+        {
+            why.push(format!(
+                "it explains the shape with denoising error {e:.3}, above the {max:.3} of {:.0}% \
+                 of its validation shapes (median {:.3})",
+                100.0 * (1.0 - TAIL),
+                self.median_denoising_error.unwrap_or(f64::NAN)
             ));
         }
         (!why.is_empty()).then(|| why.join("; "))
@@ -159,6 +196,7 @@ mod tests {
         ModelFit {
             recon_iou,
             code_distance: Some(code_distance),
+            denoising_error: Some(0.1),
         }
     }
 
@@ -178,14 +216,24 @@ mod tests {
         let far = limits.judge(&fit(0.9, 5.0)).expect("code beyond the limit");
         assert!(far.contains("5.00") && !far.contains("IoU"), "{far}");
         assert!(limits.judge(&fit(0.4, 5.0)).unwrap().contains("; "));
+        let noisy = ModelFit {
+            denoising_error: Some(0.5),
+            ..fit(0.9, 2.0)
+        };
+        let why = limits
+            .judge(&noisy)
+            .expect("denoising error above the limit");
+        assert!(why.contains("denoising error 0.500"), "{why}");
         // Without a prior only the IoU is judged.
         let no_prior = FitLimits::from_fits(&[ModelFit {
             recon_iou: 0.9,
             code_distance: None,
+            denoising_error: None,
         }])
         .unwrap();
         assert_eq!(no_prior.max_code_distance, None);
         assert_eq!(no_prior.judge(&fit(0.95, 100.0)), None);
+        assert_eq!(no_prior.max_denoising_error, None);
         assert!(FitLimits::from_fits(&[]).is_err());
     }
 

@@ -47,6 +47,53 @@ impl ShapeModel {
         NoiseSchedule::new(self.config.schedule)
     }
 
+    /// The diffusion loss of the clean coarse volume `x0` (`[1, c, s, s, s]`) with code `z`
+    /// (`[1, z_dim]`): the mean squared error of the predicted noise over `timesteps`, one
+    /// noised copy each (fixed noise from `seed`), in one batched U-Net call. How well the
+    /// model explains a shape: low on the shapes it was trained on, high on shapes unlike them.
+    pub fn denoising_error(
+        &self,
+        x0: &Tensor,
+        z: &Tensor,
+        timesteps: &[usize],
+        seed: u64,
+    ) -> Result<f64> {
+        let k = timesteps.len();
+        if k == 0 {
+            return Err(Error::Invalid(
+                "no timesteps for the denoising error".into(),
+            ));
+        }
+        let schedule = self.schedule()?;
+        let dims = x0.dims().to_vec();
+        let mut batch_dims = dims.clone();
+        batch_dims[0] = k;
+        let x0s = x0
+            .broadcast_as(batch_dims.as_slice())
+            .and_then(|t| t.contiguous())
+            .map_err(cerr)?;
+        let mut rng = SeededRng::new(seed);
+        let noise = randn_like(&x0s, &mut rng).map_err(cerr)?;
+        let x_t = schedule.q_sample(&x0s, timesteps, &noise).map_err(cerr)?;
+        let t = Tensor::from_vec(
+            timesteps.iter().map(|&t| t as f32).collect::<Vec<_>>(),
+            k,
+            x0.device(),
+        )
+        .map_err(cerr)?;
+        let z = z
+            .broadcast_as((k, z.dim(1).map_err(cerr)?))
+            .and_then(|z| z.contiguous())
+            .map_err(cerr)?;
+        let eps = self.unet.forward(&x_t, &t, &z).map_err(cerr)?;
+        let mse = (eps - noise)
+            .and_then(|d| d.sqr())
+            .and_then(|d| d.mean_all())
+            .and_then(|m| m.to_scalar::<f32>())
+            .map_err(cerr)?;
+        Ok(f64::from(mse))
+    }
+
     /// Predicted noise for `x` (`[b, c, s, s, s]`) at timestep `t` (the same for the whole
     /// batch) with codes `z` (`[b, z_dim]`, or `[1, z_dim]` broadcast to the batch).
     pub fn eps(&self, x: &Tensor, t: usize, z: &Tensor) -> candle_core::Result<Tensor> {
