@@ -7,8 +7,11 @@
 //!
 //! Measured on the shipped bench model (session 10): refinement and the inversion at t = 200
 //! reconstruct almost anything (a torus at IoU 0.99, an airplane at 0.97), so the IoU only
-//! catches what the model cannot even reproduce; the denoising error is what separates
-//! shapes unlike benches (validation benches 0.07-0.17, a torus 0.25).
+//! catches what the model cannot even reproduce. Over the first 60 validation benches the
+//! denoising error runs 0.07-0.24 (median 0.106, limit 0.234) and the code distance up to
+//! 6.7 (limit 4.84): a torus (0.251) and a gear (0.237, code 5.17) fall outside, an airplane
+//! (0.112, code 4.81) and a machined bracket (0.209, code 4.16) inside, as well explained as
+//! the harder validation benches.
 //!
 //! The limits are not guessed: `cns-edit fit-limits` loads every validation shape (never
 //! trained on) through the editor's own load path and writes [`FitLimits`] into the model
@@ -111,24 +114,22 @@ impl FitLimits {
 
     /// Why `fit` lies outside the limits, or `None` when it is within them.
     pub fn judge(&self, fit: &ModelFit) -> Option<String> {
+        const PERCENT: f64 = 100.0 * (1.0 - TAIL);
         let mut why = Vec::new();
         if fit.recon_iou < self.min_recon_iou {
             why.push(format!(
-                "it reconstructs it with IoU {:.2}, below the {:.2} that {:.0}% of its \
+                "it reconstructs it with IoU {:.2}, below the {:.2} that {:.1}% of its \
                  validation shapes reach (median {:.2})",
-                fit.recon_iou,
-                self.min_recon_iou,
-                100.0 * (1.0 - TAIL),
-                self.median_recon_iou
+                fit.recon_iou, self.min_recon_iou, PERCENT, self.median_recon_iou
             ));
         }
         if let (Some(d), Some(max)) = (fit.code_distance, self.max_code_distance)
             && d > max
         {
             why.push(format!(
-                "its code lies {d:.2} from the codes it knows, beyond the {max:.2} of {:.0}% \
+                "its code lies {d:.2} from the codes it knows, beyond the {max:.2} of {:.1}% \
                  of its validation shapes (median {:.2})",
-                100.0 * (1.0 - TAIL),
+                PERCENT,
                 self.median_code_distance.unwrap_or(f64::NAN)
             ));
         }
@@ -136,9 +137,9 @@ impl FitLimits {
             && e > max
         {
             why.push(format!(
-                "it explains the shape with denoising error {e:.3}, above the {max:.3} of {:.0}% \
+                "it explains the shape with denoising error {e:.3}, above the {max:.3} of {:.1}% \
                  of its validation shapes (median {:.3})",
-                100.0 * (1.0 - TAIL),
+                PERCENT,
                 self.median_denoising_error.unwrap_or(f64::NAN)
             ));
         }
