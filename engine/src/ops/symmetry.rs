@@ -5,9 +5,9 @@
 //! With a plane given (the spec's `"symmetry": "x"`, the editor's Symmetric toggle),
 //! [`with_mirrors`] adds each operation's mirror image to the edit (one edit, optimised
 //! together; an operation that is its own mirror, like a delete of a box centred on the plane,
-//! is not doubled), and [`symmetrize_changes`] averages the result with its reflection on the
-//! cells the edit changed and their mirrors, so the model's part of the result is symmetric
-//! too. Cells the edit did not change on either side keep the input bit for bit.
+//! is not doubled), and [`symmetrize_changes`] makes the result symmetric on the cells the
+//! edit changed and their mirrors (each pair takes the stronger of its two changes), so the
+//! model's part of the result is symmetric too. Cells the edit did not change on either side keep the input bit for bit.
 //!
 //! A reflection `M` maps points and displacements by negating one coordinate; a rotation
 //! `R(a, θ)` becomes `M R M = R(M a, -θ)` (a reflection reverses the sense of turning).
@@ -237,28 +237,32 @@ pub fn with_mirrors(ops: &[Operation], axis: MirrorAxis) -> Vec<Operation> {
 }
 
 /// `result` made mirror-symmetric where the edit changed it: on every cell whose value differs
-/// from `input`'s, and on its mirror cell, the mean of the result and its reflection; every
-/// other cell keeps its value. The volumes share their grid (the document's).
+/// from `input`'s, and on its mirror cell, both take the value of whichever of the two the
+/// edit changed more (an exact tie takes their mean); every other cell keeps its value. The
+/// volumes share their grid (the document's).
+///
+/// The stronger change wins rather than the mean: where one side's edit reaches a cell the
+/// other side's does not (a delete that takes a cell more on the left, the model's join on
+/// one side), the mean of a solid and an empty value lies on the surface and leaves a thin
+/// sliver, a new piece; the stronger change copies a whole edit across the plane instead.
 pub fn symmetrize_changes(input: &Volume, result: &Volume, axis: MirrorAxis) -> Volume {
     assert_eq!(input.n, result.n, "the input and the result share a grid");
     let reflected = result.mirrored(axis.index());
-    let changed_input = input.mirrored(axis.index());
-    let reflected_changed: Vec<bool> = reflected
-        .data
-        .iter()
-        .zip(&changed_input.data)
-        .map(|(r, i)| r != i)
-        .collect();
+    let reflected_input = input.mirrored(axis.index());
     let data = result
         .data
         .iter()
         .zip(&input.data)
-        .zip(reflected.data.iter().zip(&reflected_changed))
-        .map(|((&r, &i), (&m, &mirror_changed))| {
-            if r != i || mirror_changed {
-                0.5 * (r + m)
-            } else {
+        .zip(reflected.data.iter().zip(&reflected_input.data))
+        .map(|((&r, &i), (&m, &mi))| {
+            let (own, mirror) = ((r - i).abs(), (m - mi).abs());
+            // Neither side changed (or this side changed more): the cell keeps its value.
+            if (r == i && m == mi) || own > mirror {
                 r
+            } else if mirror > own {
+                m
+            } else {
+                0.5 * (r + m)
             }
         })
         .collect();
@@ -362,9 +366,9 @@ mod tests {
         result.data[changed] = 5.0;
         let mirror = at(4, 2, 3);
         let out = symmetrize_changes(&input, &result, MirrorAxis::X);
-        let want = 0.5 * (5.0 + input.data[mirror]);
-        assert_eq!(out.data[changed], want);
-        assert_eq!(out.data[mirror], want);
+        // The one-sided change is copied across, not halved.
+        assert_eq!(out.data[changed], 5.0);
+        assert_eq!(out.data[mirror], 5.0);
         let untouched = out
             .data
             .iter()
@@ -373,6 +377,19 @@ mod tests {
             .filter(|&(i, _)| i != changed && i != mirror)
             .all(|(_, (a, b))| a == b);
         assert!(untouched, "cells the edit did not change keep the input");
+        // Both sides changed: the larger change wins on both; an exact tie takes the mean.
+        let mut both = input.clone();
+        both.data[changed] = input.data[changed] + 0.3;
+        both.data[mirror] = input.data[mirror] - 0.1;
+        let out = symmetrize_changes(&input, &both, MirrorAxis::X);
+        assert_eq!(out.data[changed], both.data[changed]);
+        assert_eq!(out.data[mirror], both.data[changed]);
+        let zero = Volume::filled(n, 0.0);
+        let mut tied = zero.clone();
+        tied.data[changed] = 0.75;
+        tied.data[mirror] = -0.75;
+        let out = symmetrize_changes(&zero, &tied, MirrorAxis::X);
+        assert_eq!((out.data[changed], out.data[mirror]), (0.0, 0.0));
         // A symmetric result stays as it is.
         let sym = Volume::from_fn(n, |i, _, _| (i as f32 - 2.5).abs());
         assert_eq!(
