@@ -482,6 +482,12 @@ impl EditorApp {
         self.edit_mode = mode;
     }
 
+    /// The markers the viewport draws over the shape this frame (hover point, handles,
+    /// gizmos, boxes).
+    pub fn markers(&self) -> &[Marker] {
+        &self.viewport.markers
+    }
+
     /// Where the viewport's camera is, world units.
     pub fn camera_eye(&self) -> Vec3 {
         self.viewport.camera.eye()

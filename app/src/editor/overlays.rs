@@ -28,6 +28,13 @@ impl EditorApp {
             self.shown_region = Some(revision);
         }
         let mut drawn = markers(&self.tools, self.hover, self.gesture);
+        if let Some((min, max)) = self.hovered_part_box() {
+            drawn.push(Marker::Box {
+                min,
+                max,
+                color: HOVER_COLOR,
+            });
+        }
         if let Some(axis) = self.symmetry {
             // The mirror side, dimmed: where the mirrored edit will act.
             let mirrored: Vec<Marker> = drawn

@@ -1,5 +1,5 @@
-//! The Select-part tool: a click on the surface makes the part under it the region (Shift
-//! adds it, Erase removes it), and Select similar parts adds every part alike the ones the
+//! The Select-part tool: the part under the pointer is outlined by its box, a click on the
+//! surface makes it the region (Shift adds it, Erase removes it), and Select similar parts adds every part alike the ones the
 //! region holds (the other legs). The parts are the engine's chord segmentation
 //! ([`Parts::segment`]) of the document's present state, computed on the first click and kept
 //! until the state changes.
@@ -57,6 +57,17 @@ impl EditorApp {
             erase,
         );
         true
+    }
+
+    /// With the Select-part tool, the bounding box of the part under the pointer (what a
+    /// click would select), for the viewport's hover marker.
+    pub(super) fn hovered_part_box(&mut self) -> Option<(Vec3, Vec3)> {
+        if self.tools.tool != Tool::Part {
+            return None;
+        }
+        let hit = self.hover?;
+        let parts = self.parts();
+        parts.part_at(hit.point).map(|part| parts.bounds(part))
     }
 
     /// Adds to the region every part alike one the region mostly holds ([`Parts::similar`]);

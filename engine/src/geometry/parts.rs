@@ -103,6 +103,21 @@ impl Parts {
         &self.parts[part]
     }
 
+    /// Part `part`'s bounding box in world units (the full extent of its cells).
+    pub fn bounds(&self, part: usize) -> (Vec3, Vec3) {
+        let h = 2.0 / self.n as f32;
+        let p = &self.parts[part];
+        let corner = |c: [usize; 3], add: usize| {
+            Vec3::new(
+                (c[0] + add) as f32,
+                (c[1] + add) as f32,
+                (c[2] + add) as f32,
+            ) * h
+                - Vec3::ONE
+        };
+        (corner(p.min, 0), corner(p.max, 1))
+    }
+
     /// The part of cell `index` (x-major), `None` for an empty cell.
     pub fn label(&self, index: usize) -> Option<usize> {
         self.labels
@@ -422,6 +437,14 @@ mod tests {
                 assert!(
                     (outside as f32) < 0.05 * others as f32,
                     "n {n} leg {b}: {outside} cells of other parts"
+                );
+                // Its bounds are the leg's box, to within a cell.
+                let (lo, hi) = parts.bounds(part);
+                let cell = 2.0 / n as f32;
+                assert!(
+                    (lo - leg.0).abs().max_element() <= cell
+                        && (hi - leg.1).abs().max_element() <= cell,
+                    "n {n} leg {b}: bounds {lo} - {hi}"
                 );
                 // A click on the leg's surface finds the same part.
                 let side = Vec3::new(leg.0.x, centre.y, centre.z);

@@ -1,12 +1,14 @@
 //! The Select-part tool on the demo bench, whose parts are known analytically
-//! (`primitives::demo_bench`, opened from a file so the shape is the boxes themselves): one
-//! click on a front leg in the viewport selects at least 90% of that leg's cells and under 5%
-//! of the other parts'; Select similar parts (through its button) then holds all four legs and
-//! still not the seat; Shift+click on the seat adds it. Skipped without a wgpu adapter (listed
-//! by `scripts/test.sh`), failing instead when `CNS_REQUIRE_GPU` is set.
+//! (`primitives::demo_bench`, opened from a file so the shape is the boxes themselves):
+//! hovering a front leg outlines it with its box; one click on it in the viewport selects at
+//! least 90% of that leg's cells and under 5% of the other parts'; Select similar parts
+//! (through its button) then holds all four legs and still not the seat; a click on the seat
+//! replaces the selection with it and Shift+click adds the leg back. Skipped without a wgpu
+//! adapter (listed by `scripts/test.sh`), failing instead when `CNS_REQUIRE_GPU` is set.
 
 use cns_edit_app::editor::{EditorApp, EditorInit};
 use cns_edit_app::tools::Tool;
+use cns_edit_app::viewport::Marker;
 use cns_edit_engine::geometry::{export, primitives};
 use cns_edit_engine::measure::occupied;
 use cns_edit_tests::editor::{harness_with, has_gpu, screen, wait_idle};
@@ -124,6 +126,24 @@ fn one_click_selects_a_leg_and_similar_parts_the_other_legs() {
         })
         .expect("four legs");
     let centre = frame.canonical_from_input(0.5 * (LEGS[leg].0 + LEGS[leg].1));
+    // Hovering outlines the leg with its box before any click.
+    harness.hover_at(screen(&harness, centre));
+    harness.run_steps(2);
+    let (lo, hi) = (
+        frame.canonical_from_input(LEGS[leg].0),
+        frame.canonical_from_input(LEGS[leg].1),
+    );
+    let (lo, hi) = (lo.min(hi), lo.max(hi));
+    let cell = 2.0 / harness.state().document().current().volume.n as f32;
+    let outlined = harness.state().markers().iter().any(|m| {
+        matches!(m, Marker::Box { min, max, .. }
+            if (*min - lo).abs().max_element() <= cell && (*max - hi).abs().max_element() <= cell)
+    });
+    assert!(
+        outlined,
+        "the hovered leg is outlined: {:?}",
+        harness.state().markers()
+    );
     click(&mut harness, centre, false);
     let others: usize = (0..4)
         .filter(|&l| l != leg)
