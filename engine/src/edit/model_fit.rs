@@ -7,11 +7,11 @@
 //!
 //! Measured on the shipped bench model (session 10): refinement and the inversion at t = 200
 //! reconstruct almost anything (a torus at IoU 0.99, an airplane at 0.97), so the IoU only
-//! catches what the model cannot even reproduce. Over the first 60 validation benches the
-//! denoising error runs 0.07-0.24 (median 0.106, limit 0.234) and the code distance up to
-//! 6.7 (limit 4.84): a torus (0.251) and a gear (0.237, code 5.17) fall outside, an airplane
-//! (0.112, code 4.81) and a machined bracket (0.209, code 4.16) inside, as well explained as
-//! the harder validation benches.
+//! catches what the model cannot even reproduce. Over the 134 validation benches the
+//! denoising error runs up to 0.24 (median 0.106, limit 0.219) and the code distance up to
+//! 6.7 (median 2.19, limit 4.61): a torus (denoising error 0.251), an airplane (code 4.81) and
+//! a gear (0.237, code 5.17) fall outside; a machined bracket (0.209, code 4.16) inside, as
+//! well explained as the harder validation benches.
 //!
 //! The limits are not guessed: `cns-edit fit-limits` loads every validation shape (never
 //! trained on) through the editor's own load path and writes [`FitLimits`] into the model

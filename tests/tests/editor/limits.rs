@@ -1,11 +1,11 @@
 //! Honest limits: with the shipped bench model and its limits (`fit_limits.json`, measured on
 //! the validation split by `cns-edit fit-limits`), opening shapes the model was never meant
-//! for (a torus, a gear on its hub) says so: a warning notification,
+//! for (a torus, an airplane, a gear on its hub) says so: a warning notification,
 //! "unfamiliar shape" in the status bar and the Use Geometry only button beside Apply, which
 //! sets the Result to geometry only. Opening a bench of the validation split does not. The
-//! model runs with its default settings, the ones the limits were measured with. (An
-//! airplane and a machined bracket fall inside the limits: the bench model explains them as
-//! well as its harder validation benches; see `edit::model_fit`.) Skipped
+//! model runs with its default settings, the ones the limits were measured with. (A machined
+//! bracket falls inside the limits: the bench model explains it as well as its harder
+//! validation benches; see `edit::model_fit`.) Skipped
 //! without a wgpu adapter, the model or (for the bench) the shared data, listed by
 //! `scripts/test.sh`, or failing when `CNS_REQUIRE_GPU` / `CNS_REQUIRE_MODEL` /
 //! `CNS_REQUIRE_DATA` is set.
@@ -24,6 +24,19 @@ use glam::Vec3;
 
 /// A validation bench (never trained on) of `../shared/data/shapenet-bench`.
 const VALIDATION_BENCH: &str = "1695ec4ee4d2e60b50039fe1590fc615";
+
+/// An airplane: fuselage, wings, tailplane and fin.
+fn airplane() -> TriMesh {
+    let mut fuselage = primitives::cylinder(Vec3::ZERO, 0.12, 1.8, 32);
+    // The fuselage along z.
+    fuselage.transform_points(|p| Vec3::new(p.x, p.z, p.y));
+    primitives::soup([
+        fuselage,
+        primitives::cuboid(Vec3::new(-0.9, -0.02, -0.1), Vec3::new(0.9, 0.02, 0.25)),
+        primitives::cuboid(Vec3::new(-0.35, -0.02, -0.85), Vec3::new(0.35, 0.02, -0.7)),
+        primitives::cuboid(Vec3::new(-0.02, 0.0, -0.88), Vec3::new(0.02, 0.35, -0.7)),
+    ])
+}
 
 /// A machined part: a toothed wheel on a hub.
 fn gear() -> TriMesh {
@@ -71,6 +84,7 @@ fn shapes_the_model_does_not_know_are_called_so() {
             "torus.obj",
             primitives::torus(Vec3::ZERO, 0.6, 0.25, 48, 24),
         ),
+        ("airplane.obj", airplane()),
         ("gear.obj", gear()),
     ];
     for (name, mesh) in shapes {
