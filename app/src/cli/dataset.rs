@@ -1,13 +1,14 @@
 //! The training data the commands read: the categories there is data for, the dataset of
 //! one (prepared from `../shared/data` or loaded from the cache, with a progress bar) and
-//! where a training run keeps its checkpoint. `train`, `export-model`, `eval` and
-//! `eval-recon` share it.
+//! where a training run keeps its checkpoint. `train`, `export-model`, `eval`, `eval-recon`
+//! and `fit-limits` share it; the last two take the same [`ValidationArgs`].
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use clap::Args;
 use cns_edit_engine::data::{BenchDataset, DatasetOptions};
-use cns_edit_engine::model::weights::RepresentationConfig;
+use cns_edit_engine::model::weights::{RepresentationConfig, ShapeModel};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// The shape categories there is training data for.
@@ -75,4 +76,68 @@ pub fn load_dataset(
         tracing::info!(folder = %dataset.cache_folder().display(), "dataset loaded from cache");
     }
     Ok(dataset)
+}
+
+/// The arguments of the commands that run over a model's validation split (`eval-recon`,
+/// `fit-limits`).
+#[derive(Debug, Args)]
+pub struct ValidationArgs {
+    /// Model folder (default: the shipped bench model); its category picks the data.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The data folder (holding `shapenet-bench/`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Dataset cache folder (default: `~/.cache/cns-edit`).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Use only the first N validation shapes.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Load only the first N shapes of the dataset (quick checks; the validation split is
+    /// then the validation shapes among them).
+    #[arg(long)]
+    pub max_shapes: Option<usize>,
+}
+
+/// A model with its category's dataset, and how many validation shapes to use.
+pub struct Validation {
+    /// The model's folder.
+    pub dir: PathBuf,
+    /// The model.
+    pub model: ShapeModel,
+    /// Its category's dataset (the validation split is `dataset.validation()`).
+    pub dataset: BenchDataset,
+    /// The first `count` validation shapes are used (at least one).
+    pub count: usize,
+}
+
+impl ValidationArgs {
+    /// The model's folder these arguments name.
+    pub fn model_dir(&self) -> PathBuf {
+        crate::assets::model_dir_for(self.model.as_deref(), "bench")
+    }
+
+    /// Loads the model and its category's dataset; fails when the validation split is empty.
+    pub fn load(&self) -> Result<Validation> {
+        let (dir, model) = crate::assets::load_model(self.model.as_deref(), "bench")?;
+        let dataset = load_dataset(
+            &self.data,
+            &model.config.category,
+            self.cache.as_deref(),
+            &model.config.representation,
+            self.max_shapes,
+        )?;
+        let available = dataset.validation().len();
+        let count = self.limit.unwrap_or(available).min(available);
+        if count == 0 {
+            bail!("the validation split is empty");
+        }
+        Ok(Validation {
+            dir,
+            model,
+            dataset,
+            count,
+        })
+    }
 }

@@ -26,27 +26,14 @@ use cns_edit_engine::model::generate::RefineConfig;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use crate::cli::dataset::load_dataset;
+use crate::cli::dataset::{Validation, ValidationArgs};
 
 /// Arguments of `cns-edit eval-recon`.
 #[derive(Debug, Args)]
 pub struct EvalReconArgs {
-    /// Model folder (default: the shipped bench model); its category picks the data.
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// The data folder (holding `shapenet-bench/`).
-    #[arg(long)]
-    pub data: PathBuf,
-    /// Dataset cache folder (default: `~/.cache/cns-edit`).
-    #[arg(long)]
-    pub cache: Option<PathBuf>,
-    /// Evaluate only the first N validation shapes.
-    #[arg(long)]
-    pub limit: Option<usize>,
-    /// Load only the first N shapes of the dataset (quick checks; the validation split is
-    /// then the validation shapes among them).
-    #[arg(long)]
-    pub max_shapes: Option<usize>,
+    /// The model, the data and how many validation shapes.
+    #[command(flatten)]
+    pub validation: ValidationArgs,
     /// Adam steps of z refinement per shape (0: the encoder's code).
     #[arg(long, default_value_t = 0)]
     pub refine_steps: usize,
@@ -211,19 +198,13 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
     if args.steps == 0 {
         bail!("--steps must be at least 1");
     }
-    let (dir, model) = crate::assets::load_model(args.model.as_deref(), "bench")?;
-    let dataset = load_dataset(
-        &args.data,
-        &model.config.category,
-        args.cache.as_deref(),
-        &model.config.representation,
-        args.max_shapes,
-    )?;
+    let Validation {
+        dir,
+        model,
+        dataset,
+        count,
+    } = args.validation.load()?;
     let split = dataset.validation();
-    let count = args.limit.unwrap_or(split.len()).min(split.len());
-    if count == 0 {
-        bail!("the validation split is empty");
-    }
     let indices: Vec<usize> = (0..count).collect();
     let bar = ProgressBar::new(count as u64);
     bar.set_style(

@@ -3,36 +3,21 @@
 //! decode, with the default edit settings), and with `--write` stores the limits the editor
 //! judges opened shapes by ([`FitLimits`], `fit_limits.json` in the model folder).
 
-use std::path::PathBuf;
-
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use cns_edit_engine::data::representation;
 use cns_edit_engine::edit::model_fit::{FitLimits, LIMITS_FILE, ModelFit};
 use cns_edit_engine::edit::{EditConfig, EditEngine};
-use cns_edit_engine::model::prior::LatentPrior;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::cli::dataset::load_dataset;
+use crate::cli::dataset::{Validation, ValidationArgs};
 
 /// Arguments of `cns-edit fit-limits`.
 #[derive(Debug, Args)]
 pub struct FitLimitsArgs {
-    /// Model folder (default: the shipped bench model); its category picks the data.
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// The data folder (holding `shapenet-bench/`).
-    #[arg(long)]
-    pub data: PathBuf,
-    /// Dataset cache folder (default: `~/.cache/cns-edit`).
-    #[arg(long)]
-    pub cache: Option<PathBuf>,
-    /// Measure only the first N validation shapes.
-    #[arg(long)]
-    pub limit: Option<usize>,
-    /// Load only the first N shapes of the dataset (quick checks).
-    #[arg(long)]
-    pub max_shapes: Option<usize>,
+    /// The model, the data and how many validation shapes.
+    #[command(flatten)]
+    pub validation: ValidationArgs,
     /// Write the limits into the model folder (`fit_limits.json`).
     #[arg(long)]
     pub write: bool,
@@ -43,33 +28,23 @@ pub struct FitLimitsArgs {
 
 /// Runs `cns-edit fit-limits`.
 pub fn fit_limits(args: &FitLimitsArgs) -> Result<()> {
-    let (dir, model) = crate::assets::load_model(args.model.as_deref(), "bench")?;
-    let prior = match LatentPrior::load(&dir) {
-        Ok(prior) => Some(prior),
-        Err(e) => {
-            tracing::warn!("no code prior, the IoU alone is measured: {e}");
-            None
-        }
-    };
-    if args.write && !args.force && dir.join(LIMITS_FILE).exists() {
+    let limits_path = args.validation.model_dir().join(LIMITS_FILE);
+    if args.write && !args.force && limits_path.exists() {
         bail!(
             "{} exists: pass --force to replace it",
-            dir.join(LIMITS_FILE).display()
+            limits_path.display()
         );
     }
+    let Validation {
+        dir,
+        model,
+        dataset,
+        count,
+    } = args.validation.load()?;
+    // The editor's own reference (a missing prior is logged, and its measure left out).
+    let prior = crate::engine_link::FitReference::load(&dir).prior;
     let rep = model.config.representation.clone();
-    let dataset = load_dataset(
-        &args.data,
-        &model.config.category,
-        args.cache.as_deref(),
-        &rep,
-        args.max_shapes,
-    )?;
     let split = dataset.validation();
-    let count = args.limit.unwrap_or(split.len()).min(split.len());
-    if count == 0 {
-        bail!("the validation split is empty");
-    }
     let engine = EditEngine::new(model, EditConfig::default())?;
     let bar = ProgressBar::new(count as u64);
     bar.set_style(

@@ -390,16 +390,7 @@ mod tests {
     }
 
     fn demo_boxes() -> Vec<(Vec3, Vec3)> {
-        vec![
-            (Vec3::new(-0.85, -0.05, -0.3), Vec3::new(0.85, 0.03, 0.3)),
-            (Vec3::new(-0.85, 0.25, 0.24), Vec3::new(0.85, 0.45, 0.3)),
-            (Vec3::new(-0.8, 0.03, 0.24), Vec3::new(-0.7, 0.25, 0.3)),
-            (Vec3::new(0.7, 0.03, 0.24), Vec3::new(0.8, 0.25, 0.3)),
-            (Vec3::new(-0.8, -0.45, -0.28), Vec3::new(-0.7, -0.05, -0.18)),
-            (Vec3::new(0.7, -0.45, -0.28), Vec3::new(0.8, -0.05, -0.18)),
-            (Vec3::new(-0.8, -0.45, 0.18), Vec3::new(-0.7, -0.05, 0.28)),
-            (Vec3::new(0.7, -0.45, 0.18), Vec3::new(0.8, -0.05, 0.28)),
-        ]
+        primitives::DEMO_BENCH_BOXES.to_vec()
     }
 
     /// Cells of `v` inside box `b` (solid ones).

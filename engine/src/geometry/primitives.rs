@@ -131,21 +131,24 @@ pub fn torus(center: Vec3, major: f32, minor: f32, rings: usize, sides: usize) -
 /// A simple procedural bench (seat, backrest, four legs) as a soup of overlapping boxes, in
 /// canonical coordinates: the stand-in default shape until a learned model ships.
 pub fn demo_bench() -> TriMesh {
-    let boxes = [
-        // Seat.
-        (Vec3::new(-0.85, -0.05, -0.3), Vec3::new(0.85, 0.03, 0.3)),
-        // Backrest and its two posts.
-        (Vec3::new(-0.85, 0.25, 0.24), Vec3::new(0.85, 0.45, 0.3)),
-        (Vec3::new(-0.8, 0.03, 0.24), Vec3::new(-0.7, 0.25, 0.3)),
-        (Vec3::new(0.7, 0.03, 0.24), Vec3::new(0.8, 0.25, 0.3)),
-        // Legs.
-        (Vec3::new(-0.8, -0.45, -0.28), Vec3::new(-0.7, -0.05, -0.18)),
-        (Vec3::new(0.7, -0.45, -0.28), Vec3::new(0.8, -0.05, -0.18)),
-        (Vec3::new(-0.8, -0.45, 0.18), Vec3::new(-0.7, -0.05, 0.28)),
-        (Vec3::new(0.7, -0.45, 0.18), Vec3::new(0.8, -0.05, 0.28)),
-    ];
-    box_soup(&boxes)
+    box_soup(&DEMO_BENCH_BOXES)
 }
+
+/// The boxes `(min, max)` of [`demo_bench`]: the seat, the backrest and its two posts, then
+/// the four legs (the tests that know its parts analytically read them here).
+pub const DEMO_BENCH_BOXES: [(Vec3, Vec3); 8] = [
+    // Seat.
+    (Vec3::new(-0.85, -0.05, -0.3), Vec3::new(0.85, 0.03, 0.3)),
+    // Backrest and its two posts.
+    (Vec3::new(-0.85, 0.25, 0.24), Vec3::new(0.85, 0.45, 0.3)),
+    (Vec3::new(-0.8, 0.03, 0.24), Vec3::new(-0.7, 0.25, 0.3)),
+    (Vec3::new(0.7, 0.03, 0.24), Vec3::new(0.8, 0.25, 0.3)),
+    // Legs.
+    (Vec3::new(-0.8, -0.45, -0.28), Vec3::new(-0.7, -0.05, -0.18)),
+    (Vec3::new(0.7, -0.45, -0.28), Vec3::new(0.8, -0.05, -0.18)),
+    (Vec3::new(-0.8, -0.45, 0.18), Vec3::new(-0.7, -0.05, 0.28)),
+    (Vec3::new(0.7, -0.45, 0.18), Vec3::new(0.8, -0.05, 0.28)),
+];
 
 /// A simple procedural chair (seat, backrest, four legs) as a soup of overlapping boxes, posed
 /// like the ModelNet10 chairs of the training data (see `data::npy`): y up with the legs at the

@@ -11,21 +11,19 @@ use cns_edit_app::tools::Tool;
 use cns_edit_app::viewport::Marker;
 use cns_edit_engine::geometry::{export, primitives};
 use cns_edit_engine::measure::occupied;
-use cns_edit_tests::editor::{harness_with, has_gpu, screen, wait_idle};
+use cns_edit_tests::editor::{drag, harness_with, has_gpu, screen, wait_idle};
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use glam::Vec3;
 
-/// The demo bench's legs, input coordinates (as in `primitives::demo_bench`).
+/// The demo bench's legs and seat, input coordinates.
 const LEGS: [(Vec3, Vec3); 4] = [
-    (Vec3::new(-0.8, -0.45, -0.28), Vec3::new(-0.7, -0.05, -0.18)),
-    (Vec3::new(0.7, -0.45, -0.28), Vec3::new(0.8, -0.05, -0.18)),
-    (Vec3::new(-0.8, -0.45, 0.18), Vec3::new(-0.7, -0.05, 0.28)),
-    (Vec3::new(0.7, -0.45, 0.18), Vec3::new(0.8, -0.05, 0.28)),
+    primitives::DEMO_BENCH_BOXES[4],
+    primitives::DEMO_BENCH_BOXES[5],
+    primitives::DEMO_BENCH_BOXES[6],
+    primitives::DEMO_BENCH_BOXES[7],
 ];
-
-/// The seat, input coordinates.
-const SEAT: (Vec3, Vec3) = (Vec3::new(-0.85, -0.05, -0.3), Vec3::new(0.85, 0.03, 0.3));
+const SEAT: (Vec3, Vec3) = primitives::DEMO_BENCH_BOXES[0];
 
 /// Solid cells of the document whose centres lie in each of `boxes` (input coordinates), and
 /// the solid cells in none of them.
@@ -74,13 +72,8 @@ fn click(harness: &mut Harness<'static, EditorApp>, p: Vec3, shift: bool) {
     } else {
         eframe::egui::Modifiers::NONE
     };
-    harness.hover_at(at);
-    harness.step();
     harness.event(eframe::egui::Event::ModifiersChanged(modifiers));
-    harness.drag_at(at);
-    harness.step();
-    harness.drop_at(at);
-    harness.step();
+    drag(harness, at, at, 0);
     harness.event(eframe::egui::Event::ModifiersChanged(
         eframe::egui::Modifiers::NONE,
     ));
