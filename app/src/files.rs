@@ -1,5 +1,5 @@
 //! Files: reading a mesh or voxel file into a TSDF on a background thread (the UI keeps
-//! drawing and shows the progress), writing the current mesh as GLB/glTF/OBJ/STL/PLY in the
+//! drawing and shows the progress), writing the current mesh as GLB/glTF/OBJ/STL/PLY/3MF in the
 //! shape's own frame, and the native dialogs (rfd) that pick the paths. The editor's methods
 //! that take a path ([`crate::editor::EditorApp::open_path`],
 //! [`crate::editor::EditorApp::save_as`]) bypass the dialogs, for tests.
@@ -27,7 +27,7 @@ pub struct LoadedFile {
     pub frame: CanonicalFrame,
 }
 
-/// Reads `path` (OBJ, STL, PLY, OFF, glTF/GLB, binvox) and computes its TSDF with `params` (the
+/// Reads `path` (OBJ, STL, PLY, OFF, glTF/GLB, 3MF, binvox) and computes its TSDF with `params` (the
 /// model's representation at the document's resolution);
 /// `progress(stage, fraction)` reports the stages.
 pub fn load_tsdf(
@@ -169,6 +169,7 @@ pub fn save_dialog(suggested_name: &str, folder: Option<&Path>) -> Option<PathBu
         .add_filter("Wavefront OBJ", &["obj"])
         .add_filter("STL", &["stl"])
         .add_filter("PLY", &["ply"])
+        .add_filter("3MF (3D printing)", &["3mf"])
         .add_filter("Latent (reopen and edit later)", &[LATENT_EXTENSION])
         .save_file()
 }

@@ -118,6 +118,7 @@ fn mesh_readers_survive_mutated_files() {
     smoke("mesh_ply", shape("fuzz.ply"));
     smoke("mesh_off", shape("fuzz.off"));
     smoke("mesh_gltf", shape("fuzz.glb"));
+    smoke("mesh_3mf", shape("fuzz.3mf"));
     smoke("binvox", shape("fuzz.binvox"));
 }
 

@@ -113,10 +113,10 @@ impl Command {
     pub fn help(self) -> &'static str {
         match self {
             Self::Open => {
-                "Open a mesh (OBJ, STL, PLY, OFF, glTF/GLB), voxels (binvox), a latent or a session"
+                "Open a mesh (OBJ, STL, PLY, OFF, glTF/GLB, 3MF), voxels (binvox), a latent or a session"
             }
             Self::SaveAs => {
-                "Save the shape as GLB, glTF, OBJ, STL or PLY, its latent, or the session"
+                "Save the shape as GLB, glTF, OBJ, STL, PLY or 3MF, its latent, or the session"
             }
             Self::Quit => "Close the editor (asks first when there are unsaved changes)",
             Self::Undo => "Go back one step in the history",

@@ -58,7 +58,7 @@ impl EditorApp {
         }
     }
 
-    /// Writes the present mesh to `path` (GLB/glTF/OBJ/STL/PLY by extension, in the opened
+    /// Writes the present mesh to `path` (GLB/glTF/OBJ/STL/PLY/3MF by extension, in the opened
     /// file's frame) without a dialog; an existing file is replaced only with `overwrite`.
     pub fn save_as(&mut self, path: &Path, overwrite: bool) -> Result<()> {
         if session::is_session_path(path) {

@@ -1,4 +1,4 @@
-//! Mesh export: binary and embedded glTF 2.0, Wavefront OBJ, binary STL and binary PLY.
+//! Mesh export: binary and embedded glTF 2.0, Wavefront OBJ, binary STL, binary PLY and 3MF.
 //!
 //! [`save_mesh`] picks the format from the file extension, checks the mesh, fills in normals
 //! when it has none, and writes the file atomically (see [`super::atomic`]), so a failed export
@@ -8,6 +8,7 @@ mod gltf;
 mod obj;
 mod ply;
 mod stl;
+mod three_mf;
 
 use std::borrow::Cow;
 use std::io::{self, Write};
@@ -20,10 +21,10 @@ use super::mesh::TriMesh;
 use crate::{Error, Result};
 
 /// The supported export formats, by file extension (lower case, without the dot).
-const EXTENSIONS: &[&str] = &["glb", "gltf", "obj", "stl", "ply"];
+const EXTENSIONS: &[&str] = &["glb", "gltf", "obj", "stl", "ply", "3mf"];
 
 /// [`EXTENSIONS`] as one string for error messages.
-const SUPPORTED: &str = ".glb, .gltf, .obj, .stl, .ply";
+const SUPPORTED: &str = ".glb, .gltf, .obj, .stl, .ply, .3mf";
 
 /// The file extensions [`save_mesh`] understands (lower case, without the dot).
 pub fn export_extensions() -> &'static [&'static str] {
@@ -38,6 +39,7 @@ enum Format {
     Obj,
     Stl,
     Ply,
+    ThreeMf,
 }
 
 impl Format {
@@ -49,6 +51,7 @@ impl Format {
             "obj" => Some(Self::Obj),
             "stl" => Some(Self::Stl),
             "ply" => Some(Self::Ply),
+            "3mf" => Some(Self::ThreeMf),
             _ => None,
         }
     }
@@ -60,7 +63,8 @@ impl Format {
 /// - `.gltf`: the same as JSON with the buffer embedded as a base64 data URI (one file);
 /// - `.obj`: Wavefront OBJ with `v`, `vn` and `f a//a b//b c//c` lines;
 /// - `.stl`: binary STL (face normals from the triangle winding);
-/// - `.ply`: binary little-endian PLY (positions, vertex normals, triangles).
+/// - `.ply`: binary little-endian PLY (positions, vertex normals, triangles);
+/// - `.3mf`: a 3MF package (one object, coordinates in millimetres, no normals).
 ///
 /// A mesh without normals gets area-weighted vertex normals ([`TriMesh::compute_normals`]);
 /// given normals are normalised. Errors: [`Error::UnknownFormat`] for another extension,
@@ -93,6 +97,7 @@ pub fn encode_mesh(mesh: &TriMesh, path: &Path) -> Result<Vec<u8>> {
         Format::Obj => obj::write_obj(&mesh, &mut out),
         Format::Stl => stl::write_stl(&mesh, &mut out),
         Format::Ply => ply::write_ply(&mesh, &mut out),
+        Format::ThreeMf => three_mf::write_3mf(&mesh, &name, &mut out),
     }
     .map_err(|e| Error::io(path, e))?;
     Ok(out)

@@ -349,6 +349,48 @@ fn ply_round_trip_through_the_importer() {
     }
 }
 
+/// A 3MF written here is a ZIP package with the parts the 3MF core specification requires,
+/// its model says millimetres, and it reads back through the importer with the same vertices
+/// (f32 through the XML's decimal text, exactly) and triangles.
+#[test]
+fn three_mf_round_trip_through_the_importer() {
+    use std::io::Read;
+    let dir = tempfile::tempdir().unwrap();
+    for (name, mesh) in [("sphere.3MF", sphere_mesh()), ("cube.3mf", cube_mesh())] {
+        let path = dir.path().join(name);
+        save_mesh(&mesh, &path, false).unwrap();
+        let mut package = zip::ZipArchive::new(fs::File::open(&path).unwrap()).unwrap();
+        let names: Vec<String> = package
+            .file_names()
+            .map(|n| n.unwrap().into_owned())
+            .collect();
+        for part in ["[Content_Types].xml", "_rels/.rels"] {
+            assert!(names.iter().any(|n| n == part), "{name}: {names:?}");
+        }
+        let model_part = names
+            .iter()
+            .find(|n| n.ends_with(".model"))
+            .unwrap()
+            .clone();
+        let mut xml = String::new();
+        package
+            .by_name(&model_part)
+            .unwrap()
+            .read_to_string(&mut xml)
+            .unwrap();
+        assert!(xml.contains(r#"unit="millimeter""#), "{xml:.300}");
+        let stem = name.split('.').next().unwrap();
+        assert!(xml.contains(&format!(r#"name="{stem}""#)), "{xml:.300}");
+        let crate::geometry::import::LoadedShape::Mesh(back) =
+            crate::geometry::import::load_shape(&path).unwrap()
+        else {
+            panic!("{name} read back as voxels");
+        };
+        assert_eq!(back.positions, mesh.positions, "floats round-trip exactly");
+        assert_eq!(back.triangles, mesh.triangles);
+    }
+}
+
 #[test]
 fn refuses_to_overwrite_unless_asked() {
     let dir = tempfile::tempdir().unwrap();
@@ -362,7 +404,7 @@ fn refuses_to_overwrite_unless_asked() {
         save_mesh(&mesh, &path, true).unwrap();
         assert_ne!(fs::read(&path).unwrap(), b"precious");
     }
-    // Only the four files, no temporary leftovers.
+    // Only the written files, no temporary leftovers.
     assert_eq!(
         fs::read_dir(dir.path()).unwrap().count(),
         export_extensions().len()
@@ -380,7 +422,7 @@ fn extension_is_case_insensitive() {
 #[test]
 fn unknown_extension_lists_the_supported_ones() {
     let dir = tempfile::tempdir().unwrap();
-    for name in ["cube.3mf", "cube", "cube.glb.tmp"] {
+    for name in ["cube.usdz", "cube", "cube.glb.tmp"] {
         let path = dir.path().join(name);
         let err = save_mesh(&cube_mesh(), &path, false).unwrap_err();
         match &err {

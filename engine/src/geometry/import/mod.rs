@@ -1,4 +1,4 @@
-//! Loading shapes from files: triangle meshes (OBJ, STL, PLY, OFF, glTF/GLB) and voxel grids
+//! Loading shapes from files: triangle meshes (OBJ, STL, PLY, OFF, glTF/GLB, 3MF) and voxel grids
 //! (binvox).
 //!
 //! [`load_mesh`] picks the parser from the file extension (case-insensitive) and always returns
@@ -6,7 +6,7 @@
 //! per-vertex attributes other than positions (normals, colours, texture coordinates) are
 //! ignored, so `normals` is always empty (call [`TriMesh::compute_normals`] when needed).
 //!
-//! Vertex sharing follows the file: PLY and OFF keep their own indexing (duplicated vertices
+//! Vertex sharing follows the file: PLY, OFF and 3MF keep their own indexing (duplicated vertices
 //! stay duplicated). STL stores every facet's corners separately and tobj splits OBJ vertices
 //! between groups, so for those two formats vertices with bit-identical positions are welded
 //! into one (this changes no geometry, only the indexing).
@@ -23,6 +23,7 @@ mod obj;
 mod off;
 mod ply;
 mod stl;
+mod three_mf;
 
 use std::path::Path;
 
@@ -34,22 +35,22 @@ use crate::geometry::binvox::{self, VoxelGrid};
 use crate::geometry::mesh::TriMesh;
 
 /// The extensions [`load_shape`] understands, comma separated (for [`Error::UnknownFormat`]).
-const SUPPORTED: &str = "obj, stl, ply, off, glb, gltf, binvox";
+const SUPPORTED: &str = "obj, stl, ply, off, glb, gltf, 3mf, binvox";
 
 /// The mesh file extensions [`load_mesh`] understands (lower case, without the dot).
 pub fn mesh_extensions() -> &'static [&'static str] {
-    &["obj", "stl", "ply", "off", "glb", "gltf"]
+    &["obj", "stl", "ply", "off", "glb", "gltf", "3mf"]
 }
 
 /// Every file extension [`load_shape`] understands: the mesh formats and `binvox`.
 pub fn shape_extensions() -> &'static [&'static str] {
-    &["obj", "stl", "ply", "off", "glb", "gltf", "binvox"]
+    &["obj", "stl", "ply", "off", "glb", "gltf", "3mf", "binvox"]
 }
 
 /// A shape as read from a file: a triangle mesh or a voxel grid.
 #[derive(Clone, Debug, PartialEq)]
 pub enum LoadedShape {
-    /// A triangle mesh (OBJ, STL, PLY, OFF, glTF/GLB).
+    /// A triangle mesh (OBJ, STL, PLY, OFF, glTF/GLB, 3MF).
     Mesh(TriMesh),
     /// An occupancy grid (binvox).
     Voxels(VoxelGrid),
@@ -108,6 +109,7 @@ enum Format {
     Ply,
     Off,
     Gltf,
+    ThreeMf,
     Binvox,
 }
 
@@ -123,6 +125,7 @@ fn format_of(path: &Path) -> Result<Format> {
         "ply" => Ok(Format::Ply),
         "off" => Ok(Format::Off),
         "glb" | "gltf" => Ok(Format::Gltf),
+        "3mf" => Ok(Format::ThreeMf),
         "binvox" => Ok(Format::Binvox),
         _ => Err(Error::UnknownFormat {
             path: path.to_path_buf(),
@@ -132,7 +135,7 @@ fn format_of(path: &Path) -> Result<Format> {
 }
 
 /// Loads a triangle mesh from an `.obj`, `.stl` (ASCII or binary), `.ply` (ASCII or binary,
-/// either byte order), `.off`, `.glb` or `.gltf` file, chosen by the extension
+/// either byte order), `.off`, `.glb`, `.gltf` or `.3mf` file, chosen by the extension
 /// (case-insensitive).
 ///
 /// The result has at least one triangle, only finite positions and only valid indices.
@@ -169,6 +172,7 @@ fn parse_mesh(path: &Path, format: Format, data: &[u8]) -> Result<TriMesh> {
         Format::Stl => stl::parse(path, data)?,
         Format::Ply => ply::parse(path, data)?,
         Format::Gltf => gltf::parse(path, data)?,
+        Format::ThreeMf => three_mf::parse(path, data)?,
         Format::Off | Format::Binvox => off::parse(path, data)?, // binvox: refused above
     };
     tracing::debug!(
