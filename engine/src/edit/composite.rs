@@ -369,17 +369,21 @@ impl<'a> Compositor<'a> {
         crate::measure::iou_where_index(result, self.proposal, |idx| self.weight[idx] > 0.0) as f32
     }
 
-    /// A preview of the result for the model output `model_after` (no checks).
+    /// A preview for the model output `model_after`: the result the edit would give if it
+    /// ended at this step (the same checks as [`Self::finish`], so a change the checks would
+    /// refuse is never shown), without their log lines.
     pub fn preview(&self, model_after: &Volume) -> Volume {
-        match self.settings.mode {
-            CompositeMode::Geometry => self.proposal.clone(),
-            CompositeMode::Model => model_after.resampled(self.input.n),
-            CompositeMode::Composite => self.build(&self.change(model_after), 1.0).0,
-        }
+        self.choose(model_after, false).volume
     }
 
     /// The result for the model's final output (see the module docs for the checks).
     pub fn finish(&self, model_after: &Volume) -> Composited {
+        self.choose(model_after, true)
+    }
+
+    /// The result for `model_after`: the largest share of the model's change that passes the
+    /// checks (refusals logged when `log`).
+    fn choose(&self, model_after: &Volume, log: bool) -> Composited {
         let done = |volume: Volume, share: f32, zone_cells: usize, mean_change: f32| {
             let flipped_cells = volume
                 .data
@@ -422,14 +426,16 @@ impl<'a> Compositor<'a> {
                     {
                         return done(volume, share, self.zone_cells, mean);
                     }
-                    tracing::info!(
-                        share,
-                        components,
-                        proposal = self.proposal_components,
-                        reaches,
-                        agreement,
-                        "the model's change is refused at this share"
-                    );
+                    if log {
+                        tracing::info!(
+                            share,
+                            components,
+                            proposal = self.proposal_components,
+                            reaches,
+                            agreement,
+                            "the model's change is refused at this share"
+                        );
+                    }
                 }
                 let (volume, mean) = self.build(&change, 0.0);
                 done(volume, 0.0, self.zone_cells, mean)

@@ -156,6 +156,11 @@ fn a_model_change_that_adds_a_piece_is_refused() {
         out.report.model_share < 1.0,
         "the blob must not pass at full share"
     );
+    // The preview of a step with this output shows the result, never the refused blob.
+    let compositor = Compositor::new(&input, &p, &before, &ops, TRUNC, uncapped).expect("new");
+    let preview = compositor.preview(&after);
+    assert_eq!(preview.data, out.volume.data);
+    assert!(count_components(&preview, 0.0) <= out.report.proposal_components);
 }
 
 #[test]
