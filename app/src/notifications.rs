@@ -90,6 +90,8 @@ impl Notifications {
         }
         ctx.request_repaint_after(Duration::from_millis(250));
         let mut dismissed = None;
+        // Long messages wrap: at most 420 points wide, and never wider than the space given.
+        let width = (rect.width() - 24.0).clamp(120.0, 420.0);
         egui::Area::new(egui::Id::unique("cns-edit notifications"))
             .order(egui::Order::Foreground)
             .pivot(egui::Align2::RIGHT_BOTTOM)
@@ -102,10 +104,15 @@ impl Notifications {
                         Level::Error => (egui::Color32::from_rgb(110, 30, 30), "x"),
                     };
                     egui::Frame::popup(ui.style()).fill(fill).show(ui, |ui| {
-                        ui.set_max_width(360.0);
-                        ui.horizontal(|ui| {
+                        ui.set_max_width(width);
+                        ui.horizontal_top(|ui| {
                             ui.label(egui::RichText::new(icon).color(egui::Color32::WHITE));
-                            ui.label(egui::RichText::new(&n.text).color(egui::Color32::WHITE));
+                            let text = egui::RichText::new(&n.text).color(egui::Color32::WHITE);
+                            // Wrap before the dismiss button; a short text keeps its width.
+                            ui.scope(|ui| {
+                                ui.set_max_width(ui.available_width() - 24.0);
+                                ui.add(egui::Label::new(text).wrap());
+                            });
                             if ui.small_button("x").on_hover_text("Dismiss").clicked() {
                                 dismissed = Some(index);
                             }

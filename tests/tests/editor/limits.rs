@@ -100,6 +100,15 @@ fn shapes_the_model_does_not_know_are_called_so() {
             notes.iter().any(|n| n.contains("does not know this shape")),
             "{name}: {notes:?}"
         );
+        // The long warning wraps inside the window (it once ran off the left edge).
+        let screen = harness.ctx.content_rect();
+        let note = harness
+            .get_by_label_contains("edits without the model")
+            .rect();
+        assert!(
+            screen.contains_rect(note),
+            "{name}: the warning at {note:?} leaves the window {screen:?}"
+        );
         harness.get_by_label_contains("unfamiliar shape");
         harness.get_by_label("Use Geometry only").click();
         harness.run_steps(2);
