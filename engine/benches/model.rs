@@ -1,6 +1,8 @@
 //! The shape model's passes at batch 1 against the machine's own matmul rate (issue 3 item 5):
 //! one U-Net forward, one `features` pass + backward to z (an edit step), the encoder, the
 //! detail decoder and one DDIM decode from t = 200, each with time, FLOPs and GFLOP/s.
+//! With the shipped model also the editor's load of the demo bench at 128^3 (encode, the
+//! denoising-error check, refinement, inversion, decode) and the decode of its latent.
 //!
 //! Then, with the shipped bench model (`assets/models/bench`, or `--model DIR`), where the time
 //! of the two steps that matter goes (issue 15): a training step at batch 8 (encoder + U-Net +
@@ -82,6 +84,7 @@ fn main() -> Result<()> {
             }
         };
         print_breakdown(only, &p, None);
+        print_load(&p);
         return Ok(());
     }
     let dev = Device::Cpu;
@@ -222,6 +225,7 @@ fn main() -> Result<()> {
             achieved / rate
         );
     }
+    print_load(&edit);
     let twin = if args.iter().any(|a| a == "--no-twin") {
         None
     } else {
@@ -265,6 +269,24 @@ struct StepProfile {
     kinds: Vec<(OpKind, f64)>,
     config: ModelConfig,
     peak_mib: f64,
+    /// For the edit: the engine's load of the shape and its decode of the loaded latent.
+    load: Option<LoadTimes>,
+}
+
+/// What the editor waits for around the edit steps (issue 15's load and decode targets).
+struct LoadTimes {
+    /// Encode + refine + the denoising-error check + inversion + decode, seconds.
+    load: f64,
+    /// The model calls of the load, for the label.
+    load_calls: usize,
+    /// The load's stages, seconds: before the first model call (TSDF resampling, encode, the
+    /// denoising-error check), refinement, inversion, decode (with the detail decoder).
+    stages: [f64; 4],
+    /// The DDIM decode of the loaded latent from its t + the detail decoder, seconds.
+    decode: f64,
+    /// Its U-Net calls, and the t it starts from.
+    decode_calls: usize,
+    t: usize,
 }
 
 /// The kinds' seconds per step since the counters' last reset, over `steps` steps.
@@ -344,6 +366,7 @@ fn train_profile(model_dir: &Path, batch: usize, steps: usize) -> Result<StepPro
         kinds: kinds_per(steps),
         config: cfg,
         peak_mib: peak_mib(),
+        load: None,
     })
 }
 
@@ -366,12 +389,51 @@ fn edit_profile(model_dir: &Path) -> Result<StepProfile> {
         },
     )
     .map_err(wrap)?;
+    let config_steps = (config.refine_steps, config.inversion_steps);
     let engine = EditEngine::new(model, config).map_err(wrap)?;
     reset_peak();
-    let shape = engine
+    // Load twice, timing the second (the first pays for one-off allocations and page faults).
+    engine
         .from_volume(&volume, &mut |_, _| Ok(()))
         .map_err(wrap)?;
+    let start = Instant::now();
+    let mut ticks = Vec::new();
+    let shape = engine
+        .from_volume(&volume, &mut |_, _| {
+            ticks.push(start.elapsed().as_secs_f64());
+            Ok(())
+        })
+        .map_err(wrap)?;
+    let load = start.elapsed().as_secs_f64();
+    // Each tick comes before its model call: refinement's first, inversion's and decode's.
+    let (refine, invert) = (config_steps.0, config_steps.1);
+    let at = |i: usize| ticks.get(i).copied().unwrap_or(load);
+    let stages = [
+        at(0),
+        at(refine) - at(0),
+        at(refine + invert) - at(refine),
+        load - at(refine + invert),
+    ];
     let loaded_mib = peak_mib();
+    let mut decode_calls = 0;
+    let decode = best_of(2, || {
+        decode_calls = 0;
+        engine
+            .from_latent_with(&shape.latent, None, &mut |_, _| {
+                decode_calls += 1;
+                Ok(())
+            })
+            .map(|_| ())
+            .map_err(wrap)
+    })?;
+    let load = Some(LoadTimes {
+        load,
+        load_calls: engine.load_steps(),
+        stages,
+        decode,
+        decode_calls,
+        t: shape.latent.t,
+    });
     let op = Operation::Delete {
         region: Region::Box {
             min: Vec3::new(-1.0, -0.6, -0.4),
@@ -408,7 +470,31 @@ fn edit_profile(model_dir: &Path) -> Result<StepProfile> {
             .collect(),
         config: cfg,
         peak_mib: loaded_mib,
+        load,
     })
+}
+
+/// The edit profile's load and decode rows (nothing for a training profile).
+fn print_load(p: &StepProfile) {
+    if let Some(l) = &p.load {
+        println!(
+            "{:<30} {:>10.1} ms ({} U-Net calls + detail decoder)",
+            format!("decode from t={} (shipped)", l.t),
+            l.decode * 1e3,
+            l.decode_calls
+        );
+        println!(
+            "{:<30} {:>10.1} ms (encode, denoising error, {} refine/inversion/decode calls)",
+            "load at 128^3 (shipped)",
+            l.load * 1e3,
+            l.load_calls
+        );
+        let [setup, refine, invert, decode] = l.stages.map(|s| s * 1e3);
+        println!(
+            "  load stages: resample + encode + denoising error {setup:.0} ms, refinement \
+             {refine:.0} ms, inversion {invert:.0} ms, decode + detail {decode:.0} ms"
+        );
+    }
 }
 
 /// The twin's (train step s, edit step s, train kinds, edit kinds), or `None` (printed why).
