@@ -101,14 +101,18 @@ fn shapes_the_model_does_not_know_are_called_so() {
             "{name}: {notes:?}"
         );
         // The long warning wraps inside the window (it once ran off the left edge).
+        // (The label and the text run of its line that holds the words both match.)
         let screen = harness.ctx.content_rect();
-        let note = harness
-            .get_by_label_contains("edits without the model")
-            .rect();
-        assert!(
-            screen.contains_rect(note),
-            "{name}: the warning at {note:?} leaves the window {screen:?}"
-        );
+        let mut found = 0;
+        for node in harness.query_all_by_label_contains("edits without the model") {
+            let note = node.rect();
+            assert!(
+                screen.contains_rect(note),
+                "{name}: the warning at {note:?} leaves the window {screen:?}"
+            );
+            found += 1;
+        }
+        assert!(found > 0, "{name}: the warning is not on screen");
         harness.get_by_label_contains("unfamiliar shape");
         harness.get_by_label("Use Geometry only").click();
         harness.run_steps(2);
