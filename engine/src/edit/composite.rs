@@ -378,40 +378,50 @@ impl<'a> Compositor<'a> {
 
     /// The result for the model's final output (see the module docs for the checks).
     pub fn finish(&self, model_after: &Volume) -> Composited {
-        self.choose(model_after, true)
+        let Choice {
+            volume,
+            share,
+            zone_cells,
+            mean_change,
+        } = self.choose(model_after, true);
+        let flipped_cells = volume
+            .data
+            .iter()
+            .zip(&self.proposal.data)
+            .filter(|(a, b)| (**a < 0.0) != (**b < 0.0))
+            .count();
+        Composited {
+            report: CompositeReport {
+                mode: self.settings.mode,
+                model_share: share,
+                input_components: self.input_components,
+                proposal_components: self.proposal_components,
+                components: count_components(&volume, 0.0),
+                flipped_cells,
+                mean_change,
+                zone_cells,
+            },
+            volume,
+        }
     }
 
     /// The result for `model_after`: the largest share of the model's change that passes the
-    /// checks (refusals logged when `log`).
-    fn choose(&self, model_after: &Volume, log: bool) -> Composited {
-        let done = |volume: Volume, share: f32, zone_cells: usize, mean_change: f32| {
-            let flipped_cells = volume
-                .data
-                .iter()
-                .zip(&self.proposal.data)
-                .filter(|(a, b)| (**a < 0.0) != (**b < 0.0))
-                .count();
-            Composited {
-                report: CompositeReport {
-                    mode: self.settings.mode,
-                    model_share: share,
-                    input_components: self.input_components,
-                    proposal_components: self.proposal_components,
-                    components: count_components(&volume, 0.0),
-                    flipped_cells,
-                    mean_change,
-                    zone_cells,
-                },
-                volume,
-            }
+    /// checks (refusals logged when `log`). The report's measures are left to
+    /// [`Self::finish`], so a preview pays only for the checks.
+    fn choose(&self, model_after: &Volume, log: bool) -> Choice {
+        let choice = |volume: Volume, share: f32, zone_cells: usize, mean_change: f32| Choice {
+            volume,
+            share,
+            zone_cells,
+            mean_change,
         };
         match self.settings.mode {
-            CompositeMode::Geometry => done(self.proposal.clone(), 0.0, 0, 0.0),
+            CompositeMode::Geometry => choice(self.proposal.clone(), 0.0, 0, 0.0),
             CompositeMode::Model => {
                 let volume = model_after.resampled(self.input.n);
                 let n = volume.data.len();
                 let mean = mean_abs_difference(&volume, self.proposal);
-                done(volume, 1.0, n, mean)
+                choice(volume, 1.0, n, mean)
             }
             CompositeMode::Composite => {
                 let change = self.change(model_after);
@@ -424,7 +434,7 @@ impl<'a> Compositor<'a> {
                         && reaches
                         && agreement >= self.settings.min_zone_iou
                     {
-                        return done(volume, share, self.zone_cells, mean);
+                        return choice(volume, share, self.zone_cells, mean);
                     }
                     if log {
                         tracing::info!(
@@ -438,10 +448,18 @@ impl<'a> Compositor<'a> {
                     }
                 }
                 let (volume, mean) = self.build(&change, 0.0);
-                done(volume, 0.0, self.zone_cells, mean)
+                choice(volume, 0.0, self.zone_cells, mean)
             }
         }
     }
+}
+
+/// The volume [`Compositor::choose`] picked, with the share and the zone it was built with.
+struct Choice {
+    volume: Volume,
+    share: f32,
+    zone_cells: usize,
+    mean_change: f32,
 }
 
 fn mean_abs_difference(a: &Volume, b: &Volume) -> f32 {
