@@ -317,6 +317,17 @@ fn stl_round_trip() {
     }
 }
 
+/// `path` reads back through the importer with `mesh`'s vertices (bit for bit) and triangles.
+fn assert_reads_back(path: &std::path::Path, mesh: &TriMesh) {
+    let crate::geometry::import::LoadedShape::Mesh(back) =
+        crate::geometry::import::load_shape(path).unwrap()
+    else {
+        panic!("{} read back as voxels", path.display());
+    };
+    assert_eq!(back.positions, mesh.positions, "floats round-trip exactly");
+    assert_eq!(back.triangles, mesh.triangles);
+}
+
 /// A PLY written here reads back through the importer with the same vertices and triangles,
 /// and its header says what the module promises.
 #[test]
@@ -339,13 +350,7 @@ fn ply_round_trip_through_the_importer() {
             bytes.len() - end,
             24 * mesh.positions.len() + 13 * mesh.triangles.len()
         );
-        let crate::geometry::import::LoadedShape::Mesh(back) =
-            crate::geometry::import::load_shape(&path).unwrap()
-        else {
-            panic!("{name} read back as voxels");
-        };
-        assert_eq!(back.positions, mesh.positions, "floats round-trip exactly");
-        assert_eq!(back.triangles, mesh.triangles);
+        assert_reads_back(&path, &mesh);
     }
 }
 
@@ -381,13 +386,7 @@ fn three_mf_round_trip_through_the_importer() {
         assert!(xml.contains(r#"unit="millimeter""#), "{xml:.300}");
         let stem = name.split('.').next().unwrap();
         assert!(xml.contains(&format!(r#"name="{stem}""#)), "{xml:.300}");
-        let crate::geometry::import::LoadedShape::Mesh(back) =
-            crate::geometry::import::load_shape(&path).unwrap()
-        else {
-            panic!("{name} read back as voxels");
-        };
-        assert_eq!(back.positions, mesh.positions, "floats round-trip exactly");
-        assert_eq!(back.triangles, mesh.triangles);
+        assert_reads_back(&path, &mesh);
     }
 }
 
