@@ -127,8 +127,9 @@ impl Builder {
                     "{name}: the build expands to more than {MAX_TRIANGLES} triangles"
                 ));
             }
+            // Every index of the merged mesh must fit a u32.
             let base = u32::try_from(self.positions.len() + count)
-                .map(|end| end - count as u32)
+                .map(|_| self.positions.len() as u32)
                 .map_err(|_| format!("{name}: too many vertices"))?;
             self.positions.extend(
                 mesh.vertices
