@@ -76,6 +76,10 @@ const CASES: &[Case] = &[
     case("U-Net 3^3 s2", 1, 16, 16, 16, 3, 2),
     case("U-Net 3^3 s2", 8, 16, 16, 16, 3, 2),
     case("U-Net 1^3", 1, 48, 16, 16, 1, 1),
+    // The detail decoder's (width 16 at 32^3), at the training batch and the editor's.
+    case("Detail 3^3", 8, 16, 16, 32, 3, 1),
+    case("Detail 3^3", 1, 16, 16, 32, 3, 1),
+    case("Detail in 3^3", 8, 1, 16, 32, 3, 1),
 ];
 
 fn seconds(f: impl FnOnce() -> Result<()>) -> Result<f64> {
@@ -135,7 +139,10 @@ fn main() -> Result<()> {
         )?)?;
         let out = (c.size + 2 * c.cfg.padding - c.k) / c.cfg.stride + 1;
         let flops = 2.0 * (c.batch * c.c_out * c.c_in * c.k.pow(3) * out.pow(3)) as f64;
+        // The input as a plain tensor: its backward is the weight gradient alone.
+        let x_const = x.as_tensor().detach();
         let (mut t_mm, mut t_fwd, mut t_bwd) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
+        let mut t_dw = f64::INFINITY;
         // Round 0 warms up (thread pool, scratch buffers) and is not counted.
         for round in 0..=rounds {
             let mm = matmul()?;
@@ -152,23 +159,44 @@ fn main() -> Result<()> {
                 }
                 Ok(())
             })?;
+            let y_w = conv3d(&x_const, &w, c.cfg)?;
+            let dw = seconds(|| y_w.backward().map(|_| ()))?;
             if round > 0 {
                 t_mm = t_mm.min(mm);
                 t_fwd = t_fwd.min(fwd);
                 t_bwd = t_bwd.min(bwd);
+                t_dw = t_dw.min(dw);
             }
         }
         best_matmul = best_matmul.min(t_mm);
-        rows.push((c, matmul_flops / t_mm, flops / t_fwd, 2.0 * flops / t_bwd));
+        rows.push((
+            c,
+            matmul_flops / t_mm,
+            flops / t_fwd,
+            2.0 * flops / t_bwd,
+            flops / t_dw,
+        ));
     }
     let best = matmul_flops / best_matmul;
     println!(
-        "{:<7} {:>2} {:>8} {:>5} | {:>6} | {:>6} {:>5} {:>5} | {:>6} {:>5} {:>5}",
-        "conv", "b", "c->o", "size", "matmul", "fwd", "/row", "/best", "bwd", "/row", "/best"
+        "{:<7} {:>2} {:>8} {:>5} | {:>6} | {:>6} {:>5} {:>5} | {:>6} {:>5} {:>5} | {:>6} {:>5}",
+        "conv",
+        "b",
+        "c->o",
+        "size",
+        "matmul",
+        "fwd",
+        "/row",
+        "/best",
+        "bwd",
+        "/row",
+        "/best",
+        "dW",
+        "/row"
     );
-    for (c, mm, fwd, bwd) in rows {
+    for (c, mm, fwd, bwd, dw) in rows {
         println!(
-            "{:<7} {:>2} {:>8} {:>5} | {:>6.1} | {:>6.1} {:>5.2} {:>5.2} | {:>6.1} {:>5.2} {:>5.2}",
+            "{:<7} {:>2} {:>8} {:>5} | {:>6.1} | {:>6.1} {:>5.2} {:>5.2} | {:>6.1} {:>5.2} {:>5.2} | {:>6.1} {:>5.2}",
             c.label,
             c.batch,
             format!("{}->{}", c.c_in, c.c_out),
@@ -180,11 +208,14 @@ fn main() -> Result<()> {
             bwd / 1e9,
             bwd / mm,
             bwd / best,
+            dw / 1e9,
+            dw / mm,
         );
     }
     println!(
-        "GFLOP/s, best of {rounds} interleaved rounds. /row: ratio to the matmul measured in the \
-         same row's rounds; /best: to the best matmul of the run ({:.1} GFLOP/s). {:.0} s",
+        "GFLOP/s, best of {rounds} interleaved rounds (bwd: both gradients; dW: the weight \
+         gradient alone). /row: ratio to the matmul measured in the same row's rounds; /best: to \
+         the best matmul of the run ({:.1} GFLOP/s). {:.0} s",
         best / 1e9,
         start.elapsed().as_secs_f64()
     );

@@ -48,6 +48,7 @@ use super::cpu::{contiguous, flipped_geometry, give, is_pointwise, take};
 mod avx2;
 mod avx512;
 mod kernels;
+mod planar;
 
 pub(crate) use kernels::Isa;
 #[cfg(test)]
@@ -62,6 +63,13 @@ type WeightFn = unsafe fn(*const f32, &[usize], usize, usize, *const f32, *mut f
 
 /// The signature of the pointwise kernels (`pointwise_tile`).
 type PointwiseFn = unsafe fn(*const f32, usize, usize, *const f32, usize, *mut f32);
+
+/// The signature of the planar forward kernels (`planar_tile`).
+type PlanarFn = unsafe fn(*const f32, &[usize], &[usize], *const f32, *mut f32);
+
+/// The signature of the planar weight-gradient kernels (`planar_weight_tile`).
+type PlanarWeightFn =
+    unsafe fn(*const f32, *const f32, &[[usize; 3]], &[usize], &[usize], *mut f32);
 
 /// Most input and output channels of the direct path (3 registers of output channels).
 pub(crate) const MAX_CHANNELS: usize = 48;
@@ -83,10 +91,17 @@ pub(crate) fn runs(g: &ConvGeom) -> bool {
     let Some(isa) = selected() else {
         return false;
     };
-    supports(g)
-        && forward_kernels(isa, g).is_some()
-        && WeightGrad::new(isa, nb, block_channels(nb, padded_channels(g.c))).is_some()
-        && flipped_geometry(g).is_none_or(|gt| supports(&gt) && forward_kernels(isa, &gt).is_some())
+    let channels_last = supports(g) && forward_kernels(isa, g).is_some();
+    let planar = |g: &ConvGeom| !is_pointwise(g) && planar::applies(isa, g);
+    let forward = planar(g) || channels_last;
+    let input = match flipped_geometry(g) {
+        Some(gt) => planar(&gt) || (supports(&gt) && forward_kernels(isa, &gt).is_some()),
+        None => channels_last,
+    };
+    let weight = (planar::applies(isa, g) && (g.c < 8 || !supports(g)))
+        || (supports(g)
+            && WeightGrad::new(isa, nb, block_channels(nb, padded_channels(g.c))).is_some());
+    forward && input && weight
 }
 
 /// The padded channel count (a multiple of 8) that is the voxel stride of [`Padded`].
@@ -379,6 +394,14 @@ fn applies(storage: &CpuStorage, g: &ConvGeom) -> Option<Isa> {
     (matches!(storage, CpuStorage::F32(_)) && supports(g)).then_some(isa)
 }
 
+/// The instruction set for the planar path (`planar.rs`) on `storage` with geometry `g` (not
+/// a pointwise one), or `None` where it does not apply.
+fn applies_planar(storage: &CpuStorage, g: &ConvGeom) -> Option<Isa> {
+    let isa = selected()?;
+    (matches!(storage, CpuStorage::F32(_)) && !is_pointwise(g) && planar::applies(isa, g))
+        .then_some(isa)
+}
+
 /// Forward pass on f32 storages, `None` where the direct path does not apply.
 pub(crate) fn forward(
     x: &CpuStorage,
@@ -388,6 +411,16 @@ pub(crate) fn forward(
     g: &ConvGeom,
     bias: Option<&[f32]>,
 ) -> Result<Option<CpuStorage>> {
+    if let Some(isa) = applies_planar(x, g) {
+        let x = contiguous::<f32>(x, xl, "input")?;
+        let w = contiguous::<f32>(w, wl, "weight")?;
+        let kvol = g.kd * g.kh * g.kw;
+        let weight = |o: usize, ci: usize, t: usize| w[(o * g.c + ci) * kvol + t];
+        return Ok(planar::conv(isa, x, g, weight, bias).map(|y| {
+            record(isa);
+            CpuStorage::F32(y)
+        }));
+    }
     let Some(isa) = applies(x, g) else {
         return Ok(None);
     };
@@ -418,6 +451,19 @@ pub(crate) fn backward_input(
     wl: &Layout,
     g: &ConvGeom,
 ) -> Result<Option<CpuStorage>> {
+    if let Some(gt) = flipped_geometry(g)
+        && let Some(isa) = applies_planar(dy, &gt)
+    {
+        let dy = contiguous::<f32>(dy, dyl, "output gradient")?;
+        let w = contiguous::<f32>(w, wl, "weight")?;
+        let kvol = g.kd * g.kh * g.kw;
+        // Flipped and channel-swapped: W'[o'][c'][t] = W[c'][o'][kvol - 1 - t].
+        let weight = |o: usize, ci: usize, t: usize| w[(ci * g.c + o) * kvol + (kvol - 1 - t)];
+        return Ok(planar::conv(isa, dy, &gt, weight, None).map(|dx| {
+            record(isa);
+            CpuStorage::F32(dx)
+        }));
+    }
     let Some(isa) = applies(dy, g) else {
         return Ok(None);
     };
@@ -610,6 +656,20 @@ pub(crate) fn backward_weight(
     dyl: &Layout,
     g: &ConvGeom,
 ) -> Result<Option<CpuStorage>> {
+    // The planar weight gradient streams two operands per product where the channels-last
+    // one broadcasts one, so it runs at about half the rate (`cargo bench --bench nn`, dW);
+    // it is taken where the channels-last kernel would idle most of its lanes (fewer than 8
+    // input channels, e.g. the detail decoder's first convolution) or does not apply.
+    if let Some(isa) = selected().filter(|&isa| {
+        matches!(x, CpuStorage::F32(_)) && planar::applies(isa, g) && (g.c < 8 || !supports(g))
+    }) {
+        let x = contiguous::<f32>(x, xl, "input")?;
+        let dy = contiguous::<f32>(dy, dyl, "output gradient")?;
+        return Ok(planar::weight_grad(isa, x, dy, g).map(|dw| {
+            record(isa);
+            CpuStorage::F32(dw)
+        }));
+    }
     let Some(isa) = applies(x, g) else {
         return Ok(None);
     };

@@ -360,6 +360,16 @@ const DIRECT_CASES: &[Case] = &[
     (2, 7, 33, [3, 4, 5], 1, 1, 0),
     (1, 16, 20, [9, 8, 9], 1, 1, 0),
     (1, 16, 16, [6, 6, 6], 1, 2, 0),
+    // The planar path (stride 1, rows of at least 16 voxels with AVX-512, 8 with AVX2): one
+    // input channel and rows of 2 vectors and a bit, a partial block of outputs, more
+    // channels than the channels-last kernels take, padding 0 and 2, a 2^3 kernel (taps not
+    // in rows of 3).
+    (1, 1, 16, [6, 5, 33], 3, 1, 1),
+    (2, 16, 7, [4, 6, 16], 3, 1, 1),
+    (1, 64, 20, [3, 3, 20], 3, 1, 1),
+    (1, 8, 12, [4, 4, 18], 3, 1, 0),
+    (1, 6, 9, [4, 5, 20], 3, 1, 2),
+    (2, 12, 16, [3, 4, 17], 2, 1, 0),
 ];
 
 /// Autograd gradients of `sum(conv3d(x, w) * r)` wrt `x` and `w`, as f64.
@@ -491,12 +501,13 @@ fn layer_with_and_without_bias(isa: direct::Isa) {
 }
 
 /// The layer's fused convolution + bias op against the convolution followed by the separate
-/// bias op: values and the gradients of input, weight and bias, on the direct path (3^3 and
-/// pointwise, f32), on im2col (more than 48 channels) and in f64.
+/// bias op: values and the gradients of input, weight and bias, on the direct path (3^3
+/// channels-last and planar, pointwise, f32), on im2col (more than 48 channels) and in f64.
 #[test]
 fn fused_bias_matches_the_separate_bias_op() {
-    let cases: [([usize; 5], [usize; 5], DType, f64); 4] = [
+    let cases: [([usize; 5], [usize; 5], DType, f64); 5] = [
         ([2, 8, 5, 6, 7], [16, 8, 3, 3, 3], DType::F32, 1e-4),
+        ([2, 8, 3, 4, 17], [16, 8, 3, 3, 3], DType::F32, 1e-4),
         ([2, 8, 5, 6, 7], [12, 8, 1, 1, 1], DType::F32, 1e-4),
         ([1, 50, 4, 4, 4], [52, 50, 3, 3, 3], DType::F32, 1e-3),
         ([2, 3, 4, 4, 4], [4, 3, 3, 3, 3], DType::F64, 1e-10),

@@ -15,7 +15,10 @@
 //!   channels-first data (a 1x1x1 convolution);
 //! - [`weight_tile`]: `CB` consecutive input channels of one tap times `NB` blocks of
 //!   output-gradient channels, accumulated over every output voxel, in passes of one block by 4
-//!   or 6 channels (8 or 12 accumulators), each streaming the block's voxels.
+//!   or 6 channels (8 or 12 accumulators), each streaming the block's voxels;
+//! - [`planar_tile`] and [`planar_weight_tile`]: the planar kernels of `avx512.rs` with 8
+//!   voxels (one ymm) per vector: 2 vectors by 6 output channels, and 3 taps by 3
+//!   output-gradient channels (or 1 by 6).
 //!
 //! Like `avx512.rs`, this file is `unsafe`: `core::arch` intrinsics on raw pointers inside
 //! `#[target_feature(enable = "avx2,fma")]` functions (with `kernels.rs`, the only `unsafe`
@@ -28,15 +31,15 @@
 
 #[cfg(target_arch = "x86_64")]
 use core::arch::x86_64::{
-    _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_setzero_ps, _mm256_storeu_ps,
+    __m256, _mm256_broadcast_ss, _mm256_cmpgt_epi32, _mm256_fmadd_ps, _mm256_loadu_ps,
+    _mm256_maskload_ps, _mm256_set1_epi32, _mm256_setr_epi32, _mm256_setzero_ps, _mm256_storeu_ps,
 };
 
 use super::LANES;
-use super::{ForwardFn, PointwiseFn, WeightFn};
+use super::{ForwardFn, PlanarFn, PlanarWeightFn, PointwiseFn, WeightFn};
 
-/// Lanes of one ymm register of f32 (half a 16-lane block).
-#[cfg(target_arch = "x86_64")]
-const HALF: usize = 8;
+/// Lanes of one ymm register of f32 (half a 16-lane block; the planar kernels' vector).
+pub(super) const HALF: usize = 8;
 
 /// Whether this CPU runs the kernels (AVX2 and FMA).
 pub(super) fn available() -> bool {
@@ -346,6 +349,143 @@ pub(super) fn weight_kernel(nb: usize, cb: usize) -> Option<WeightFn> {
     #[cfg(not(target_arch = "x86_64"))]
     {
         let _ = (nb, cb);
+        None
+    }
+}
+
+/// `out[(oi * NV + j) * 8 + l] = sum over kk of x[bases[j] + offs[kk] + l] * w[kk * OB + oi]`
+/// for `oi < OB`, `j < NV`, `l < 8`: `NV` vectors of 8 voxels (planar data) times `OB` output
+/// channels.
+///
+/// # Safety
+/// AVX2 and FMA are available; `bases` has `NV` entries; `x + bases[j] + offs[kk] + 8` is in
+/// bounds for every `j` and `kk`, `w` holds `offs.len() * OB` elements and `out` has room for
+/// `OB * NV * 8`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn planar_tile<const NV: usize, const OB: usize>(
+    x: *const f32,
+    bases: &[usize],
+    offs: &[usize],
+    w: *const f32,
+    out: *mut f32,
+) {
+    let mut acc = [[_mm256_setzero_ps(); OB]; NV];
+    // SAFETY: in bounds by the caller's contract.
+    let xb: [*const f32; NV] = core::array::from_fn(|j| unsafe { x.add(bases[j]) });
+    let mut wp = w;
+    for &off in offs {
+        // SAFETY: in bounds by the contract.
+        let xv: [__m256; NV] = core::array::from_fn(|j| unsafe { _mm256_loadu_ps(xb[j].add(off)) });
+        for oi in 0..OB {
+            // SAFETY: row kk of the weights has OB elements.
+            let wv = _mm256_broadcast_ss(unsafe { &*wp.add(oi) });
+            for (acc_j, xj) in acc.iter_mut().zip(&xv) {
+                acc_j[oi] = _mm256_fmadd_ps(*xj, wv, acc_j[oi]);
+            }
+        }
+        // SAFETY: at most one past the end of the weights.
+        wp = unsafe { wp.add(OB) };
+    }
+    for oi in 0..OB {
+        for (j, acc_j) in acc.iter().enumerate() {
+            // SAFETY: `out` has room for OB * NV * 8 elements.
+            unsafe { _mm256_storeu_ps(out.add((oi * NV + j) * HALF), acc_j[oi]) };
+        }
+    }
+}
+
+/// `out[(t * OB + oi) * 8 + l] += sum over segments [xs, ds, n] with l < n of
+/// x[xs + taps[t] + l] * dy[ds + ochan[oi] + l]` for `t < TB`, `oi < OB`: `TB` taps times `OB`
+/// output-gradient channels of a planar weight gradient, over segments of at most 8 voxels,
+/// added to the lane-wise partial sums in `out` (the caller adds the lanes up).
+///
+/// # Safety
+/// AVX2 and FMA are available; `taps` has `TB` and `ochan` `OB` entries; for every segment
+/// `n <= 8`, `x + xs + taps[t] + 8` and `dy + ds + ochan[oi] + n` are in bounds, and `out` holds
+/// `TB * OB * 8` elements.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn planar_weight_tile<const TB: usize, const OB: usize>(
+    x: *const f32,
+    dy: *const f32,
+    segs: &[[usize; 3]],
+    taps: &[usize],
+    ochan: &[usize],
+    out: *mut f32,
+) {
+    // SAFETY: `out` holds TB * OB * 8 elements.
+    let mut acc: [[__m256; OB]; TB] = core::array::from_fn(|t| {
+        core::array::from_fn(|oi| unsafe { _mm256_loadu_ps(out.add((t * OB + oi) * HALF)) })
+    });
+    let iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    for &[xs, ds, n] in segs {
+        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), iota);
+        // SAFETY: lanes below n are in bounds by the contract; the others are not read.
+        let g: [__m256; OB] =
+            core::array::from_fn(|oi| unsafe { _mm256_maskload_ps(dy.add(ds + ochan[oi]), mask) });
+        for (t, acc_t) in acc.iter_mut().enumerate() {
+            // SAFETY: in bounds by the contract.
+            let xv = unsafe { _mm256_loadu_ps(x.add(xs + taps[t])) };
+            for (s, gj) in acc_t.iter_mut().zip(&g) {
+                *s = _mm256_fmadd_ps(xv, *gj, *s);
+            }
+        }
+    }
+    for (t, acc_t) in acc.iter().enumerate() {
+        for (oi, s) in acc_t.iter().enumerate() {
+            // SAFETY: `out` holds TB * OB * 8 elements.
+            unsafe { _mm256_storeu_ps(out.add((t * OB + oi) * HALF), *s) };
+        }
+    }
+}
+
+/// Voxel vectors and output channels `(nv, ob)` of the planar forward tiles compiled (each
+/// also with one vector, `(1, ob)`).
+pub(super) const PLANAR_TILE: (usize, usize) = (2, 6);
+
+/// Taps and output-gradient channels `(tb, ob)` of the planar weight-gradient tiles compiled:
+/// three taps (a kernel row), or one.
+pub(super) const PLANAR_WEIGHT_TILES: [(usize, usize); 2] = [(3, 3), (1, 6)];
+
+/// The planar forward kernel ([`planar_tile`]) of `nv` vectors by `ob` channels, or `None` if
+/// the CPU lacks AVX2 or FMA or the tile is not compiled.
+pub(super) fn planar_kernel(nv: usize, ob: usize) -> Option<PlanarFn> {
+    if !available() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        match (nv, ob) {
+            (2, 6) => Some(planar_tile::<2, 6> as PlanarFn),
+            (1, 6) => Some(planar_tile::<1, 6> as PlanarFn),
+            _ => None,
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (nv, ob);
+        None
+    }
+}
+
+/// The planar weight-gradient kernel ([`planar_weight_tile`]) of `tb` taps by `ob` channels,
+/// or `None` if the CPU lacks AVX2 or FMA or the tile is not compiled.
+pub(super) fn planar_weight_kernel(tb: usize, ob: usize) -> Option<PlanarWeightFn> {
+    if !available() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        match (tb, ob) {
+            (3, 3) => Some(planar_weight_tile::<3, 3> as PlanarWeightFn),
+            (1, 6) => Some(planar_weight_tile::<1, 6> as PlanarWeightFn),
+            _ => None,
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (tb, ob);
         None
     }
 }

@@ -13,7 +13,12 @@
 //! - [`pointwise_tile`]: 16 voxels in the lanes times 16 output channels, on channels-first data (a
 //!   1x1x1 convolution);
 //! - [`weight_tile`]: `CB` consecutive input channels of one tap times `NB` registers of
-//!   output-gradient channels, accumulated over every output voxel.
+//!   output-gradient channels, accumulated over every output voxel;
+//! - [`planar_tile`] and [`planar_weight_tile`]: the same two products on channels-first
+//!   (planar) data with 16 voxels along x in the lanes (the `planar` module's layout): `NV`
+//!   vectors of voxels times `OB` output channels, each input value a vector load and each
+//!   weight a broadcast; and `TB` taps times `OB` output-gradient channels, summed over
+//!   segments of 16 voxels (the lanes past a row's end masked off).
 //!
 //! This file, its AVX2 counterpart `avx2.rs` (the same kernels for CPUs without AVX-512) and
 //! the wrappers of `kernels.rs` are the only `unsafe` in the engine: `core::arch` intrinsics
@@ -28,12 +33,13 @@
 
 #[cfg(target_arch = "x86_64")]
 use core::arch::x86_64::{
-    __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
+    __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_maskz_loadu_ps, _mm512_set1_ps,
+    _mm512_setzero_ps, _mm512_storeu_ps,
 };
 
 // Lanes of one zmm register of f32: one block of the packed layouts.
 use super::LANES;
-use super::{ForwardFn, PointwiseFn, WeightFn};
+use super::{ForwardFn, PlanarFn, PlanarWeightFn, PointwiseFn, WeightFn};
 
 /// Whether this CPU runs the kernels.
 pub(super) fn available() -> bool {
@@ -283,6 +289,143 @@ pub(super) fn weight_kernel(nb: usize, cb: usize) -> Option<WeightFn> {
     #[cfg(not(target_arch = "x86_64"))]
     {
         let _ = (nb, cb);
+        None
+    }
+}
+
+/// `out[(oi * NV + j) * 16 + l] = sum over kk of x[bases[j] + offs[kk] + l] * w[kk * OB + oi]`
+/// for `oi < OB`, `j < NV`, `l < 16`: `NV` vectors of 16 voxels (planar data) times `OB`
+/// output channels.
+///
+/// # Safety
+/// AVX-512F is available; `bases` has `NV` entries; `x + bases[j] + offs[kk] + 16` is in bounds
+/// for every `j` and `kk`, `w` holds `offs.len() * OB` elements and `out` has room for
+/// `OB * NV * 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn planar_tile<const NV: usize, const OB: usize>(
+    x: *const f32,
+    bases: &[usize],
+    offs: &[usize],
+    w: *const f32,
+    out: *mut f32,
+) {
+    let mut acc = [[_mm512_setzero_ps(); OB]; NV];
+    // SAFETY: in bounds by the caller's contract.
+    let xb: [*const f32; NV] = core::array::from_fn(|j| unsafe { x.add(bases[j]) });
+    let mut wp = w;
+    for &off in offs {
+        // SAFETY: in bounds by the contract.
+        let xv: [__m512; NV] = core::array::from_fn(|j| unsafe { _mm512_loadu_ps(xb[j].add(off)) });
+        for oi in 0..OB {
+            // SAFETY: row kk of the weights has OB elements.
+            let wv = _mm512_set1_ps(unsafe { *wp.add(oi) });
+            for (acc_j, xj) in acc.iter_mut().zip(&xv) {
+                acc_j[oi] = _mm512_fmadd_ps(*xj, wv, acc_j[oi]);
+            }
+        }
+        // SAFETY: at most one past the end of the weights.
+        wp = unsafe { wp.add(OB) };
+    }
+    for oi in 0..OB {
+        for (j, acc_j) in acc.iter().enumerate() {
+            // SAFETY: `out` has room for OB * NV * 16 elements.
+            unsafe { _mm512_storeu_ps(out.add((oi * NV + j) * LANES), acc_j[oi]) };
+        }
+    }
+}
+
+/// `out[(t * OB + oi) * 16 + l] += sum over segments [xs, ds, n] with l < n of
+/// x[xs + taps[t] + l] * dy[ds + ochan[oi] + l]` for `t < TB`, `oi < OB`: `TB` taps times `OB`
+/// output-gradient channels of a planar weight gradient, over segments of at most 16 voxels,
+/// added to the lane-wise partial sums in `out` (the caller adds the lanes up).
+///
+/// # Safety
+/// AVX-512F is available; `taps` has `TB` and `ochan` `OB` entries; for every segment
+/// `n <= 16`, `x + xs + taps[t] + 16` and `dy + ds + ochan[oi] + n` are in bounds, and `out` holds
+/// `TB * OB * 16` elements.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn planar_weight_tile<const TB: usize, const OB: usize>(
+    x: *const f32,
+    dy: *const f32,
+    segs: &[[usize; 3]],
+    taps: &[usize],
+    ochan: &[usize],
+    out: *mut f32,
+) {
+    // SAFETY: `out` holds TB * OB * 16 elements.
+    let mut acc: [[__m512; OB]; TB] = core::array::from_fn(|t| {
+        core::array::from_fn(|oi| unsafe { _mm512_loadu_ps(out.add((t * OB + oi) * LANES)) })
+    });
+    for &[xs, ds, n] in segs {
+        let mask = ((1u32 << n) - 1) as u16;
+        // SAFETY: lanes below n are in bounds by the contract; the others are not read.
+        let g: [__m512; OB] = core::array::from_fn(|oi| unsafe {
+            _mm512_maskz_loadu_ps(mask, dy.add(ds + ochan[oi]))
+        });
+        for (t, acc_t) in acc.iter_mut().enumerate() {
+            // SAFETY: in bounds by the contract.
+            let xv = unsafe { _mm512_loadu_ps(x.add(xs + taps[t])) };
+            for (s, gj) in acc_t.iter_mut().zip(&g) {
+                *s = _mm512_fmadd_ps(xv, *gj, *s);
+            }
+        }
+    }
+    for (t, acc_t) in acc.iter().enumerate() {
+        for (oi, s) in acc_t.iter().enumerate() {
+            // SAFETY: `out` holds TB * OB * 16 elements.
+            unsafe { _mm512_storeu_ps(out.add((t * OB + oi) * LANES), *s) };
+        }
+    }
+}
+
+/// Voxel vectors and output channels `(nv, ob)` of the planar forward tiles compiled (each
+/// also with one vector, `(1, ob)`).
+pub(super) const PLANAR_TILE: (usize, usize) = (3, 8);
+
+/// Taps and output-gradient channels `(tb, ob)` of the planar weight-gradient tiles compiled:
+/// three taps (a kernel row), or one.
+pub(super) const PLANAR_WEIGHT_TILES: [(usize, usize); 2] = [(3, 6), (1, 12)];
+
+/// The planar forward kernel ([`planar_tile`]) of `nv` vectors by `ob` channels, or `None` if
+/// the CPU lacks AVX-512F or the tile is not compiled.
+pub(super) fn planar_kernel(nv: usize, ob: usize) -> Option<PlanarFn> {
+    if !available() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        match (nv, ob) {
+            (3, 8) => Some(planar_tile::<3, 8> as PlanarFn),
+            (1, 8) => Some(planar_tile::<1, 8> as PlanarFn),
+            _ => None,
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (nv, ob);
+        None
+    }
+}
+
+/// The planar weight-gradient kernel ([`planar_weight_tile`]) of `tb` taps by `ob` channels,
+/// or `None` if the CPU lacks AVX-512F or the tile is not compiled.
+pub(super) fn planar_weight_kernel(tb: usize, ob: usize) -> Option<PlanarWeightFn> {
+    if !available() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        match (tb, ob) {
+            (3, 6) => Some(planar_weight_tile::<3, 6> as PlanarWeightFn),
+            (1, 12) => Some(planar_weight_tile::<1, 12> as PlanarWeightFn),
+            _ => None,
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (tb, ob);
         None
     }
 }

@@ -11,16 +11,17 @@
 //! path). A set the CPU lacks means the im2col path. Tests select a set per thread with
 //! `with_isa` instead, so that parallel tests do not affect each other.
 //!
-//! The safe wrappers live here, once for both sets: [`Forward`], [`WeightGrad`] and
-//! [`Pointwise`] hold a kernel function pointer that only the set's own constructor
-//! (`forward_kernel`, `weight_kernel`, `pointwise_kernel`, each checking the CPU feature) hands
+//! The safe wrappers live here, once for both sets: [`Forward`], [`WeightGrad`], [`Pointwise`],
+//! [`Planar`] and [`PlanarWeight`] hold a kernel function pointer that only the set's own constructor
+//! (`forward_kernel`, `weight_kernel`, `pointwise_kernel`, `planar_kernel`,
+//! `planar_weight_kernel`, each checking the CPU feature) hands
 //! out, and assert every kernel's bounds contract before calling it. That call is this file's
 //! `unsafe`; the kernels themselves are in `avx512.rs` and `avx2.rs`.
 #![allow(unsafe_code)]
 
 use std::sync::OnceLock;
 
-use super::{ForwardFn, PointwiseFn, WeightFn, avx2, avx512};
+use super::{ForwardFn, PlanarFn, PlanarWeightFn, PointwiseFn, WeightFn, avx2, avx512};
 
 /// Output channels per block of the packed layouts: one zmm register, two ymm.
 pub(super) const LANES: usize = 16;
@@ -292,5 +293,144 @@ impl Pointwise {
                 out.as_mut_ptr(),
             )
         }
+    }
+}
+
+/// A planar forward kernel of one set (`planar_tile`): `nv` vectors of `lanes` voxels along x
+/// times `ob` output channels, on channels-first data.
+#[derive(Clone, Copy)]
+pub(super) struct Planar {
+    /// From `planar_kernel` of the set, which returns it only when the CPU has the set.
+    f: PlanarFn,
+    nv: usize,
+    ob: usize,
+    lanes: usize,
+}
+
+impl Planar {
+    /// The set's tile of several vectors and its one-vector variant, or `None` if the CPU
+    /// lacks the set.
+    pub fn new(isa: Isa) -> Option<(Self, Self)> {
+        let ((nv, ob), lanes) = match isa {
+            Isa::Avx512 => (avx512::PLANAR_TILE, LANES),
+            Isa::Avx2 => (avx2::PLANAR_TILE, avx2::HALF),
+        };
+        let make = |nv: usize| {
+            let f = match isa {
+                Isa::Avx512 => avx512::planar_kernel(nv, ob),
+                Isa::Avx2 => avx2::planar_kernel(nv, ob),
+            }?;
+            Some(Self { f, nv, ob, lanes })
+        };
+        Some((make(nv)?, make(1)?))
+    }
+
+    /// Voxel vectors per tile.
+    pub fn vectors(&self) -> usize {
+        self.nv
+    }
+
+    /// Output channels per tile.
+    pub fn outputs(&self) -> usize {
+        self.ob
+    }
+
+    /// Voxels per vector.
+    pub fn lanes(&self) -> usize {
+        self.lanes
+    }
+
+    /// `out[(oi * nv + j) * lanes + l] = sum over kk of x[bases[j] + offs[kk] + l] *
+    /// w[kk * ob + oi]`.
+    pub fn run(&self, x: &[f32], bases: &[usize], offs: &[usize], w: &[f32], out: &mut [f32]) {
+        assert_eq!(bases.len(), self.nv, "planar conv: one base per vector");
+        let reach = bases.iter().max().copied().unwrap_or(0)
+            + offs.iter().max().copied().unwrap_or(0)
+            + self.lanes;
+        assert!(reach <= x.len(), "planar conv: input tile out of bounds");
+        assert!(w.len() >= offs.len() * self.ob);
+        assert!(out.len() >= self.ob * self.nv * self.lanes);
+        // SAFETY: `new` took `f` from its set's `planar_kernel`, which checked the CPU
+        // feature; the asserts above are the kernel's bounds contract.
+        unsafe { (self.f)(x.as_ptr(), bases, offs, w.as_ptr(), out.as_mut_ptr()) }
+    }
+}
+
+/// A planar weight-gradient kernel of one set (`planar_weight_tile`): `tb` taps times `ob`
+/// output-gradient channels, summed over segments of at most `lanes` voxels.
+#[derive(Clone, Copy)]
+pub(super) struct PlanarWeight {
+    /// From `planar_weight_kernel` of the set, which returns it only when the CPU has the set.
+    f: PlanarWeightFn,
+    tb: usize,
+    ob: usize,
+    lanes: usize,
+}
+
+impl PlanarWeight {
+    /// The set's kernel of `tb` taps (3 or 1), or `None` if the CPU lacks the set or no such
+    /// tile is compiled.
+    pub fn new(isa: Isa, tb: usize) -> Option<Self> {
+        let (tiles, lanes): (&[(usize, usize)], usize) = match isa {
+            Isa::Avx512 => (&avx512::PLANAR_WEIGHT_TILES, LANES),
+            Isa::Avx2 => (&avx2::PLANAR_WEIGHT_TILES, avx2::HALF),
+        };
+        let &(tb, ob) = tiles.iter().find(|t| t.0 == tb)?;
+        let f = match isa {
+            Isa::Avx512 => avx512::planar_weight_kernel(tb, ob),
+            Isa::Avx2 => avx2::planar_weight_kernel(tb, ob),
+        }?;
+        Some(Self { f, tb, ob, lanes })
+    }
+
+    /// Output-gradient channels per tile.
+    pub fn outputs(&self) -> usize {
+        self.ob
+    }
+
+    /// Voxels per vector (the most a segment may have).
+    pub fn lanes(&self) -> usize {
+        self.lanes
+    }
+
+    /// `out[(t * ob + oi) * lanes + l] += sum over segments [xs, ds, n] with l < n of
+    /// x[xs + taps[t] + l] * dy[ds + ochan[oi] + l]`: lane-wise partial sums.
+    pub fn run(
+        &self,
+        (x, dy): (&[f32], &[f32]),
+        segs: &[[usize; 3]],
+        taps: &[usize],
+        ochan: &[usize],
+        out: &mut [f32],
+    ) {
+        assert_eq!(
+            taps.len(),
+            self.tb,
+            "planar weight grad: one offset per tap"
+        );
+        assert_eq!(
+            ochan.len(),
+            self.ob,
+            "planar weight grad: one offset per channel"
+        );
+        let (tap_max, chan_max) = (
+            taps.iter().max().copied().unwrap_or(0),
+            ochan.iter().max().copied().unwrap_or(0),
+        );
+        for &[xs, ds, n] in segs {
+            assert!(n <= self.lanes, "planar weight grad: segment too long");
+            assert!(
+                xs + tap_max + self.lanes <= x.len(),
+                "planar weight grad: input out of bounds"
+            );
+            assert!(
+                ds + chan_max + n <= dy.len(),
+                "planar weight grad: output gradient out of bounds"
+            );
+        }
+        assert!(out.len() >= self.tb * self.ob * self.lanes);
+        // SAFETY: `new` took `f` from its set's `planar_weight_kernel`, which checked the CPU
+        // feature; the asserts above are the kernel's bounds contract.
+        unsafe { (self.f)(x.as_ptr(), dy.as_ptr(), segs, taps, ochan, out.as_mut_ptr()) }
     }
 }
