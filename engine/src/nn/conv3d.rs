@@ -23,11 +23,12 @@
 //! Each thread that runs convolutions keeps a few scratch buffers (at most 2 x [`CHUNK_ELEMS`]
 //! elements each) so that repeated calls do not page-fault fresh column buffers.
 //!
-//! For f32 with at most `direct::MAX_CHANNELS` input and output channels on a CPU with
-//! AVX-512F or AVX2 + FMA, the `direct` module replaces all of this with an implicit-GEMM
-//! kernel that never builds a column matrix (the small-channel U-Net convolutions, where the
-//! im2col copies and transposes cost more than the multiply); f64 (the finite-difference tests)
-//! and larger convolutions take the im2col path. The environment variable `CNS_CONV_ISA`
+//! For f32 on a CPU with AVX-512F or AVX2 + FMA, the `direct` module replaces all of this with
+//! implicit-GEMM kernels that never build a column matrix (the small-channel convolutions of
+//! the shape model, where the im2col copies and transposes cost more than the multiply): on
+//! channels-first data with the voxels in the lanes for stride 1 and rows of at least one
+//! vector, else channels-last for at most `direct::MAX_CHANNELS` input and output channels;
+//! f64 (the finite-difference tests) and the remaining convolutions take the im2col path. The environment variable `CNS_CONV_ISA`
 //! (`avx512`, `avx2` or `none`, read once) forces one instruction set or the im2col path.
 //!
 //! On devices other than the CPU, and for dtypes other than f32/f64, [`conv3d`] falls back to

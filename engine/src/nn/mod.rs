@@ -2,8 +2,9 @@
 //!
 //! - [`Conv3d`] / [`conv3d`]: 3D convolution (weight `[out, in, k, k, k]`, stride, zero
 //!   padding, bias) with input and weight gradients through candle's autograd. On the CPU it is
-//!   im2col + one gemm per chunk (candle's matmul), as candle custom ops, or for f32 with few
-//!   channels (up to 48) on AVX-512 or AVX2 + FMA a direct implicit-GEMM kernel; see the
+//!   im2col + one gemm per chunk (candle's matmul), as candle custom ops, or for f32 on
+//!   AVX-512 or AVX2 + FMA direct implicit-GEMM kernels (planar for stride 1, channels-last
+//!   for up to 64 channels); see the
 //!   `conv3d` module docs for the layouts and [`CHUNK_ELEMS`] for the memory bound. Stride-2
 //!   downsampling is a [`Conv3d`] with [`Conv3dConfig::down`].
 //! - [`GroupNorm`] / [`group_norm`]: group norm over 5D volumes, fused on the CPU (candle-nn's

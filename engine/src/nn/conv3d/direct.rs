@@ -71,8 +71,9 @@ type PlanarFn = unsafe fn(*const f32, &[usize], &[usize], *const f32, *mut f32);
 type PlanarWeightFn =
     unsafe fn(*const f32, *const f32, &[[usize; 3]], &[usize], &[usize], *mut f32);
 
-/// Most input and output channels of the direct path (3 registers of output channels).
-pub(crate) const MAX_CHANNELS: usize = 48;
+/// Most input and output channels of the channels-last kernels (4 registers of output
+/// channels).
+pub(crate) const MAX_CHANNELS: usize = 64;
 
 /// Whether the direct path handles convolutions of geometry `g` (given an instruction set).
 pub(crate) fn supports(g: &ConvGeom) -> bool {
@@ -111,10 +112,10 @@ fn padded_channels(c: usize) -> usize {
 
 /// Input channels per weight-gradient block for `nb` registers and `cp` padded channels.
 fn block_channels(nb: usize, cp: usize) -> usize {
-    if nb == 1 && cp.is_multiple_of(16) {
-        16
-    } else {
-        8
+    match nb {
+        1 if cp.is_multiple_of(16) => 16,
+        4 => 4,
+        _ => 8,
     }
 }
 
@@ -694,19 +695,12 @@ fn weight_grad(isa: Isa, x: &[f32], dy: &[f32], g: &ConvGeom) -> Option<Vec<f32>
     // dY channels last, the lanes past `o` zero.
     let vol = g.out_volume();
     let mut dycl = take::<f32>(g.b * vol * op);
-    dycl.par_chunks_mut(vol * op)
-        .enumerate()
-        .for_each(|(b, dst)| {
-            if g.o < op {
-                dst.fill(0.0);
-            }
-            for o in 0..g.o {
-                let src = &dy[(b * g.o + o) * vol..][..vol];
-                for (d, s) in dst[o..].iter_mut().step_by(op).zip(src) {
-                    *d = *s;
-                }
-            }
-        });
+    if g.o < op {
+        dycl.fill(0.0);
+    }
+    for (b, dst) in dycl.chunks_exact_mut(vol * op).enumerate() {
+        transpose_into(&dy[b * g.o * vol..], vol, g.o, vol, dst, op);
+    }
     let n_rows = g.b * g.od * g.oh;
     let rows: Vec<usize> = (0..n_rows).map(|r| xp.row_base(g, r)).collect();
     // Split the rows into slices whose input and output gradient fit in the L2 cache (about

@@ -370,6 +370,11 @@ const DIRECT_CASES: &[Case] = &[
     (1, 8, 12, [4, 4, 18], 3, 1, 0),
     (1, 6, 9, [4, 5, 20], 3, 1, 2),
     (2, 12, 16, [3, 4, 17], 2, 1, 0),
+    // Four registers of output channels on the channels-last kernels (rows under 8 voxels),
+    // 56 and 64 input channels, stride 2.
+    (2, 64, 32, [4, 4, 6], 3, 1, 1),
+    (1, 56, 64, [3, 5, 6], 3, 1, 1),
+    (1, 64, 56, [4, 4, 4], 3, 2, 1),
 ];
 
 /// Autograd gradients of `sum(conv3d(x, w) * r)` wrt `x` and `w`, as f64.
@@ -502,14 +507,14 @@ fn layer_with_and_without_bias(isa: direct::Isa) {
 
 /// The layer's fused convolution + bias op against the convolution followed by the separate
 /// bias op: values and the gradients of input, weight and bias, on the direct path (3^3
-/// channels-last and planar, pointwise, f32), on im2col (more than 48 channels) and in f64.
+/// channels-last and planar, pointwise, f32), on im2col (more than 64 channels, rows under 8 voxels) and in f64.
 #[test]
 fn fused_bias_matches_the_separate_bias_op() {
     let cases: [([usize; 5], [usize; 5], DType, f64); 5] = [
         ([2, 8, 5, 6, 7], [16, 8, 3, 3, 3], DType::F32, 1e-4),
         ([2, 8, 3, 4, 17], [16, 8, 3, 3, 3], DType::F32, 1e-4),
         ([2, 8, 5, 6, 7], [12, 8, 1, 1, 1], DType::F32, 1e-4),
-        ([1, 50, 4, 4, 4], [52, 50, 3, 3, 3], DType::F32, 1e-3),
+        ([1, 70, 4, 4, 4], [72, 70, 3, 3, 3], DType::F32, 1e-3),
         ([2, 3, 4, 4, 4], [4, 3, 3, 3, 3], DType::F64, 1e-10),
     ];
     for (i, (dx, dw, dtype, tol)) in cases.into_iter().enumerate() {

@@ -279,6 +279,7 @@ macro_rules! forward_for_xs {
             1 => forward_for_xs!(@xs $xs, 1, $v, $r),
             2 => forward_for_xs!(@xs $xs, 2, $v, $r),
             3 => forward_for_xs!(@xs $xs, 3, $v, $r),
+            4 => forward_for_xs!(@xs $xs, 4, $v, $r),
             _ => None,
         }
     };
@@ -290,9 +291,12 @@ macro_rules! forward_for_xs {
             32 => Some(forward_tile::<32, $nb, $v, $r> as ForwardFn),
             40 => Some(forward_tile::<40, $nb, $v, $r> as ForwardFn),
             48 => Some(forward_tile::<48, $nb, $v, $r> as ForwardFn),
+            56 => Some(forward_tile::<56, $nb, $v, $r> as ForwardFn),
             64 => Some(forward_tile::<64, $nb, $v, $r> as ForwardFn),
             80 => Some(forward_tile::<80, $nb, $v, $r> as ForwardFn),
             96 => Some(forward_tile::<96, $nb, $v, $r> as ForwardFn),
+            112 => Some(forward_tile::<112, $nb, $v, $r> as ForwardFn),
+            128 => Some(forward_tile::<128, $nb, $v, $r> as ForwardFn),
             _ => None,
         }
     };
@@ -305,10 +309,11 @@ macro_rules! forward_for_xs {
 /// one row of 6 voxels (with this tile for rows of 4), one row of 4, 3 rows of 2 and this
 /// one, 3 voxels by 2 rows had the highest total forward and backward rate, the fastest on
 /// most shapes and about 10% behind the best on a few.
-pub(super) const FORWARD_TILES: [(usize, usize, usize); 3] = [(1, 3, 2), (2, 3, 2), (3, 3, 2)];
+pub(super) const FORWARD_TILES: [(usize, usize, usize); 4] =
+    [(1, 3, 2), (2, 3, 2), (3, 3, 2), (4, 3, 2)];
 
 /// The forward kernel ([`forward_tile`]), or `None` if the CPU lacks AVX2 or FMA or the
-/// combination is not compiled (voxel strides `xs` as in `avx512.rs`; `nb` 1 to 3; `(v, r)`:
+/// combination is not compiled (voxel strides `xs` as in `avx512.rs`; `nb` 1 to 4; `(v, r)`:
 /// those of [`FORWARD_TILES`] and `(v, 1)`).
 pub(super) fn forward_kernel(xs: usize, nb: usize, v: usize, r: usize) -> Option<ForwardFn> {
     if !available() {
@@ -331,7 +336,7 @@ pub(super) fn forward_kernel(xs: usize, nb: usize, v: usize, r: usize) -> Option
 
 /// The weight-gradient kernel ([`weight_tile`]) for `nb` blocks of output-gradient channels
 /// and `cb` input channels, or `None` if the CPU lacks AVX2 or FMA or `(nb, cb)` is not one of
-/// `(1, 16)`, `(1, 8)`, `(2, 8)`, `(3, 8)`.
+/// `(1, 16)`, `(1, 8)`, `(2, 8)`, `(3, 8)`, `(4, 4)`.
 pub(super) fn weight_kernel(nb: usize, cb: usize) -> Option<WeightFn> {
     if !available() {
         return None;
@@ -343,6 +348,7 @@ pub(super) fn weight_kernel(nb: usize, cb: usize) -> Option<WeightFn> {
             (1, 8) => Some(weight_tile::<1, 8> as WeightFn),
             (2, 8) => Some(weight_tile::<2, 8> as WeightFn),
             (3, 8) => Some(weight_tile::<3, 8> as WeightFn),
+            (4, 4) => Some(weight_tile::<4, 4> as WeightFn),
             _ => None,
         }
     }

@@ -217,9 +217,12 @@ macro_rules! forward_for_xs {
             32 => Some(forward_tile::<32, $nb, $v, $r> as ForwardFn),
             40 => Some(forward_tile::<40, $nb, $v, $r> as ForwardFn),
             48 => Some(forward_tile::<48, $nb, $v, $r> as ForwardFn),
+            56 => Some(forward_tile::<56, $nb, $v, $r> as ForwardFn),
             64 => Some(forward_tile::<64, $nb, $v, $r> as ForwardFn),
             80 => Some(forward_tile::<80, $nb, $v, $r> as ForwardFn),
             96 => Some(forward_tile::<96, $nb, $v, $r> as ForwardFn),
+            112 => Some(forward_tile::<112, $nb, $v, $r> as ForwardFn),
+            128 => Some(forward_tile::<128, $nb, $v, $r> as ForwardFn),
             _ => None,
         }
     };
@@ -227,7 +230,7 @@ macro_rules! forward_for_xs {
 
 /// `(nb, v, r)` forward tiles compiled: `nb` registers of output channels for `r` rows of `v`
 /// voxels, about 16 to 24 accumulators. Each `(nb, v)` also has a one-row variant.
-pub(super) const FORWARD_TILES: [(usize, usize, usize); 7] = [
+pub(super) const FORWARD_TILES: [(usize, usize, usize); 8] = [
     (1, 16, 1),
     (1, 8, 2),
     (1, 4, 4),
@@ -235,11 +238,12 @@ pub(super) const FORWARD_TILES: [(usize, usize, usize); 7] = [
     (2, 4, 2),
     (3, 8, 1),
     (3, 4, 2),
+    (4, 4, 1),
 ];
 
 /// The forward kernel ([`forward_tile`]), or `None` if the CPU lacks AVX-512F or the
 /// combination is not compiled (voxel strides `xs`: `stride * channels` with the channels a
-/// multiple of 8 up to 48 and the stride 1 or 2; `(nb, v, r)`: [`FORWARD_TILES`] and
+/// multiple of 8 up to 64 and the stride 1 or 2; `(nb, v, r)`: [`FORWARD_TILES`] and
 /// `(nb, v, 1)`).
 pub(super) fn forward_kernel(xs: usize, nb: usize, v: usize, r: usize) -> Option<ForwardFn> {
     if !available() {
@@ -259,6 +263,7 @@ pub(super) fn forward_kernel(xs: usize, nb: usize, v: usize, r: usize) -> Option
             (3, 8, 1) => forward_for_xs!(xs, 3, 8, 1),
             (3, 4, 2) => forward_for_xs!(xs, 3, 4, 2),
             (3, 4, 1) => forward_for_xs!(xs, 3, 4, 1),
+            (4, 4, 1) => forward_for_xs!(xs, 4, 4, 1),
             _ => None,
         }
     }
@@ -271,7 +276,7 @@ pub(super) fn forward_kernel(xs: usize, nb: usize, v: usize, r: usize) -> Option
 
 /// The weight-gradient kernel ([`weight_tile`]) for `nb` registers of output-gradient
 /// channels and `cb` input channels, or `None` if the CPU lacks AVX-512F or `(nb, cb)` is not
-/// one of `(1, 16)`, `(1, 8)`, `(2, 8)`, `(3, 8)`.
+/// one of `(1, 16)`, `(1, 8)`, `(2, 8)`, `(3, 8)`, `(4, 4)`.
 pub(super) fn weight_kernel(nb: usize, cb: usize) -> Option<WeightFn> {
     if !available() {
         return None;
@@ -283,6 +288,7 @@ pub(super) fn weight_kernel(nb: usize, cb: usize) -> Option<WeightFn> {
             (1, 8) => Some(weight_tile::<1, 8> as WeightFn),
             (2, 8) => Some(weight_tile::<2, 8> as WeightFn),
             (3, 8) => Some(weight_tile::<3, 8> as WeightFn),
+            (4, 4) => Some(weight_tile::<4, 4> as WeightFn),
             _ => None,
         }
     }
