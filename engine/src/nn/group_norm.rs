@@ -186,8 +186,7 @@ fn sums<T: WithDType>(x: &[T], shift: f64) -> (f64, f64) {
     let (mut s, mut s2) = (0.0, 0.0);
     for block in x.chunks(BLOCK) {
         let (mut ps, mut ps2) = ([T::zero(); LANES], [T::zero(); LANES]);
-        let chunks = block.chunks_exact(LANES);
-        let rest = chunks.remainder();
+        let (chunks, rest) = block.as_chunks::<LANES>();
         for c in chunks {
             for l in 0..LANES {
                 let v = c[l] - shift_t;
@@ -209,9 +208,8 @@ fn sums<T: WithDType>(x: &[T], shift: f64) -> (f64, f64) {
 /// `(sum dy, sum dy (x - mean) rstd)` over one channel, as [`sums`].
 fn grad_sums<T: WithDType>(x: &[T], dy: &[T], mean: f64, rstd: f64) -> (f64, f64) {
     let (mut s, mut sx) = ([0.0; LANES], [0.0; LANES]);
-    let (xc, dc) = (x.chunks_exact(LANES), dy.chunks_exact(LANES));
-    let (xr, dr) = (xc.remainder(), dc.remainder());
-    for (a, g) in xc.zip(dc) {
+    let ((xc, xr), (dc, dr)) = (x.as_chunks::<LANES>(), dy.as_chunks::<LANES>());
+    for (a, g) in xc.iter().zip(dc) {
         for l in 0..LANES {
             let gv = g[l].to_f64();
             s[l] += gv;
