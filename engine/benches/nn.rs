@@ -80,6 +80,7 @@ const CASES: &[Case] = &[
     case("Detail 3^3", 8, 16, 16, 32, 3, 1),
     case("Detail 3^3", 1, 16, 16, 32, 3, 1),
     case("Detail in 3^3", 8, 1, 16, 32, 3, 1),
+    case("Detail out 3^3", 8, 16, 7, 32, 3, 1),
 ];
 
 fn seconds(f: impl FnOnce() -> Result<()>) -> Result<f64> {

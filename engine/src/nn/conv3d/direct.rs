@@ -99,10 +99,16 @@ pub(crate) fn runs(g: &ConvGeom) -> bool {
         Some(gt) => planar(&gt) || (supports(&gt) && forward_kernels(isa, &gt).is_some()),
         None => channels_last,
     };
-    let weight = (planar::applies(isa, g) && (g.c < 8 || !supports(g)))
+    let weight = (planar::applies(isa, g) && planar_weight_grad(g))
         || (supports(g)
             && WeightGrad::new(isa, nb, block_channels(nb, padded_channels(g.c))).is_some());
     forward && input && weight
+}
+
+/// Whether the weight gradient of `g` (where the planar path applies) is the planar one: fewer
+/// than 8 input or output channels, or more than the channels-last kernels take.
+fn planar_weight_grad(g: &ConvGeom) -> bool {
+    g.c < 8 || g.o < 8 || !supports(g)
 }
 
 /// The padded channel count (a multiple of 8) that is the voxel stride of [`Padded`].
@@ -659,10 +665,11 @@ pub(crate) fn backward_weight(
 ) -> Result<Option<CpuStorage>> {
     // The planar weight gradient streams two operands per product where the channels-last
     // one broadcasts one, so it runs at about half the rate (`cargo bench --bench nn`, dW);
-    // it is taken where the channels-last kernel would idle most of its lanes (fewer than 8
-    // input channels, e.g. the detail decoder's first convolution) or does not apply.
+    // it is taken where the channels-last kernel would idle half its lanes or more (fewer than
+    // 8 input or output channels: the detail decoder's first and last convolutions) or does
+    // not apply.
     if let Some(isa) = selected().filter(|&isa| {
-        matches!(x, CpuStorage::F32(_)) && planar::applies(isa, g) && (g.c < 8 || !supports(g))
+        matches!(x, CpuStorage::F32(_)) && planar::applies(isa, g) && planar_weight_grad(g)
     }) {
         let x = contiguous::<f32>(x, xl, "input")?;
         let dy = contiguous::<f32>(dy, dyl, "output gradient")?;

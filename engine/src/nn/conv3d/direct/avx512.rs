@@ -391,8 +391,9 @@ unsafe fn planar_weight_tile<const TB: usize, const OB: usize>(
 pub(super) const PLANAR_TILE: (usize, usize) = (3, 8);
 
 /// Taps and output-gradient channels `(tb, ob)` of the planar weight-gradient tiles compiled:
-/// three taps (a kernel row), or one.
-pub(super) const PLANAR_WEIGHT_TILES: [(usize, usize); 2] = [(3, 6), (1, 12)];
+/// three taps (a kernel row) by 6 or 7 channels (7: the detail decoder's seven bands), or one
+/// tap by 12.
+pub(super) const PLANAR_WEIGHT_TILES: [(usize, usize); 3] = [(3, 6), (3, 7), (1, 12)];
 
 /// The planar forward kernel ([`planar_tile`]) of `nv` vectors by `ob` channels, or `None` if
 /// the CPU lacks AVX-512F or the tile is not compiled.
@@ -425,6 +426,7 @@ pub(super) fn planar_weight_kernel(tb: usize, ob: usize) -> Option<PlanarWeightF
     {
         match (tb, ob) {
             (3, 6) => Some(planar_weight_tile::<3, 6> as PlanarWeightFn),
+            (3, 7) => Some(planar_weight_tile::<3, 7> as PlanarWeightFn),
             (1, 12) => Some(planar_weight_tile::<1, 12> as PlanarWeightFn),
             _ => None,
         }

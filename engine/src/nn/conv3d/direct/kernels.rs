@@ -368,14 +368,18 @@ pub(super) struct PlanarWeight {
 }
 
 impl PlanarWeight {
-    /// The set's kernel of `tb` taps (3 or 1), or `None` if the CPU lacks the set or no such
-    /// tile is compiled.
-    pub fn new(isa: Isa, tb: usize) -> Option<Self> {
+    /// The set's kernel of `tb` taps (3 or 1) whose channel blocks waste the fewest slots on
+    /// `o` output-gradient channels, or `None` if the CPU lacks the set or no such tile is
+    /// compiled.
+    pub fn new(isa: Isa, tb: usize, o: usize) -> Option<Self> {
         let (tiles, lanes): (&[(usize, usize)], usize) = match isa {
             Isa::Avx512 => (&avx512::PLANAR_WEIGHT_TILES, LANES),
             Isa::Avx2 => (&avx2::PLANAR_WEIGHT_TILES, avx2::HALF),
         };
-        let &(tb, ob) = tiles.iter().find(|t| t.0 == tb)?;
+        let &(tb, ob) = tiles
+            .iter()
+            .filter(|t| t.0 == tb)
+            .min_by_key(|t| (o.div_ceil(t.1) * t.1, usize::MAX - t.1))?;
         let f = match isa {
             Isa::Avx512 => avx512::planar_weight_kernel(tb, ob),
             Isa::Avx2 => avx2::planar_weight_kernel(tb, ob),

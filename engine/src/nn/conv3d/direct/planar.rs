@@ -15,9 +15,9 @@
 //!   weight) and written straight into the NCDHW output rows, the bias added on the way;
 //! - input gradient: the same forward on `dY` with the flipped, channel-swapped kernel and
 //!   padding `k - 1 - p` (the caller passes that geometry and weight order);
-//! - weight gradient ([`weight_grad`], taken only for fewer than 8 input channels or more
-//!   than the channels-last kernels take: streaming both operands, it runs at about half the
-//!   rate of the channels-last kernel, which broadcasts one): `dW[o][c][t] = sum over voxels of xp[c][v + t] dY[o][v]`
+//! - weight gradient ([`weight_grad`], taken only for fewer than 8 input or output channels or
+//!   more than the channels-last kernels take: streaming both operands, it runs at about half
+//!   the rate of the channels-last kernel, which broadcasts one): `dW[o][c][t] = sum over voxels of xp[c][v + t] dY[o][v]`
 //!   by `PlanarWeight` (`planar_weight_tile`: `tb` taps of one input channel times `ob`
 //!   output-gradient channels, lanes past a row's end masked), over slices of output rows
 //!   small enough to stay in the L2 cache, the slices in parallel and their sums added after.
@@ -249,7 +249,7 @@ pub(super) fn weight_grad(isa: Isa, x: &[f32], dy: &[f32], g: &ConvGeom) -> Opti
     }
     let kvol = g.kd * g.kh * g.kw;
     let tb = if kvol.is_multiple_of(3) { 3 } else { 1 };
-    let kernel = PlanarWeight::new(isa, tb)?;
+    let kernel = PlanarWeight::new(isa, tb, g.o)?;
     let (l, ob) = (kernel.lanes(), kernel.outputs());
     let xp = PaddedPlanar::new(x, (g.b, g.c), [g.d, g.h, g.w], g.pad, l);
     let cvol = xp.channel_len();
