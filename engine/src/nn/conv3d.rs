@@ -28,8 +28,9 @@
 //! the shape model, where the im2col copies and transposes cost more than the multiply): on
 //! channels-first data with the voxels in the lanes for stride 1 and rows of at least one
 //! vector, else channels-last for at most `direct::MAX_CHANNELS` input and output channels;
-//! f64 (the finite-difference tests) and the remaining convolutions take the im2col path. The environment variable `CNS_CONV_ISA`
-//! (`avx512`, `avx2` or `none`, read once) forces one instruction set or the im2col path.
+//! f64 (the finite-difference tests) and the remaining convolutions take the im2col path. The
+//! environment variable `CNS_CONV_ISA` (`avx512`, `avx2` or `none`, read once) forces one
+//! instruction set or the im2col path.
 //!
 //! On devices other than the CPU, and for dtypes other than f32/f64, [`conv3d`] falls back to
 //! [`conv3d_composed`] (one candle `conv2d` per kernel depth, summed), which candle

@@ -401,12 +401,18 @@ fn applies(storage: &CpuStorage, g: &ConvGeom) -> Option<Isa> {
     (matches!(storage, CpuStorage::F32(_)) && supports(g)).then_some(isa)
 }
 
-/// The instruction set for the planar path (`planar.rs`) on `storage` with geometry `g` (not
-/// a pointwise one), or `None` where it does not apply.
+/// The instruction set for the planar path (`planar.rs`) on `storage` with geometry `g`, or
+/// `None` where it does not apply (the callers narrow it further: pointwise convolutions keep
+/// their own forward, the weight gradient is planar only where [`planar_weight_grad`] says).
 fn applies_planar(storage: &CpuStorage, g: &ConvGeom) -> Option<Isa> {
     let isa = selected()?;
-    (matches!(storage, CpuStorage::F32(_)) && !is_pointwise(g) && planar::applies(isa, g))
-        .then_some(isa)
+    (matches!(storage, CpuStorage::F32(_)) && planar::applies(isa, g)).then_some(isa)
+}
+
+/// A direct pass's result as a storage, counted for the tests.
+fn counted(isa: Isa, v: Vec<f32>) -> CpuStorage {
+    record(isa);
+    CpuStorage::F32(v)
 }
 
 /// Forward pass on f32 storages, `None` where the direct path does not apply.
@@ -418,15 +424,12 @@ pub(crate) fn forward(
     g: &ConvGeom,
     bias: Option<&[f32]>,
 ) -> Result<Option<CpuStorage>> {
-    if let Some(isa) = applies_planar(x, g) {
+    if let Some(isa) = applies_planar(x, g).filter(|_| !is_pointwise(g)) {
         let x = contiguous::<f32>(x, xl, "input")?;
         let w = contiguous::<f32>(w, wl, "weight")?;
         let kvol = g.kd * g.kh * g.kw;
         let weight = |o: usize, ci: usize, t: usize| w[(o * g.c + ci) * kvol + t];
-        return Ok(planar::conv(isa, x, g, weight, bias).map(|y| {
-            record(isa);
-            CpuStorage::F32(y)
-        }));
+        return Ok(planar::conv(isa, x, g, weight, bias).map(|v| counted(isa, v)));
     }
     let Some(isa) = applies(x, g) else {
         return Ok(None);
@@ -443,10 +446,7 @@ pub(crate) fn forward(
     } else {
         conv(isa, x, &pack_forward(w, g), g, bias)
     };
-    Ok(y.map(|y| {
-        record(isa);
-        CpuStorage::F32(y)
-    }))
+    Ok(y.map(|v| counted(isa, v)))
 }
 
 /// Input gradient on f32 storages for stride 1 (the flipped-kernel forward), `None` where the
@@ -459,17 +459,14 @@ pub(crate) fn backward_input(
     g: &ConvGeom,
 ) -> Result<Option<CpuStorage>> {
     if let Some(gt) = flipped_geometry(g)
-        && let Some(isa) = applies_planar(dy, &gt)
+        && let Some(isa) = applies_planar(dy, &gt).filter(|_| !is_pointwise(g))
     {
         let dy = contiguous::<f32>(dy, dyl, "output gradient")?;
         let w = contiguous::<f32>(w, wl, "weight")?;
         let kvol = g.kd * g.kh * g.kw;
         // Flipped and channel-swapped: W'[o'][c'][t] = W[c'][o'][kvol - 1 - t].
         let weight = |o: usize, ci: usize, t: usize| w[(ci * g.c + o) * kvol + (kvol - 1 - t)];
-        return Ok(planar::conv(isa, dy, &gt, weight, None).map(|dx| {
-            record(isa);
-            CpuStorage::F32(dx)
-        }));
+        return Ok(planar::conv(isa, dy, &gt, weight, None).map(|v| counted(isa, v)));
     }
     let Some(isa) = applies(dy, g) else {
         return Ok(None);
@@ -487,10 +484,7 @@ pub(crate) fn backward_input(
         Some(gt) => conv(isa, dy, &pack_flipped(w, g), &gt, None),
         None => input_grad_by_residue(isa, dy, w, g),
     };
-    Ok(dx.map(|dx| {
-        record(isa);
-        CpuStorage::F32(dx)
-    }))
+    Ok(dx.map(|v| counted(isa, v)))
 }
 
 /// Along one axis (kernel `k`, stride `s`, padding `p`), for each residue `r < s` of the input
@@ -668,25 +662,17 @@ pub(crate) fn backward_weight(
     // it is taken where the channels-last kernel would idle half its lanes or more (fewer than
     // 8 input or output channels: the detail decoder's first and last convolutions) or does
     // not apply.
-    if let Some(isa) = selected().filter(|&isa| {
-        matches!(x, CpuStorage::F32(_)) && planar::applies(isa, g) && planar_weight_grad(g)
-    }) {
+    if let Some(isa) = applies_planar(x, g).filter(|_| planar_weight_grad(g)) {
         let x = contiguous::<f32>(x, xl, "input")?;
         let dy = contiguous::<f32>(dy, dyl, "output gradient")?;
-        return Ok(planar::weight_grad(isa, x, dy, g).map(|dw| {
-            record(isa);
-            CpuStorage::F32(dw)
-        }));
+        return Ok(planar::weight_grad(isa, x, dy, g).map(|v| counted(isa, v)));
     }
     let Some(isa) = applies(x, g) else {
         return Ok(None);
     };
     let x = contiguous::<f32>(x, xl, "input")?;
     let dy = contiguous::<f32>(dy, dyl, "output gradient")?;
-    Ok(weight_grad(isa, x, dy, g).map(|dw| {
-        record(isa);
-        CpuStorage::F32(dw)
-    }))
+    Ok(weight_grad(isa, x, dy, g).map(|v| counted(isa, v)))
 }
 
 /// `dW [o, c, kvol]` from the NCDHW input `x` and output gradient `dy`.
