@@ -342,17 +342,46 @@ impl Planar {
 
     /// `out[(oi * nv + j) * lanes + l] = sum over kk of x[bases[j] + offs[kk] + l] *
     /// w[kk * ob + oi]`.
-    pub fn run(&self, x: &[f32], bases: &[usize], offs: &[usize], w: &[f32], out: &mut [f32]) {
+    pub fn run(&self, x: &[f32], bases: &[usize], offs: &Offsets, w: &[f32], out: &mut [f32]) {
         assert_eq!(bases.len(), self.nv, "planar conv: one base per vector");
-        let reach = bases.iter().max().copied().unwrap_or(0)
-            + offs.iter().max().copied().unwrap_or(0)
-            + self.lanes;
+        let reach = bases.iter().max().copied().unwrap_or(0) + offs.max + self.lanes;
         assert!(reach <= x.len(), "planar conv: input tile out of bounds");
-        assert!(w.len() >= offs.len() * self.ob);
+        assert!(w.len() >= offs.list.len() * self.ob);
         assert!(out.len() >= self.ob * self.nv * self.lanes);
         // SAFETY: `new` took `f` from its set's `planar_kernel`, which checked the CPU
         // feature; the asserts above are the kernel's bounds contract.
-        unsafe { (self.f)(x.as_ptr(), bases, offs, w.as_ptr(), out.as_mut_ptr()) }
+        unsafe { (self.f)(x.as_ptr(), bases, &offs.list, w.as_ptr(), out.as_mut_ptr()) }
+    }
+}
+
+/// The offsets a planar forward kernel reads at (every input channel and tap), with their
+/// largest, found once for the many tiles of a pass.
+pub(super) struct Offsets {
+    list: Vec<usize>,
+    max: usize,
+}
+
+impl Offsets {
+    pub fn new(list: Vec<usize>) -> Self {
+        let max = list.iter().max().copied().unwrap_or(0);
+        Self { list, max }
+    }
+}
+
+/// The segments `[input offset, output-gradient offset, voxels]` of a planar weight gradient,
+/// with their bounds, found once for the many calls of a pass (each on a range of them).
+pub(super) struct Segments {
+    list: Vec<[usize; 3]>,
+    /// Largest input offset, largest end of an output-gradient segment, most voxels.
+    max: [usize; 3],
+}
+
+impl Segments {
+    pub fn new(list: Vec<[usize; 3]>) -> Self {
+        let max = list.iter().fold([0; 3], |m, &[xs, ds, n]| {
+            [m[0].max(xs), m[1].max(ds + n), m[2].max(n)]
+        });
+        Self { list, max }
     }
 }
 
@@ -397,12 +426,12 @@ impl PlanarWeight {
         self.lanes
     }
 
-    /// `out[(t * ob + oi) * lanes + l] += sum over segments [xs, ds, n] with l < n of
-    /// x[xs + taps[t] + l] * dy[ds + ochan[oi] + l]`: lane-wise partial sums.
+    /// `out[(t * ob + oi) * lanes + l] += sum over the segments [xs, ds, n] of `range` with
+    /// l < n of x[xs + taps[t] + l] * dy[ds + ochan[oi] + l]`: lane-wise partial sums.
     pub fn run(
         &self,
         (x, dy): (&[f32], &[f32]),
-        segs: &[[usize; 3]],
+        (segs, range): (&Segments, std::ops::Range<usize>),
         taps: &[usize],
         ochan: &[usize],
         out: &mut [f32],
@@ -421,17 +450,18 @@ impl PlanarWeight {
             taps.iter().max().copied().unwrap_or(0),
             ochan.iter().max().copied().unwrap_or(0),
         );
-        for &[xs, ds, n] in segs {
-            assert!(n <= self.lanes, "planar weight grad: segment too long");
-            assert!(
-                xs + tap_max + self.lanes <= x.len(),
-                "planar weight grad: input out of bounds"
-            );
-            assert!(
-                ds + chan_max + n <= dy.len(),
-                "planar weight grad: output gradient out of bounds"
-            );
-        }
+        // The bounds of all the segments bound those of the range.
+        let [xs, dy_end, n] = segs.max;
+        assert!(n <= self.lanes, "planar weight grad: segment too long");
+        assert!(
+            xs + tap_max + self.lanes <= x.len(),
+            "planar weight grad: input out of bounds"
+        );
+        assert!(
+            dy_end + chan_max <= dy.len(),
+            "planar weight grad: output gradient out of bounds"
+        );
+        let segs = &segs.list[range];
         assert!(out.len() >= self.tb * self.ob * self.lanes);
         // SAFETY: `new` took `f` from its set's `planar_weight_kernel`, which checked the CPU
         // feature; the asserts above are the kernel's bounds contract.

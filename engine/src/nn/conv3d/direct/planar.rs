@@ -33,7 +33,7 @@ use rayon::prelude::*;
 
 use super::super::super::im2col::ConvGeom;
 use super::super::cpu::{give, take};
-use super::kernels::{Isa, Planar, PlanarWeight};
+use super::kernels::{Isa, Offsets, Planar, PlanarWeight, Segments};
 
 /// Voxels per vector of `isa`.
 fn lanes(isa: Isa) -> usize {
@@ -158,9 +158,11 @@ pub(super) fn conv(
     let xp = PaddedPlanar::new(x, (g.b, g.c), [g.d, g.h, g.w], g.pad, l);
     let cvol = xp.channel_len();
     let taps = xp.taps(g);
-    let offs: Vec<usize> = (0..g.c)
-        .flat_map(|ci| taps.iter().map(move |&t| ci * cvol + t))
-        .collect();
+    let offs = Offsets::new(
+        (0..g.c)
+            .flat_map(|ci| taps.iter().map(move |&t| ci * cvol + t))
+            .collect(),
+    );
     // The segments of an output plane: (row, first voxel, voxels).
     let segs: Vec<(usize, usize, usize)> = (0..g.oh)
         .flat_map(|y| {
@@ -258,18 +260,19 @@ pub(super) fn weight_grad(isa: Isa, x: &[f32], dy: &[f32], g: &ConvGeom) -> Opti
     // Every output row's segments: [input offset (channel 0), dY offset (channel 0), voxels].
     let n_rows = g.b * g.od * g.oh;
     let per_row = g.ow.div_ceil(l);
-    let mut segs = Vec::with_capacity(n_rows * per_row);
+    let mut list = Vec::with_capacity(n_rows * per_row);
     for r in 0..n_rows {
         let (bz, y) = (r / g.oh, r % g.oh);
         let (b, z) = (bz / g.od, bz % g.od);
         for x0 in (0..g.ow).step_by(l) {
-            segs.push([
+            list.push([
                 xp.row_base(g, (b, z, y)) + x0,
                 b * g.o * vol + (z * g.oh + y) * g.ow + x0,
                 l.min(g.ow - x0),
             ]);
         }
     }
+    let segs = Segments::new(list);
     let (tap_blocks, o_blocks) = (kvol / tb, g.o.div_ceil(ob));
     // Blocks ordered [o block][c][tap block], each `tb * ob` sums.
     let blocks = o_blocks * g.c * tap_blocks;
@@ -302,13 +305,14 @@ pub(super) fn weight_grad(isa: Isa, x: &[f32], dy: &[f32], g: &ConvGeom) -> Opti
                 }
                 lanes.fill(0.0);
                 for run in (r0..r1).step_by(run_rows) {
-                    let run = &segs[run * per_row..(run + run_rows).min(r1) * per_row];
+                    let run = run * per_row..(run + run_rows).min(r1) * per_row;
                     for (blk, acc) in lanes.chunks_exact_mut(block_len * l).enumerate() {
                         let (ci, tbi) = (blk / tap_blocks, blk % tap_blocks);
                         for (ti, off) in tap_offs[..tb].iter_mut().enumerate() {
                             *off = ci * cvol + taps[tbi * tb + ti];
                         }
-                        kernel.run((&xp.data, dy), run, &tap_offs[..tb], &ochan[..ob], acc);
+                        let segs = (&segs, run.clone());
+                        kernel.run((&xp.data, dy), segs, &tap_offs[..tb], &ochan[..ob], acc);
                     }
                 }
                 for (sum, v) in sums.iter_mut().zip(lanes.chunks_exact(l)) {
