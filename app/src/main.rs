@@ -11,6 +11,8 @@ fn main() -> std::process::ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
+    // Before any tensor: freed tensors are reused in place instead of mapped afresh.
+    cns_edit_engine::allocator::tune();
     let cli = Cli::parse();
     let result = match cli.command {
         Some(command) => {

@@ -1,6 +1,7 @@
 //! The CNS-Edit engine: everything that is not UI.
 //!
 //! - [`geometry`]: meshes, import/export, the canonical frame, TSDF volumes, surface extraction.
+//! - [`allocator`]: the process's heap tuned for the neural passes' large, short-lived tensors.
 //! - [`cns`]: the coupled optimisation of x_t and/or z against feature targets (the edits' core).
 //! - [`edit`]: whole edits on a trained model: encode, decode, apply operations; latent files.
 //! - [`ops`]: the editing operators (copy, delete, resize, rotate, cut-paste) as feature targets.
@@ -17,6 +18,7 @@
 //!
 //! The engine never depends on egui or eframe; the app talks to it through plain data.
 
+pub mod allocator;
 pub mod cns;
 pub mod data;
 pub mod diffusion;

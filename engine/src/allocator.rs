@@ -1,0 +1,64 @@
+//! The process's heap, tuned for the neural passes: every candle op allocates its output, and a
+//! training step or a 128^3 load allocates and frees hundreds of tensors of 1-20 MiB. glibc
+//! serves blocks that large with a fresh `mmap` and returns them with `munmap` on free, so
+//! every tensor paid its page faults again (a tenth of a training step's samples sat in the
+//! kernel's fault handler, and `munmap`'s TLB shootdowns interrupt the other thread). [`tune`]
+//! raises the `mmap` threshold to glibc's maximum (32 MiB) and keeps up to 1 GiB of freed memory
+//! at the top of the heap, so freed tensors are reused in place, already mapped.
+//!
+//! Call it once, first thing in `main` (the CLI, the editor, the benchmarks); elsewhere
+//! (another libc, tests) it changes nothing. `CNS_MALLOC=default` leaves glibc's defaults, for
+//! side-by-side runs.
+
+/// Tunes glibc's `malloc` for large, short-lived tensors (see the module docs). Returns whether
+/// the settings took; a no-op that returns `false` where the C library is not glibc.
+pub fn tune() -> bool {
+    if std::env::var_os("CNS_MALLOC").is_some_and(|v| v == "default") {
+        tracing::debug!("CNS_MALLOC=default: glibc's malloc settings kept");
+        return false;
+    }
+    imp::tune()
+}
+
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+mod imp {
+    /// glibc's largest accepted `M_MMAP_THRESHOLD` on 64-bit targets (`HEAP_MAX_SIZE / 2`).
+    const MMAP_THRESHOLD: libc::c_int = 32 << 20;
+    /// Freed memory kept at the top of the heap before glibc trims it.
+    const TRIM_THRESHOLD: libc::c_int = 1 << 30;
+
+    #[allow(unsafe_code)]
+    pub fn tune() -> bool {
+        // SAFETY: mallopt only sets allocator parameters; glibc takes its arena locks for it,
+        // so it is sound to call while other threads allocate.
+        let mmap = unsafe { libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD) };
+        // SAFETY: as above.
+        let trim = unsafe { libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD) };
+        let ok = mmap == 1 && trim == 1;
+        tracing::debug!(mmap, trim, "malloc tuned for tensors");
+        ok
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+mod imp {
+    pub fn tune() -> bool {
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn glibc_accepts_the_settings() {
+        let took = super::tune();
+        let default = std::env::var_os("CNS_MALLOC").is_some_and(|v| v == "default");
+        assert_eq!(
+            took,
+            !default && cfg!(all(target_os = "linux", target_env = "gnu"))
+        );
+        // Large blocks still allocate, fill and free as before.
+        let v = vec![1.0f32; 8 << 20];
+        assert_eq!(v.iter().sum::<f32>(), (8 << 20) as f32);
+    }
+}
