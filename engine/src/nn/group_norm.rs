@@ -181,28 +181,55 @@ pub(super) const BLOCK: usize = 256;
 
 /// `(sum f(x), sum f(x)^2)` over `x` with `f(x) = x - shift`: [`LANES`] partial sums in `T`
 /// over each [`BLOCK`], the blocks' sums added in f64.
+#[inline(always)]
 fn sums<T: WithDType>(x: &[T], shift: f64) -> (f64, f64) {
     let shift_t = T::from_f64(shift);
     let (mut s, mut s2) = (0.0, 0.0);
     for block in x.chunks(BLOCK) {
-        let (mut ps, mut ps2) = ([T::zero(); LANES], [T::zero(); LANES]);
-        let (chunks, rest) = block.as_chunks::<LANES>();
-        for c in chunks {
-            for l in 0..LANES {
-                let v = c[l] - shift_t;
-                ps[l] += v;
-                ps2[l] += v * v;
-            }
-        }
-        for &v in rest {
-            let v = v - shift_t;
-            ps[0] += v;
-            ps2[0] += v * v;
-        }
-        s += ps.iter().map(|v| v.to_f64()).sum::<f64>();
-        s2 += ps2.iter().map(|v| v.to_f64()).sum::<f64>();
+        // Two passes over the block (it is in L1): one sum per loop is what vectorises; the
+        // two sums in one loop compiled to scalar code.
+        s += total(lane_sums(block, |v| v - shift_t));
+        s2 += total(lane_sums(block, |v| (v - shift_t) * (v - shift_t)));
     }
     (s, s2)
+}
+
+/// `sum f(x)` over a block in [`LANES`] independent partial sums (so the loop vectorises).
+#[inline(always)]
+pub(super) fn lane_sums<T: WithDType>(block: &[T], f: impl Fn(T) -> T) -> [T; LANES] {
+    let mut ps = [T::zero(); LANES];
+    let (chunks, rest) = block.as_chunks::<LANES>();
+    for c in chunks {
+        for l in 0..LANES {
+            ps[l] += f(c[l]);
+        }
+    }
+    for &v in rest {
+        ps[0] += f(v);
+    }
+    ps
+}
+
+/// `sum f(a, b)` over two blocks of one length, as [`lane_sums`].
+#[inline(always)]
+pub(super) fn lane_sums2<T: WithDType>(a: &[T], b: &[T], f: impl Fn(T, T) -> T) -> [T; LANES] {
+    let mut ps = [T::zero(); LANES];
+    let ((ac, ar), (bc, br)) = (a.as_chunks::<LANES>(), b.as_chunks::<LANES>());
+    for (x, y) in ac.iter().zip(bc) {
+        for l in 0..LANES {
+            ps[l] += f(x[l], y[l]);
+        }
+    }
+    for (&x, &y) in ar.iter().zip(br) {
+        ps[0] += f(x, y);
+    }
+    ps
+}
+
+/// The f64 sum of partial sums.
+#[inline(always)]
+pub(super) fn total<T: WithDType>(ps: [T; LANES]) -> f64 {
+    ps.iter().map(|v| v.to_f64()).sum()
 }
 
 /// `(sum dy, sum dy (x - mean) rstd)` over one channel, as [`sums`].
@@ -227,6 +254,7 @@ fn grad_sums<T: WithDType>(x: &[T], dy: &[T], mean: f64, rstd: f64) -> (f64, f64
 
 /// Mean and 1/sqrt(var + eps) of one group's values (one pass, shifted by the first value so
 /// the variance does not cancel catastrophically).
+#[inline(always)]
 pub(super) fn stats<T: WithDType>(x: &[T], eps: f64) -> (f64, f64) {
     let n = x.len().max(1) as f64;
     let shift = x.first().map_or(0.0, |v| v.to_f64());

@@ -31,6 +31,7 @@ mod norm_silu;
 pub mod optim;
 pub mod profile;
 mod resample;
+mod simd;
 
 pub use activation::silu;
 pub use bias::add_channel_bias;

@@ -25,8 +25,9 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, T
 use rayon::prelude::*;
 
 use super::activation::Sigmoid;
-use super::group_norm::{BLOCK, Dims, LANES, stats};
+use super::group_norm::{BLOCK, Dims, lane_sums, lane_sums2, stats, total};
 use super::profile::{self, OpKind};
+use super::simd;
 use super::{GroupNorm, silu};
 
 impl GroupNorm {
@@ -146,25 +147,41 @@ fn forward<T: Sigmoid + candle_core::WithDType>(
         .zip(x.par_chunks(cg * v))
         .enumerate()
         .map(|(i, (yg, xg))| {
-            let (mean, rstd) = stats(xg, eps);
             let first = (i / d.groups) * d.c + (i % d.groups) * cg;
-            for (j, (yc, xc)) in yg.chunks_exact_mut(v).zip(xg.chunks_exact(v)).enumerate() {
-                let scale = rstd * g[first + j].to_f64();
-                let a = T::from_f64(scale);
-                let b = T::from_f64(s[first + j].to_f64() - mean * scale);
-                for (o, &xv) in yc.iter_mut().zip(xc) {
-                    let u = xv * a + b;
-                    *o = u * u.sigmoid();
-                }
-            }
-            (mean, rstd)
+            simd::run(
+                #[inline(always)]
+                || forward_group((xg, yg), (&g[first..], &s[first..]), v, eps),
+            )
         })
         .collect();
     (y, stats)
 }
 
+/// One (batch item, group) of [`forward`]: its statistics, then `y` channel by channel
+/// (`g` and `s` from the group's first channel).
+#[inline(always)]
+fn forward_group<T: Sigmoid + candle_core::WithDType>(
+    (xg, yg): (&[T], &mut [T]),
+    (g, s): (&[T], &[T]),
+    v: usize,
+    eps: f64,
+) -> (f64, f64) {
+    let (mean, rstd) = stats(xg, eps);
+    for (j, (yc, xc)) in yg.chunks_exact_mut(v).zip(xg.chunks_exact(v)).enumerate() {
+        let scale = rstd * g[j].to_f64();
+        let a = T::from_f64(scale);
+        let b = T::from_f64(s[j].to_f64() - mean * scale);
+        for (o, &xv) in yc.iter_mut().zip(xc) {
+            let u = xv * a + b;
+            *o = u * u.sigmoid();
+        }
+    }
+    (mean, rstd)
+}
+
 /// Writes `du = dy silu'(x a + b)` into `du` and returns `(sum du, sum du (x - mean))`:
-/// [`LANES`] partial sums in `T` over each [`BLOCK`], the blocks' sums added in f64.
+/// per-lane partial sums in `T` over each [`BLOCK`], the blocks' sums added in f64.
+#[inline(always)]
 fn pre_activation_grad<T: Sigmoid + candle_core::WithDType>(
     (x, dy, du): (&[T], &[T], &mut [T]),
     (a, b): (T, T),
@@ -172,48 +189,21 @@ fn pre_activation_grad<T: Sigmoid + candle_core::WithDType>(
 ) -> (f64, f64) {
     let one = T::one();
     let mean_t = T::from_f64(mean);
-    let grad = |xv: T, g: T| {
-        let u = xv * a + b;
-        let sg = u.sigmoid();
-        g * sg * (one + u * (one - sg))
-    };
     let (mut s, mut sx) = (0.0, 0.0);
     for ((xb, gb), ob) in x
         .chunks(BLOCK)
         .zip(dy.chunks(BLOCK))
         .zip(du.chunks_mut(BLOCK))
     {
-        let (mut ps, mut psx) = ([T::zero(); LANES], [T::zero(); LANES]);
-        let mut xc = xb.chunks_exact(LANES);
-        let mut gc = gb.chunks_exact(LANES);
-        let mut oc = ob.chunks_exact_mut(LANES);
-        for ((xl, gl), ol) in (&mut xc).zip(&mut gc).zip(&mut oc) {
-            for l in 0..LANES {
-                let v = grad(xl[l], gl[l]);
-                ol[l] = v;
-                ps[l] += v;
-                psx[l] += v * (xl[l] - mean_t);
-            }
+        // One loop per result (the block is in L1): a map and two sums vectorise, the three
+        // in one loop did not.
+        for ((o, &xv), &g) in ob.iter_mut().zip(xb).zip(gb) {
+            let u = xv * a + b;
+            let sg = u.sigmoid();
+            *o = g * sg * (one + u * (one - sg));
         }
-        for ((&xv, &g), o) in xc
-            .remainder()
-            .iter()
-            .zip(gc.remainder())
-            .zip(oc.into_remainder())
-        {
-            let v = grad(xv, g);
-            *o = v;
-            ps[0] += v;
-            psx[0] += v * (xv - mean_t);
-        }
-        s += ps
-            .iter()
-            .map(|&v| candle_core::WithDType::to_f64(v))
-            .sum::<f64>();
-        sx += psx
-            .iter()
-            .map(|&v| candle_core::WithDType::to_f64(v))
-            .sum::<f64>();
+        s += total(lane_sums(ob, |v| v));
+        sx += total(lane_sums2(ob, xb, |v, xv| v * (xv - mean_t)));
     }
     (s, sx)
 }
@@ -236,41 +226,46 @@ fn backward<T: Sigmoid + candle_core::WithDType>(
         .zip(stats.par_iter())
         .enumerate()
         .map(|(i, ((dxg, (xg, dyg)), &(mean, rstd)))| {
-            {
-                let (bi, c0) = (i / d.groups, (i % d.groups) * cg);
-                let (g, s) = gs[bi * 2 * c..(bi + 1) * 2 * c].split_at(c);
-                let mut per_channel = Vec::with_capacity(cg);
-                for (j, (dxc, (xc, dyc))) in dxg
-                    .chunks_exact_mut(v)
-                    .zip(xg.chunks_exact(v).zip(dyg.chunks_exact(v)))
-                    .enumerate()
-                {
-                    let scale = rstd * g[c0 + j].to_f64();
-                    let (a, b) = (
-                        T::from_f64(scale),
-                        T::from_f64(s[c0 + j].to_f64() - mean * scale),
-                    );
-                    let (sum, sum_x) = pre_activation_grad((xc, dyc, dxc), (a, b), mean);
-                    per_channel.push((sum, sum_x * rstd));
-                }
-                // dx_hat = du g; dx = rstd (dx_hat - mean(dx_hat) - x_hat mean(dx_hat x_hat)).
-                let (mut m1, mut m2) = (0.0, 0.0);
-                for (j, &(sum, sum_x)) in per_channel.iter().enumerate() {
-                    let gc = g[c0 + j].to_f64();
-                    m1 += gc * sum;
-                    m2 += gc * sum_x;
-                }
-                let (m1, m2) = (m1 / n, m2 / n);
-                let coef_x = T::from_f64(-rstd * rstd * m2);
-                let coef_0 = T::from_f64(rstd * (mean * rstd * m2 - m1));
-                for (j, (dxc, xc)) in dxg.chunks_exact_mut(v).zip(xg.chunks_exact(v)).enumerate() {
-                    let coef_du = T::from_f64(rstd * g[c0 + j].to_f64());
-                    for (o, &xv) in dxc.iter_mut().zip(xc) {
-                        *o = *o * coef_du + xv * coef_x + coef_0;
+            simd::run(
+                #[inline(always)]
+                || {
+                    let (bi, c0) = (i / d.groups, (i % d.groups) * cg);
+                    let (g, s) = gs[bi * 2 * c..(bi + 1) * 2 * c].split_at(c);
+                    let mut per_channel = Vec::with_capacity(cg);
+                    for (j, (dxc, (xc, dyc))) in dxg
+                        .chunks_exact_mut(v)
+                        .zip(xg.chunks_exact(v).zip(dyg.chunks_exact(v)))
+                        .enumerate()
+                    {
+                        let scale = rstd * g[c0 + j].to_f64();
+                        let (a, b) = (
+                            T::from_f64(scale),
+                            T::from_f64(s[c0 + j].to_f64() - mean * scale),
+                        );
+                        let (sum, sum_x) = pre_activation_grad((xc, dyc, dxc), (a, b), mean);
+                        per_channel.push((sum, sum_x * rstd));
                     }
-                }
-                per_channel
-            }
+                    // dx_hat = du g; dx = rstd (dx_hat - mean(dx_hat) - x_hat mean(dx_hat x_hat)).
+                    let (mut m1, mut m2) = (0.0, 0.0);
+                    for (j, &(sum, sum_x)) in per_channel.iter().enumerate() {
+                        let gc = g[c0 + j].to_f64();
+                        m1 += gc * sum;
+                        m2 += gc * sum_x;
+                    }
+                    let (m1, m2) = (m1 / n, m2 / n);
+                    let coef_x = T::from_f64(-rstd * rstd * m2);
+                    let coef_0 = T::from_f64(rstd * (mean * rstd * m2 - m1));
+                    for (j, (dxc, xc)) in
+                        dxg.chunks_exact_mut(v).zip(xg.chunks_exact(v)).enumerate()
+                    {
+                        let coef_du = T::from_f64(rstd * g[c0 + j].to_f64());
+                        for (o, &xv) in dxc.iter_mut().zip(xc) {
+                            *o = *o * coef_du + xv * coef_x + coef_0;
+                        }
+                    }
+                    per_channel
+                },
+            )
         })
         .collect();
     let (dg, ds) = dparams.split_at_mut(batch * c);
@@ -440,14 +435,24 @@ mod tests {
     }
 
     /// The fused op against the composition of candle ops (group norm, broadcast products,
-    /// SiLU), values and every gradient, in f64 and in f32, plain and modulated.
+    /// SiLU), values and every gradient, in f64 and in f32, plain and modulated, with the
+    /// loops compiled for every vector level this CPU has.
     #[test]
     fn fused_matches_the_composition() {
+        for level in simd::Level::available() {
+            simd::with_level(level, fused_matches_the_composition_at);
+        }
+    }
+
+    fn fused_matches_the_composition_at() {
         for (dtype, tol) in [(DType::F64, 1e-11), (DType::F32, 2e-4)] {
             for (dims, groups) in [
                 ([2, 8, 5, 4, 3], 4),
                 ([3, 6, 7, 2, 5], 3),
                 ([1, 4, 2, 2, 2], 1),
+                // Channels of 315 values: more than one block, a partial block and a
+                // partial vector.
+                ([1, 4, 9, 7, 5], 2),
             ] {
                 let (b, c) = (dims[0], dims[1]);
                 let to = |t: Tensor| t.to_dtype(dtype).unwrap();
