@@ -86,6 +86,10 @@ fn main() -> Result<()> {
         };
         print_breakdown(only, &p, None);
         print_load(&p);
+        println!(
+            "peak memory (VmHWM) of the {only} profile: {:.0} MiB",
+            p.peak_mib
+        );
         return Ok(());
     }
     let dev = Device::Cpu;
@@ -208,6 +212,9 @@ fn main() -> Result<()> {
         model_dir.display()
     );
     let train = train_profile(&model_dir, 8, 3)?;
+    // The trainer's freed heap stays mapped (`allocator::tune`): hand it back, so the edit's
+    // peak is the engine's own and not the training profile's leftovers.
+    cns_edit_engine::allocator::release();
     let edit = edit_profile(&model_dir)?;
     let train_flops = 3.0 * 8.0 * model_flops(&train.config);
     let edit_flops = 3.0

@@ -20,6 +20,12 @@ pub fn tune() -> bool {
     imp::tune()
 }
 
+/// Hands the heap's free memory back to the system (`malloc_trim`), e.g. after a training run
+/// in a process that goes on with smaller work. Returns whether any was released.
+pub fn release() -> bool {
+    imp::release()
+}
+
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 mod imp {
     /// glibc's largest accepted `M_MMAP_THRESHOLD` on 64-bit targets (`HEAP_MAX_SIZE / 2`).
@@ -38,11 +44,21 @@ mod imp {
         tracing::debug!(mmap, trim, "malloc tuned for tensors");
         ok
     }
+
+    #[allow(unsafe_code)]
+    pub fn release() -> bool {
+        // SAFETY: malloc_trim only returns free pages of glibc's heaps to the system.
+        unsafe { libc::malloc_trim(0) == 1 }
+    }
 }
 
 #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
 mod imp {
     pub fn tune() -> bool {
+        false
+    }
+
+    pub fn release() -> bool {
         false
     }
 }
