@@ -21,8 +21,9 @@
 //!   output-gradient channels (or 1 by 6).
 //!
 //! Like `avx512.rs`, this file is `unsafe`: `core::arch` intrinsics on raw pointers inside
-//! `#[target_feature(enable = "avx2,fma")]` functions (with `kernels.rs`, the only `unsafe`
-//! in the engine). Safety rests on the same two checks: the CPU supports AVX2 and FMA
+//! `#[target_feature(enable = "avx2,fma")]` functions (with `kernels.rs`, the engine's only
+//! `unsafe` pointer code; `nn/simd.rs` and `allocator.rs` hold the only other `unsafe`: calls
+//! into target-feature functions and into `mallopt`). Safety rests on the same two checks: the CPU supports AVX2 and FMA
 //! (`is_x86_feature_detected!`, checked by `forward_kernel`, `weight_kernel` and
 //! `pointwise_kernel` before they hand out a kernel), and every pointer offset a kernel reads
 //! or writes lies inside its slice (asserted per call from the same bounds the
