@@ -132,13 +132,14 @@ fn check(l: &Layout, lp: &Layout, width: usize, groups: usize) -> Result<(usize,
     Ok((dims[0], d))
 }
 
-/// The forward pass: `y` and the (mean, 1/std) of each (batch item, group).
+/// The forward pass: `y` and the (mean, 1/std) of each (batch item, group), the loops
+/// compiled for `level` (the op passes [`simd::level`]).
 fn forward<T: Sigmoid + candle_core::WithDType>(
     x: &[T],
     g: &[T],
     s: &[T],
-    d: Dims,
-    eps: f64,
+    (d, eps): (Dims, f64),
+    level: simd::Level,
 ) -> (Vec<T>, Vec<(f64, f64)>) {
     let (cg, v) = (d.cg(), d.v);
     let mut y = vec![T::zero(); x.len()];
@@ -148,7 +149,8 @@ fn forward<T: Sigmoid + candle_core::WithDType>(
         .enumerate()
         .map(|(i, (yg, xg))| {
             let first = (i / d.groups) * d.c + (i % d.groups) * cg;
-            simd::run(
+            simd::run_at(
+                level,
                 #[inline(always)]
                 || forward_group((xg, yg), (&g[first..], &s[first..]), v, eps),
             )
@@ -208,12 +210,14 @@ fn pre_activation_grad<T: Sigmoid + candle_core::WithDType>(
     (s, sx)
 }
 
+/// `[dx | dg | ds]`, the loops compiled for `level` (the op passes [`simd::level`]).
 fn backward<T: Sigmoid + candle_core::WithDType>(
     x: &[T],
     gs: &[T],
     dy: &[T],
     stats: &[(f64, f64)],
     (batch, d): (usize, Dims),
+    level: simd::Level,
 ) -> Vec<T> {
     let (cg, v, c) = (d.cg(), d.v, d.c);
     let n = (cg * v) as f64;
@@ -226,7 +230,8 @@ fn backward<T: Sigmoid + candle_core::WithDType>(
         .zip(stats.par_iter())
         .enumerate()
         .map(|(i, ((dxg, (xg, dyg)), &(mean, rstd)))| {
-            simd::run(
+            simd::run_at(
+                level,
                 #[inline(always)]
                 || {
                     let (bi, c0) = (i / d.groups, (i % d.groups) * cg);
@@ -308,8 +313,8 @@ impl CustomOp3 for NormSilu {
                     slice(s1, l1, "input")?,
                     slice(s2, l2, "scale")?,
                     slice(s3, l3, "shift")?,
-                    d,
-                    self.eps,
+                    (d, self.eps),
+                    simd::level(),
                 );
                 (CpuStorage::F32(y), st)
             }
@@ -318,8 +323,8 @@ impl CustomOp3 for NormSilu {
                     slice(s1, l1, "input")?,
                     slice(s2, l2, "scale")?,
                     slice(s3, l3, "shift")?,
-                    d,
-                    self.eps,
+                    (d, self.eps),
+                    simd::level(),
                 );
                 (CpuStorage::F64(y), st)
             }
@@ -389,6 +394,7 @@ impl CustomOp3 for NormSiluBackward {
                 slice(s3, l3, "gradient")?,
                 &self.stats,
                 (batch, d),
+                simd::level(),
             )),
             DType::F64 => CpuStorage::F64(backward::<f64>(
                 slice(s1, l1, "input")?,
@@ -396,6 +402,7 @@ impl CustomOp3 for NormSiluBackward {
                 slice(s3, l3, "gradient")?,
                 &self.stats,
                 (batch, d),
+                simd::level(),
             )),
             dt => bail!("group_norm_silu: unsupported dtype {dt:?} (f32 or f64)"),
         };
@@ -434,17 +441,68 @@ mod tests {
             .fold(0.0, f64::max)
     }
 
-    /// The fused op against the composition of candle ops (group norm, broadcast products,
-    /// SiLU), values and every gradient, in f64 and in f32, plain and modulated, with the
-    /// loops compiled for every vector level this CPU has.
+    /// The forward and backward loops compiled for every vector level this CPU has against
+    /// the baseline's (which the tests below check against the composition and f64 finite
+    /// differences), on channels of 315 values (several blocks, a partial block and a partial
+    /// vector) and of 60.
     #[test]
-    fn fused_matches_the_composition() {
-        for level in simd::Level::available() {
-            simd::with_level(level, fused_matches_the_composition_at);
+    fn every_level_computes_what_the_baseline_does() {
+        for (dims, groups) in [([2, 4, 9, 7, 5], 2), ([2, 8, 5, 4, 3], 4)] {
+            let (b, c) = (dims[0], dims[1]);
+            let d = Dims {
+                c,
+                v: dims[2..].iter().product(),
+                groups,
+            };
+            let f32s = |n: usize, seed: u64, scale: f64, shift: f64| -> Vec<f32> {
+                crate::nn::testing::values(n, seed)
+                    .iter()
+                    .map(|v| (v * scale + shift) as f32)
+                    .collect()
+            };
+            let n = b * c * d.v;
+            let x = f32s(n, 1, 3.0, 0.5);
+            let (g, s) = (f32s(b * c, 2, 1.0, 1.0), f32s(b * c, 3, 1.0, 0.0));
+            let gs: Vec<f32> = (0..b)
+                .flat_map(|i| {
+                    let (gi, si) = (&g[i * c..(i + 1) * c], &s[i * c..(i + 1) * c]);
+                    gi.iter().chain(si).copied().collect::<Vec<_>>()
+                })
+                .collect();
+            let dy = f32s(n, 4, 1.0, 0.0);
+            let run = |level| {
+                let (y, stats) = forward::<f32>(&x, &g, &s, (d, 1e-5), level);
+                let grads = backward::<f32>(&x, &gs, &dy, &stats, (b, d), level);
+                (y, stats, grads)
+            };
+            let (y0, st0, gr0) = run(simd::Level::Base);
+            for level in simd::Level::available() {
+                let (y, st, gr) = run(level);
+                let close = |a: &[f32], b: &[f32], what: &str| {
+                    let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+                    for (i, (u, v)) in a.iter().zip(b).enumerate() {
+                        assert!(
+                            (u - v).abs() <= 2e-5 * scale,
+                            "{dims:?} {level:?} {what}[{i}]: {u} vs {v}"
+                        );
+                    }
+                };
+                close(&y, &y0, "y");
+                close(&gr, &gr0, "grads");
+                for ((m, r), (m0, r0)) in st.iter().zip(&st0) {
+                    assert!(
+                        (m - m0).abs() < 1e-9 && (r - r0).abs() < 1e-6 * r0,
+                        "{level:?}"
+                    );
+                }
+            }
         }
     }
 
-    fn fused_matches_the_composition_at() {
+    /// The fused op against the composition of candle ops (group norm, broadcast products,
+    /// SiLU), values and every gradient, in f64 and in f32, plain and modulated.
+    #[test]
+    fn fused_matches_the_composition() {
         for (dtype, tol) in [(DType::F64, 1e-11), (DType::F32, 2e-4)] {
             for (dims, groups) in [
                 ([2, 8, 5, 4, 3], 4),

@@ -3,12 +3,13 @@
 //! The engine builds for baseline x86-64 (SSE2: 4 lanes, no FMA), so its plain loops (the group
 //! norm's statistics, its SiLU and their backward) ran at 4 lanes, or scalar where the
 //! reductions did not vectorise, while the convolutions' hand-written kernels used AVX-512: the
-//! fused group norm + SiLU took ten times the PyTorch twin's time on the same data. [`run`]
+//! fused group norm + SiLU took ten times the PyTorch twin's time on the same data. [`run_at`]
 //! calls a closure through a copy of itself compiled with `#[target_feature]` for AVX-512 (or
 //! AVX2 + FMA), so the loops inside it, written once in plain Rust and marked
-//! `#[inline(always)]`, vectorise to the full width. The level is detected once per process;
-//! `CNS_SIMD` (`avx2`, `base`) caps it, for side-by-side runs, and so does `CNS_CONV_ISA`
-//! (`avx2`, `none`) when `CNS_SIMD` is unset, as it caps the convolutions.
+//! `#[inline(always)]`, vectorise to the full width. Callers pass [`level`], detected once per
+//! process (tests pass each of [`Level::available`] in turn); `CNS_SIMD` (`avx2`, `base`) caps
+//! it, for side-by-side runs, and so does `CNS_CONV_ISA` (`avx2`, `none`) when `CNS_SIMD` is
+//! unset, as it caps the convolutions.
 //!
 //! Only what the closure inlines is compiled for the wider set: call it around the innermost
 //! work of one thread (a rayon task's body), never around a rayon call.
@@ -67,43 +68,6 @@ pub(crate) fn level() -> Level {
             })
             .unwrap_or(Level::Base)
     })
-}
-
-/// Runs `f` compiled for this process's [`level`].
-#[inline(always)]
-pub(crate) fn run<R>(f: impl FnOnce() -> R) -> R {
-    #[cfg(test)]
-    if let Some(forced) = forced() {
-        return run_at(forced, f);
-    }
-    run_at(level(), f)
-}
-
-/// The level [`with_level`] forces on every thread, if any (tests only).
-#[cfg(test)]
-static FORCED: std::sync::Mutex<Option<Level>> = std::sync::Mutex::new(None);
-
-#[cfg(test)]
-fn forced() -> Option<Level> {
-    *FORCED.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// Runs `f` with [`run`] compiling for `level` on every thread (rayon's included), one forcing
-/// test at a time. Other tests running meanwhile get that level too, which changes none of
-/// their results beyond rounding.
-#[cfg(test)]
-pub(crate) fn with_level<R>(level: Level, f: impl FnOnce() -> R) -> R {
-    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    *FORCED.lock().unwrap_or_else(|e| e.into_inner()) = Some(level);
-    struct Reset;
-    impl Drop for Reset {
-        fn drop(&mut self) {
-            *FORCED.lock().unwrap_or_else(|e| e.into_inner()) = None;
-        }
-    }
-    let _reset = Reset;
-    f()
 }
 
 /// Runs `f` compiled for `level`, or for the baseline when this CPU lacks `level`.
