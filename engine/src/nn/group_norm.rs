@@ -232,6 +232,26 @@ pub(super) fn total<T: WithDType>(ps: [T; LANES]) -> f64 {
     ps.iter().map(|v| v.to_f64()).sum()
 }
 
+/// The group's `dx = rstd dx_hat + coef_x x + coef_0` coefficients `(coef_x, coef_0)`, from
+/// each channel's `(sum dx_hat / g, sum dx_hat x_hat / g)` before its scale `g[j]` (with
+/// `dx_hat = g du`: `dx = rstd (dx_hat - mean(dx_hat) - x_hat mean(dx_hat x_hat))`), over
+/// `n` values; shared by the plain and the fused backward.
+pub(super) fn dx_coefficients<T: WithDType>(
+    per_channel: &[(f64, f64)],
+    g: &[T],
+    (mean, rstd): (f64, f64),
+    n: f64,
+) -> (f64, f64) {
+    let (mut m1, mut m2) = (0.0, 0.0);
+    for (&(s, sx), gc) in per_channel.iter().zip(g) {
+        let gc = gc.to_f64();
+        m1 += gc * s;
+        m2 += gc * sx;
+    }
+    let (m1, m2) = (m1 / n, m2 / n);
+    (-rstd * rstd * m2, rstd * (mean * rstd * m2 - m1))
+}
+
 /// `(sum dy, sum dy (x - mean) rstd)` over one channel, as [`sums`].
 fn grad_sums<T: WithDType>(x: &[T], dy: &[T], mean: f64, rstd: f64) -> (f64, f64) {
     let (mut s, mut sx) = ([0.0; LANES], [0.0; LANES]);
@@ -304,16 +324,8 @@ fn backward<T: WithDType>(x: &[T], w: &[T], dy: &[T], d: Dims, eps: f64) -> Vec<
                 .zip(dyg.chunks_exact(v))
                 .map(|(xc, dyc)| grad_sums(xc, dyc, mean, rstd))
                 .collect();
-            // dx_hat = dy w; dx = rstd (dx_hat - mean(dx_hat) - x_hat mean(dx_hat x_hat)).
-            let (mut m1, mut m2) = (0.0, 0.0);
-            for (j, &(s, sx)) in per_channel.iter().enumerate() {
-                let wc = w[c0 + j].to_f64();
-                m1 += wc * s;
-                m2 += wc * sx;
-            }
-            let (m1, m2) = (m1 / n, m2 / n);
-            let coef_x = T::from_f64(-rstd * rstd * m2);
-            let coef_0 = rstd * (mean * rstd * m2 - m1);
+            let (coef_x, coef_0) = dx_coefficients(&per_channel, &w[c0..], (mean, rstd), n);
+            let coef_x = T::from_f64(coef_x);
             for (j, (dxc, (xc, dyc))) in dxg
                 .chunks_exact_mut(v)
                 .zip(xg.chunks_exact(v).zip(dyg.chunks_exact(v)))

@@ -25,7 +25,7 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, T
 use rayon::prelude::*;
 
 use super::activation::Sigmoid;
-use super::group_norm::{BLOCK, Dims, lane_sums, lane_sums2, stats, total};
+use super::group_norm::{BLOCK, Dims, dx_coefficients, lane_sums, lane_sums2, stats, total};
 use super::profile::{self, OpKind};
 use super::simd;
 use super::{GroupNorm, silu};
@@ -250,16 +250,8 @@ fn backward<T: Sigmoid + candle_core::WithDType>(
                         let (sum, sum_x) = pre_activation_grad((xc, dyc, dxc), (a, b), mean);
                         per_channel.push((sum, sum_x * rstd));
                     }
-                    // dx_hat = du g; dx = rstd (dx_hat - mean(dx_hat) - x_hat mean(dx_hat x_hat)).
-                    let (mut m1, mut m2) = (0.0, 0.0);
-                    for (j, &(sum, sum_x)) in per_channel.iter().enumerate() {
-                        let gc = g[c0 + j].to_f64();
-                        m1 += gc * sum;
-                        m2 += gc * sum_x;
-                    }
-                    let (m1, m2) = (m1 / n, m2 / n);
-                    let coef_x = T::from_f64(-rstd * rstd * m2);
-                    let coef_0 = T::from_f64(rstd * (mean * rstd * m2 - m1));
+                    let (coef_x, coef_0) = dx_coefficients(&per_channel, &g[c0..], (mean, rstd), n);
+                    let (coef_x, coef_0) = (T::from_f64(coef_x), T::from_f64(coef_0));
                     for (j, (dxc, xc)) in
                         dxg.chunks_exact_mut(v).zip(xg.chunks_exact(v)).enumerate()
                     {
@@ -476,7 +468,7 @@ mod tests {
                 (y, stats, grads)
             };
             let (y0, st0, gr0) = run(simd::Level::Base);
-            for level in simd::Level::available() {
+            for &level in simd::Level::available() {
                 let (y, st, gr) = run(level);
                 let close = |a: &[f32], b: &[f32], what: &str| {
                     let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));

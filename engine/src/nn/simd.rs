@@ -28,22 +28,31 @@ pub(crate) enum Level {
 }
 
 impl Level {
-    /// Every level this CPU runs, best first (always ends with [`Level::Base`]).
-    pub(crate) fn available() -> Vec<Level> {
-        let mut levels = Vec::new();
-        #[cfg(target_arch = "x86_64")]
-        {
-            use std::arch::is_x86_feature_detected as has;
-            let avx2 = has!("avx2") && has!("fma");
-            if avx2 && has!("avx512f") && has!("avx512bw") && has!("avx512dq") && has!("avx512vl") {
-                levels.push(Level::Avx512);
+    /// Every level this CPU runs, best first (always ends with [`Level::Base`]; detected
+    /// once).
+    pub(crate) fn available() -> &'static [Level] {
+        static AVAILABLE: OnceLock<Vec<Level>> = OnceLock::new();
+        AVAILABLE.get_or_init(|| {
+            let mut levels = Vec::new();
+            #[cfg(target_arch = "x86_64")]
+            {
+                use std::arch::is_x86_feature_detected as has;
+                let avx2 = has!("avx2") && has!("fma");
+                if avx2
+                    && has!("avx512f")
+                    && has!("avx512bw")
+                    && has!("avx512dq")
+                    && has!("avx512vl")
+                {
+                    levels.push(Level::Avx512);
+                }
+                if avx2 {
+                    levels.push(Level::Avx2);
+                }
             }
-            if avx2 {
-                levels.push(Level::Avx2);
-            }
-        }
-        levels.push(Level::Base);
-        levels
+            levels.push(Level::Base);
+            levels
+        })
     }
 }
 
@@ -52,15 +61,15 @@ impl Level {
 pub(crate) fn level() -> Level {
     static LEVEL: OnceLock<Level> = OnceLock::new();
     *LEVEL.get_or_init(|| {
-        let levels = Level::available();
         let var = std::env::var("CNS_SIMD").or_else(|_| std::env::var("CNS_CONV_ISA"));
         let cap = match var.as_deref() {
             Ok("avx2") => Level::Avx2,
             Ok("none" | "base") => Level::Base,
             _ => Level::Avx512,
         };
-        levels
-            .into_iter()
+        Level::available()
+            .iter()
+            .copied()
             .find(|&l| match cap {
                 Level::Avx512 => true,
                 Level::Avx2 => l != Level::Avx512,
@@ -76,25 +85,17 @@ pub(crate) fn level() -> Level {
 pub(crate) fn run_at<R>(level: Level, f: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
     match level {
-        Level::Avx512 if supported(Level::Avx512) => {
+        Level::Avx512 if Level::available().contains(&Level::Avx512) => {
             // SAFETY: the CPU has every feature `avx512` enables (checked just above).
             return unsafe { avx512(f) };
         }
-        Level::Avx2 if supported(Level::Avx2) => {
+        Level::Avx2 if Level::available().contains(&Level::Avx2) => {
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
             return unsafe { avx2(f) };
         }
         _ => {}
     }
     f()
-}
-
-/// Whether this CPU runs `level` (detected once).
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-fn supported(level: Level) -> bool {
-    static AVAILABLE: OnceLock<Vec<Level>> = OnceLock::new();
-    AVAILABLE.get_or_init(Level::available).contains(&level)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -118,7 +119,7 @@ mod tests {
         let x: Vec<f32> = (0..1000).map(|i| (i as f32 * 0.37).sin()).collect();
         let sum = |l| run_at(l, || x.iter().map(|&v| f64::from(v)).sum::<f64>());
         let base = sum(Level::Base);
-        for l in Level::available() {
+        for &l in Level::available() {
             assert!((sum(l) - base).abs() < 1e-9, "{l:?}");
         }
         assert!(Level::available().contains(&level()));
