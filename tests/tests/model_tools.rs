@@ -136,7 +136,8 @@ fn the_shipped_chair_model_reconstructs_chairs() {
 
 /// Runs `cns-edit eval-recon` with `model` on the first 2 validation shapes of the first
 /// `max_shapes` of its category, `steps` DDIM steps, caching under `tmp`; asserts the report
-/// covers 2 shapes and returns the summary's IoU by decode mode.
+/// covers 2 shapes (components and thin shares included) and returns the IoU by decode mode
+/// over all of them.
 fn eval_recon(
     model: &std::path::Path,
     data: &std::path::Path,
@@ -169,10 +170,20 @@ fn eval_recon(
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).expect("report")).expect("JSON");
     assert_eq!(report["shapes"], 2);
+    let groups = report["groups"].as_array().expect("groups");
+    assert_eq!(groups.len(), 2, "all and slatted");
+    assert_eq!(groups[0]["shapes"], 2);
+    assert!(groups[1]["shapes"].as_u64().expect("slatted count") <= 2);
+    for shape in report["per_shape"].as_array().expect("per_shape") {
+        // Every validation shape has a solid, and its thin share is a share.
+        assert!(shape["components"].as_u64().expect("components") >= 1);
+        let thin = shape["thin_fraction"].as_f64().expect("thin fraction");
+        assert!((0.0..=1.0).contains(&thin), "thin fraction {thin}");
+    }
+    let all = groups[0]["modes"].clone();
     move |mode: &str| {
-        report["summary"]
-            .as_array()
-            .expect("summary")
+        all.as_array()
+            .expect("modes")
             .iter()
             .find(|s| s["mode"] == mode)
             .and_then(|s| s["iou"].as_f64())

@@ -9,6 +9,10 @@
 //! - `invert`: the coarse volume DDIM-inverted to t = 200 with z and denoised again (the edit
 //!   engine's default x_t: what an edit that changes nothing returns);
 //! - `generate`: pure noise denoised with z (the code alone: the latent space's test).
+//!
+//! Each decode's solid components are counted against the truth's, and the benches with thin
+//! parts (`--slatted`: at least that share of the solid is thinner than two cells,
+//! [`measure::thickness`]) get a table of their own: slats are where a decode falls apart.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -19,7 +23,9 @@ use cns_edit_engine::candle_core::{Device, Tensor};
 use cns_edit_engine::data::representation;
 use cns_edit_engine::diffusion::InversionTimestep;
 use cns_edit_engine::geometry::Volume;
+use cns_edit_engine::geometry::components::count_components;
 use cns_edit_engine::measure;
+use cns_edit_engine::measure::SURFACE_TOLERANCE;
 use cns_edit_engine::measure::surface::volume_chamfer;
 use cns_edit_engine::model::ShapeModel;
 use cns_edit_engine::model::generate::RefineConfig;
@@ -46,6 +52,15 @@ pub struct EvalReconArgs {
     /// Surface samples per shape for the Chamfer distance.
     #[arg(long, default_value_t = 2000)]
     pub chamfer_samples: usize,
+    /// A shape counts as slatted when at least this share of its solid cells is thinner
+    /// than two cells (no 2x2x2 block of solid covers them).
+    #[arg(long, default_value_t = 0.25)]
+    pub slatted: f64,
+    /// The decodes to run, comma-separated, from `coarse,detail,renoise,invert,generate`
+    /// (`coarse,detail` needs no denoising: it scores a detail decoder on all shapes in
+    /// seconds).
+    #[arg(long, value_delimiter = ',', default_values_t = MODES.map(String::from))]
+    pub modes: Vec<String>,
     /// Write the per-shape numbers and the means as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -55,8 +70,10 @@ pub struct EvalReconArgs {
 pub const MODES: [&str; 5] = ["coarse", "detail", "renoise", "invert", "generate"];
 
 /// Scores of one decode of one shape.
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize)]
 pub struct Score {
+    /// The decode, one of [`MODES`].
+    pub mode: String,
     /// Occupancy IoU at the model's resolution.
     pub iou: f64,
     /// Chamfer distance (world units over [-1, 1]^3), `None` if a surface is empty.
@@ -64,6 +81,8 @@ pub struct Score {
     /// Seconds this decode took (encoding and refinement counted in every mode but `coarse`
     /// and `detail`).
     pub secs: f64,
+    /// Solid components (6-connected) of the decode.
+    pub components: usize,
 }
 
 /// One validation shape's scores, by mode.
@@ -71,7 +90,11 @@ pub struct Score {
 pub struct ShapeScores {
     /// The shape id.
     pub id: String,
-    /// Scores in [`MODES`] order.
+    /// Solid components of the shape's own TSDF.
+    pub components: usize,
+    /// Share of the shape's solid cells thinner than two cells.
+    pub thin_fraction: f64,
+    /// Scores of the decodes run, in [`MODES`] order.
     pub scores: Vec<Score>,
 }
 
@@ -86,13 +109,32 @@ pub struct Summary {
     pub chamfer: f64,
     /// Mean seconds per shape.
     pub secs: f64,
+    /// Mean solid components of the decodes (the truth's mean is in [`Group`]).
+    pub components: f64,
+    /// Share of the shapes whose decode has as many solid components as the shape.
+    pub same_components: f64,
 }
 
-fn score(truth: &Volume, decoded: &Volume, samples: usize, secs: f64) -> Score {
+/// The means of one group of shapes.
+#[derive(Clone, Debug, Serialize)]
+pub struct Group {
+    /// `all`, or `slatted`.
+    pub name: String,
+    /// Shapes in the group.
+    pub shapes: usize,
+    /// Mean solid components of the shapes themselves.
+    pub components: f64,
+    /// Means by decode run, in [`MODES`] order.
+    pub modes: Vec<Summary>,
+}
+
+fn score(mode: &str, truth: &Volume, decoded: &Volume, samples: usize, secs: f64) -> Score {
     Score {
+        mode: mode.to_owned(),
         iou: measure::iou(truth, decoded),
         chamfer: volume_chamfer(truth, decoded, samples, 0),
         secs,
+        components: count_components(decoded, -SURFACE_TOLERANCE),
     }
 }
 
@@ -110,64 +152,80 @@ pub fn evaluate(
         steps: args.refine_steps,
         ..RefineConfig::default()
     };
+    let wants = |mode: &str| args.modes.iter().any(|m| m == mode);
+    let samples = args.chamfer_samples;
     let mut out = Vec::with_capacity(indices.len());
     for &i in indices {
         let truth = representation::decode(split.coarse(i), Some(split.fine(i)), rep)?;
         let mut scores = Vec::with_capacity(MODES.len());
 
-        let started = Instant::now();
-        let coarse_only = representation::decode(split.coarse(i), None, rep)?;
-        scores.push(score(
-            &truth,
-            &coarse_only,
-            args.chamfer_samples,
-            started.elapsed().as_secs_f64(),
-        ));
+        if wants("coarse") {
+            let started = Instant::now();
+            let coarse_only = representation::decode(split.coarse(i), None, rep)?;
+            let secs = started.elapsed().as_secs_f64();
+            scores.push(score("coarse", &truth, &coarse_only, samples, secs));
+        }
 
         let x0: Tensor = model.x0_from_raw(split.coarse(i), &device)?;
-        let started = Instant::now();
-        let with_detail = model.decode(&x0)?;
-        scores.push(score(
-            &truth,
-            &with_detail,
-            args.chamfer_samples,
-            started.elapsed().as_secs_f64(),
-        ));
+        if wants("detail") {
+            let started = Instant::now();
+            let with_detail = model.decode(&x0)?;
+            let secs = started.elapsed().as_secs_f64();
+            scores.push(score("detail", &truth, &with_detail, samples, secs));
+        }
 
+        if !["renoise", "invert", "generate"].iter().any(|m| wants(m)) {
+            out.push(ShapeScores {
+                id: split.ids()[i].clone(),
+                components: count_components(&truth, -SURFACE_TOLERANCE),
+                thin_fraction: measure::thickness::thickness(&truth).thin_fraction(),
+                scores,
+            });
+            on_shape();
+            continue;
+        }
         let started = Instant::now();
         let z0 = model.encode(&x0)?;
         let z = model.refine_code(&x0, &z0, &refine, |_, _| Ok(()))?;
         let code_secs = started.elapsed().as_secs_f64();
 
-        let started = Instant::now();
-        let renoised = model.renoise_denoise(&x0, &z, args.t, 0, args.steps)?;
-        let renoised = model.decode(&renoised)?;
-        let secs = code_secs + started.elapsed().as_secs_f64();
-        scores.push(score(&truth, &renoised, args.chamfer_samples, secs));
+        if wants("renoise") {
+            let started = Instant::now();
+            let renoised = model.renoise_denoise(&x0, &z, args.t, 0, args.steps)?;
+            let renoised = model.decode(&renoised)?;
+            let secs = code_secs + started.elapsed().as_secs_f64();
+            scores.push(score("renoise", &truth, &renoised, samples, secs));
+        }
 
-        let started = Instant::now();
-        let schedule = model.schedule()?;
-        let x_t = schedule
-            .ddim_invert(
-                |x, t| model.eps(x, t, &z),
-                &x0,
-                args.t,
-                args.steps,
-                InversionTimestep::default(),
-            )
-            .map_err(|e| anyhow::anyhow!("DDIM inversion: {e}"))?;
-        let inverted = model.decode(&model.denoise(&x_t, args.t, &z, args.steps)?)?;
-        let secs = code_secs + started.elapsed().as_secs_f64();
-        scores.push(score(&truth, &inverted, args.chamfer_samples, secs));
+        if wants("invert") {
+            let started = Instant::now();
+            let schedule = model.schedule()?;
+            let x_t = schedule
+                .ddim_invert(
+                    |x, t| model.eps(x, t, &z),
+                    &x0,
+                    args.t,
+                    args.steps,
+                    InversionTimestep::default(),
+                )
+                .map_err(|e| anyhow::anyhow!("DDIM inversion: {e}"))?;
+            let inverted = model.decode(&model.denoise(&x_t, args.t, &z, args.steps)?)?;
+            let secs = code_secs + started.elapsed().as_secs_f64();
+            scores.push(score("invert", &truth, &inverted, samples, secs));
+        }
 
-        let started = Instant::now();
-        let generated = model.generate(&z, 0, args.steps)?;
-        let generated = model.decode(&generated)?;
-        let secs = code_secs + started.elapsed().as_secs_f64();
-        scores.push(score(&truth, &generated, args.chamfer_samples, secs));
+        if wants("generate") {
+            let started = Instant::now();
+            let generated = model.generate(&z, 0, args.steps)?;
+            let generated = model.decode(&generated)?;
+            let secs = code_secs + started.elapsed().as_secs_f64();
+            scores.push(score("generate", &truth, &generated, samples, secs));
+        }
 
         out.push(ShapeScores {
             id: split.ids()[i].clone(),
+            components: count_components(&truth, -SURFACE_TOLERANCE),
+            thin_fraction: measure::thickness::thickness(&truth).thin_fraction(),
             scores,
         });
         on_shape();
@@ -175,20 +233,48 @@ pub fn evaluate(
     Ok(out)
 }
 
-/// Means of `results` by mode.
-pub fn summarize(results: &[ShapeScores]) -> Vec<Summary> {
+/// Means of `results` for each decode of `modes` (those not run are left out).
+pub fn summarize(results: &[&ShapeScores], modes: &[String]) -> Vec<Summary> {
+    let n = results.len().max(1) as f64;
     MODES
         .iter()
-        .enumerate()
-        .map(|(m, mode)| {
-            let n = results.len().max(1) as f64;
-            let chamfers: Vec<f64> = results.iter().filter_map(|r| r.scores[m].chamfer).collect();
+        .filter(|mode| modes.iter().any(|m| m == *mode))
+        .map(|mode| {
+            let of_mode: Vec<(&ShapeScores, &Score)> = results
+                .iter()
+                .filter_map(|r| r.scores.iter().find(|s| s.mode == *mode).map(|s| (*r, s)))
+                .collect();
+            let mean = |f: &dyn Fn(&ShapeScores, &Score) -> f64| {
+                of_mode.iter().map(|(r, s)| f(r, s)).sum::<f64>() / n
+            };
+            let chamfers: Vec<f64> = of_mode.iter().filter_map(|(_, s)| s.chamfer).collect();
             Summary {
                 mode: (*mode).to_owned(),
-                iou: results.iter().map(|r| r.scores[m].iou).sum::<f64>() / n,
+                iou: mean(&|_, s| s.iou),
                 chamfer: chamfers.iter().sum::<f64>() / chamfers.len().max(1) as f64,
-                secs: results.iter().map(|r| r.scores[m].secs).sum::<f64>() / n,
+                secs: mean(&|_, s| s.secs),
+                components: mean(&|_, s| s.components as f64),
+                same_components: mean(&|r, s| f64::from(u8::from(s.components == r.components))),
             }
+        })
+        .collect()
+}
+
+/// The group of all shapes and the slatted group (thin fraction at least `slatted`).
+pub fn groups(results: &[ShapeScores], modes: &[String], slatted: f64) -> Vec<Group> {
+    let all: Vec<&ShapeScores> = results.iter().collect();
+    let thin: Vec<&ShapeScores> = results
+        .iter()
+        .filter(|r| r.thin_fraction >= slatted)
+        .collect();
+    [("all", all), ("slatted", thin)]
+        .into_iter()
+        .map(|(name, members)| Group {
+            name: name.to_owned(),
+            shapes: members.len(),
+            components: members.iter().map(|r| r.components as f64).sum::<f64>()
+                / members.len().max(1) as f64,
+            modes: summarize(&members, modes),
         })
         .collect()
 }
@@ -197,6 +283,15 @@ pub fn summarize(results: &[ShapeScores]) -> Vec<Summary> {
 pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
     if args.steps == 0 {
         bail!("--steps must be at least 1");
+    }
+    if let Some(bad) = args.modes.iter().find(|m| !MODES.contains(&m.as_str())) {
+        bail!("--modes: unknown decode {bad:?}: choose from {MODES:?}");
+    }
+    if !(0.0..=1.0).contains(&args.slatted) {
+        bail!(
+            "--slatted must be a share between 0 and 1, not {}",
+            args.slatted
+        );
     }
     let Validation {
         dir,
@@ -216,7 +311,7 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
     );
     let results = evaluate(&model, split, &indices, args, || bar.inc(1))?;
     bar.finish_and_clear();
-    let summary = summarize(&results);
+    let groups = groups(&results, &args.modes, args.slatted);
     println!(
         "{} validation shapes ({}, never trained on), model {}, refine {} steps, {} DDIM steps, t = {}",
         count,
@@ -226,15 +321,33 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
         args.steps,
         args.t
     );
-    println!(
-        "{:<10} {:>8} {:>10} {:>10}",
-        "decode", "IoU@64", "Chamfer", "s/shape"
-    );
-    for s in &summary {
+    for g in &groups {
+        let title = if g.name == "slatted" {
+            format!(
+                "slatted: {} shapes with at least {:.0}% of their solid thinner than 2 cells",
+                g.shapes,
+                args.slatted * 100.0
+            )
+        } else {
+            format!("all {} shapes", g.shapes)
+        };
         println!(
-            "{:<10} {:>8.4} {:>10.5} {:>10.3}",
-            s.mode, s.iou, s.chamfer, s.secs
+            "\n{title}; solid components of the shapes: {:.2} on average",
+            g.components
         );
+        if g.shapes == 0 {
+            continue;
+        }
+        println!(
+            "{:<10} {:>8} {:>10} {:>10} {:>8} {:>10}",
+            "decode", "IoU@64", "Chamfer", "s/shape", "comps", "same comps"
+        );
+        for s in &g.modes {
+            println!(
+                "{:<10} {:>8.4} {:>10.5} {:>10.3} {:>8.2} {:>10.2}",
+                s.mode, s.iou, s.chamfer, s.secs, s.components, s.same_components
+            );
+        }
     }
     if let Some(path) = &args.json {
         let json = serde_json::to_string_pretty(&serde_json::json!({
@@ -243,7 +356,9 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
             "refine_steps": args.refine_steps,
             "ddim_steps": args.steps,
             "t": args.t,
-            "summary": summary,
+            "modes": args.modes,
+            "slatted": args.slatted,
+            "groups": groups,
             "per_shape": results,
         }))?;
         cns_edit_engine::geometry::atomic::write_atomic(path, true, |w| {
@@ -252,4 +367,68 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shape(
+        id: &str,
+        components: usize,
+        thin: f64,
+        decodes: &[(&str, f64, usize)],
+    ) -> ShapeScores {
+        ShapeScores {
+            id: id.to_owned(),
+            components,
+            thin_fraction: thin,
+            scores: decodes
+                .iter()
+                .map(|&(mode, iou, components)| Score {
+                    mode: mode.to_owned(),
+                    iou,
+                    chamfer: Some(iou / 10.0),
+                    secs: 1.0,
+                    components,
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn groups_split_the_slatted_shapes_and_count_matching_components() {
+        let results = [
+            shape("solid", 1, 0.0, &[("coarse", 0.9, 1), ("detail", 1.0, 1)]),
+            shape("slats", 3, 0.6, &[("coarse", 0.5, 1), ("detail", 0.7, 3)]),
+        ];
+        let modes: Vec<String> = ["coarse", "detail"].map(String::from).to_vec();
+        let g = groups(&results, &modes, 0.25);
+        assert_eq!((g[0].name.as_str(), g[0].shapes), ("all", 2));
+        assert_eq!((g[1].name.as_str(), g[1].shapes), ("slatted", 1));
+        assert_eq!(g[0].components, 2.0);
+        let [coarse, detail] = [&g[0].modes[0], &g[0].modes[1]];
+        assert_eq!(
+            (coarse.mode.as_str(), detail.mode.as_str()),
+            ("coarse", "detail")
+        );
+        assert!((coarse.iou - 0.7).abs() < 1e-12);
+        // Coarse keeps the solid shape's one piece but not the slats' three; detail keeps both.
+        assert_eq!(coarse.same_components, 0.5);
+        assert_eq!(detail.same_components, 1.0);
+        assert_eq!(g[1].modes[0].same_components, 0.0);
+        assert!((g[1].modes[1].iou - 0.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn decodes_not_run_are_left_out_of_the_summary() {
+        let results = [shape("a", 1, 0.0, &[("detail", 0.8, 1)])];
+        let only_detail = vec!["detail".to_owned()];
+        let s = summarize(&results.iter().collect::<Vec<_>>(), &only_detail);
+        assert_eq!(s.len(), 1);
+        assert_eq!(s[0].mode, "detail");
+        // An empty slatted group still reports no means beyond its (zero) size.
+        let g = groups(&results, &only_detail, 0.5);
+        assert_eq!(g[1].shapes, 0);
+    }
 }
