@@ -11,7 +11,8 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::BenchDataset;
-use cns_edit_engine::model::weights::{ModelConfig, RepresentationConfig};
+use cns_edit_engine::model::DetailConfig;
+use cns_edit_engine::model::weights::{ModelConfig, RepresentationConfig, load_config};
 use cns_edit_engine::train::bench_set::SplitTrainingSet;
 use cns_edit_engine::train::{CHECKPOINT_STATE, TrainConfig, TrainNetworks, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -72,6 +73,14 @@ pub struct TrainArgs {
     /// U-Net kept; needs `--init-model`). Stored in the checkpoint.
     #[arg(long, value_enum, default_value_t = OnlyArg::All, conflicts_with = "resume")]
     pub only: OnlyArg,
+    /// Width of the detail decoder. With `--init-model`, a width or block count other than
+    /// the model's replaces its decoder by a freshly initialised one (train it with
+    /// `--only detail`).
+    #[arg(long, conflicts_with = "resume")]
+    pub detail_width: Option<usize>,
+    /// Residual blocks of the detail decoder (see `--detail-width`).
+    #[arg(long, conflicts_with = "resume")]
+    pub detail_blocks: Option<usize>,
     /// Learning-rate warm-up steps of a new run.
     #[arg(long, default_value_t = 200)]
     pub warmup: u64,
@@ -109,6 +118,15 @@ pub fn model_config(category: &str, width: Option<usize>) -> ModelConfig {
         cfg.unet.time_embed_dim = 4 * w;
     }
     cfg
+}
+
+/// `base` with the width and block count the arguments give.
+fn detail_config(base: DetailConfig, args: &TrainArgs) -> DetailConfig {
+    DetailConfig {
+        model_channels: args.detail_width.unwrap_or(base.model_channels),
+        num_res_blocks: args.detail_blocks.unwrap_or(base.num_res_blocks),
+        ..base
+    }
 }
 
 /// Runs `cns-edit train`.
@@ -161,8 +179,22 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         };
         match &args.init_model {
             Some(dir) => {
-                let t = Trainer::from_model(dir, cfg, &device)
-                    .with_context(|| format!("starting from the model in {}", dir.display()))?;
+                let starting = || format!("starting from the model in {}", dir.display());
+                let shipped = load_config(dir).with_context(starting)?.detail;
+                let detail = detail_config(shipped.clone(), args);
+                let t = if detail == shipped {
+                    Trainer::from_model(dir, cfg, &device)
+                } else {
+                    println!(
+                        "a new detail decoder: width {}, {} res blocks (the model's: {}, {})",
+                        detail.model_channels,
+                        detail.num_res_blocks,
+                        shipped.model_channels,
+                        shipped.num_res_blocks
+                    );
+                    Trainer::from_model_with_detail(dir, detail, cfg, &device)
+                }
+                .with_context(starting)?;
                 if t.model_config.category != args.category {
                     tracing::warn!(
                         model = %t.model_config.category,
@@ -173,7 +205,11 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                 println!("initialised from {}", dir.display());
                 t
             }
-            None => Trainer::new(model_config(&args.category, args.width), cfg, &device)?,
+            None => {
+                let mut model = model_config(&args.category, args.width);
+                model.detail = detail_config(model.detail, args);
+                Trainer::new(model, cfg, &device)?
+            }
         }
     };
     let representation = trainer.model_config.representation.clone();

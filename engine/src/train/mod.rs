@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::diffusion::{
     NoiseSchedule, RandomSource, SeededRng, TimestepSampler, TimestepSampling, randn_like,
 };
+use crate::model::config::DetailConfig;
 use crate::model::weights::{self, ModelConfig, ShapeModel};
 use crate::nn::optim::{AdamW, AdamWConfig};
 use crate::{Error, Result};
@@ -235,11 +236,42 @@ impl Trainer {
     /// Every weight the architecture has must be in the file with the same shape.
     pub fn from_model(dir: &Path, config: TrainConfig, device: &Device) -> Result<Self> {
         let model_config = weights::load_config(dir)?;
+        Self::from_model_weights(dir, model_config, config, device, |_| true)
+    }
+
+    /// Like [`Self::from_model`], but with a new, freshly initialised detail decoder of
+    /// architecture `detail` in place of the model's (e.g. a wider one, trained with
+    /// [`TrainNetworks::Detail`]); the encoder and U-Net start at the folder's weights.
+    pub fn from_model_with_detail(
+        dir: &Path,
+        detail: DetailConfig,
+        config: TrainConfig,
+        device: &Device,
+    ) -> Result<Self> {
+        let mut model_config = weights::load_config(dir)?;
+        model_config.detail = detail;
+        Self::from_model_weights(dir, model_config, config, device, |name| {
+            !TrainNetworks::Detail.trains(name)
+        })
+    }
+
+    /// A fresh run of `model_config` whose weights named as `load` says come from the model
+    /// folder `dir` (the rest keep their random initialisation).
+    fn from_model_weights(
+        dir: &Path,
+        model_config: ModelConfig,
+        config: TrainConfig,
+        device: &Device,
+        load: impl Fn(&str) -> bool,
+    ) -> Result<Self> {
         let mut trainer = Self::new(model_config, config, device)?;
         let path = dir.join(weights::WEIGHTS_FILE);
         let tensors = candle_core::safetensors::load(&path, device)
             .map_err(|e| Error::import(&path, format!("model weights: {e}")))?;
         for (name, var) in trainer.opt.params().iter().chain(&trainer.frozen) {
+            if !load(name) {
+                continue;
+            }
             let value = tensors
                 .get(name)
                 .ok_or_else(|| Error::import(&path, format!("model weights lack {name}")))?;

@@ -313,3 +313,53 @@ fn from_model_names_a_missing_or_misshaped_tensor() {
         .to_string();
     assert!(err.contains(name) && err.contains("shape"), "{err}");
 }
+
+#[test]
+fn a_wider_detail_decoder_starts_fresh_beside_the_loaded_networks() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    let base = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+    let base_dir = tempfile::tempdir().expect("tempdir");
+    base.export(base_dir.path(), DType::F32, true)
+        .expect("export");
+    let before = folder_tensors(base_dir.path());
+    let narrow = base.model_config.detail.clone();
+    let wider = DetailConfig {
+        model_channels: narrow.model_channels * 2,
+        num_res_blocks: narrow.num_res_blocks + 1,
+        ..narrow.clone()
+    };
+    let cfg = TrainConfig {
+        networks: TrainNetworks::Detail,
+        ..train_config()
+    };
+    let mut t = Trainer::from_model_with_detail(base_dir.path(), wider.clone(), cfg, &dev)
+        .expect("from model with a wider decoder");
+    assert_eq!(t.model_config.detail, wider);
+    let out = tempfile::tempdir().expect("tempdir");
+    t.export(out.path(), DType::F32, true).expect("export");
+    let fresh = folder_tensors(out.path());
+    // The encoder and U-Net are the folder's; the decoder has the new architecture's tensors
+    // (a block more, twice the width): all but the output bias (7 values either way) differ
+    // from the old ones in size.
+    for (k, v) in &fresh {
+        if k.starts_with("detail.") {
+            if let Some(old) = before.get(k).filter(|_| k != "detail.conv_out.bias") {
+                assert_ne!(v.len(), old.len(), "{k} kept the old decoder's shape");
+            }
+        } else {
+            assert_eq!(v, &before[k], "{k} not loaded");
+        }
+    }
+    let blocks = |m: &HashMap<String, Vec<f32>>, i: usize| {
+        m.keys()
+            .any(|k| k.starts_with(&format!("detail.blocks.{i}.")))
+    };
+    assert!(blocks(&fresh, narrow.num_res_blocks) && !blocks(&before, narrow.num_res_blocks));
+    assert_detail_loss_halves(&mut t, &data, |s| assert_eq!(s.loss_eps, 0.0));
+    let reloaded = weights::load_config(out.path()).expect("config");
+    assert_eq!(
+        reloaded.detail, wider,
+        "the export's config names the new decoder"
+    );
+}
