@@ -174,52 +174,45 @@ pub fn evaluate(
             scores.push(score("detail", &truth, &with_detail, samples, secs));
         }
 
-        if !["renoise", "invert", "generate"].iter().any(|m| wants(m)) {
-            out.push(ShapeScores {
-                id: split.ids()[i].clone(),
-                components: count_components(&truth, -SURFACE_TOLERANCE),
-                thin_fraction: measure::thickness::thickness(&truth).thin_fraction(),
-                scores,
-            });
-            on_shape();
-            continue;
-        }
-        let started = Instant::now();
-        let z0 = model.encode(&x0)?;
-        let z = model.refine_code(&x0, &z0, &refine, |_, _| Ok(()))?;
-        let code_secs = started.elapsed().as_secs_f64();
-
-        if wants("renoise") {
+        // The decodes through the diffusion model share the code z.
+        if ["renoise", "invert", "generate"].iter().any(|m| wants(m)) {
             let started = Instant::now();
-            let renoised = model.renoise_denoise(&x0, &z, args.t, 0, args.steps)?;
-            let renoised = model.decode(&renoised)?;
-            let secs = code_secs + started.elapsed().as_secs_f64();
-            scores.push(score("renoise", &truth, &renoised, samples, secs));
-        }
+            let z0 = model.encode(&x0)?;
+            let z = model.refine_code(&x0, &z0, &refine, |_, _| Ok(()))?;
+            let code_secs = started.elapsed().as_secs_f64();
 
-        if wants("invert") {
-            let started = Instant::now();
-            let schedule = model.schedule()?;
-            let x_t = schedule
-                .ddim_invert(
-                    |x, t| model.eps(x, t, &z),
-                    &x0,
-                    args.t,
-                    args.steps,
-                    InversionTimestep::default(),
-                )
-                .map_err(|e| anyhow::anyhow!("DDIM inversion: {e}"))?;
-            let inverted = model.decode(&model.denoise(&x_t, args.t, &z, args.steps)?)?;
-            let secs = code_secs + started.elapsed().as_secs_f64();
-            scores.push(score("invert", &truth, &inverted, samples, secs));
-        }
+            if wants("renoise") {
+                let started = Instant::now();
+                let renoised = model.renoise_denoise(&x0, &z, args.t, 0, args.steps)?;
+                let renoised = model.decode(&renoised)?;
+                let secs = code_secs + started.elapsed().as_secs_f64();
+                scores.push(score("renoise", &truth, &renoised, samples, secs));
+            }
 
-        if wants("generate") {
-            let started = Instant::now();
-            let generated = model.generate(&z, 0, args.steps)?;
-            let generated = model.decode(&generated)?;
-            let secs = code_secs + started.elapsed().as_secs_f64();
-            scores.push(score("generate", &truth, &generated, samples, secs));
+            if wants("invert") {
+                let started = Instant::now();
+                let schedule = model.schedule()?;
+                let x_t = schedule
+                    .ddim_invert(
+                        |x, t| model.eps(x, t, &z),
+                        &x0,
+                        args.t,
+                        args.steps,
+                        InversionTimestep::default(),
+                    )
+                    .map_err(|e| anyhow::anyhow!("DDIM inversion: {e}"))?;
+                let inverted = model.decode(&model.denoise(&x_t, args.t, &z, args.steps)?)?;
+                let secs = code_secs + started.elapsed().as_secs_f64();
+                scores.push(score("invert", &truth, &inverted, samples, secs));
+            }
+
+            if wants("generate") {
+                let started = Instant::now();
+                let generated = model.generate(&z, 0, args.steps)?;
+                let generated = model.decode(&generated)?;
+                let secs = code_secs + started.elapsed().as_secs_f64();
+                scores.push(score("generate", &truth, &generated, samples, secs));
+            }
         }
 
         out.push(ShapeScores {

@@ -39,12 +39,10 @@ pub fn thickness(volume: &Volume) -> Thickness {
     for i in 0..n.saturating_sub(1) {
         for j in 0..n - 1 {
             for k in 0..n - 1 {
-                let block = [0, 1].iter().all(|&di| {
-                    [0, 1].iter().all(|&dj| {
-                        solid[idx(i + di, j + dj, k)] && solid[idx(i + di, j + dj, k + 1)]
-                    })
-                });
-                if block {
+                if CUBE
+                    .iter()
+                    .all(|&(di, dj, dk)| solid[idx(i + di, j + dj, k + dk)])
+                {
                     for (di, dj, dk) in CUBE {
                         covered[idx(i + di, j + dj, k + dk)] = true;
                     }
