@@ -14,6 +14,7 @@ use cns_edit_engine::data::BenchDataset;
 use cns_edit_engine::model::DetailConfig;
 use cns_edit_engine::model::weights::{ModelConfig, RepresentationConfig, load_config};
 use cns_edit_engine::train::bench_set::SplitTrainingSet;
+use cns_edit_engine::train::detail_loss::DetailLoss;
 use cns_edit_engine::train::{CHECKPOINT_STATE, TrainConfig, TrainNetworks, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -84,6 +85,28 @@ pub struct TrainArgs {
     /// Learning-rate warm-up steps of a new run.
     #[arg(long, default_value_t = 200)]
     pub warmup: u64,
+    /// The detail decoder's loss: `bands` (the normalised bands' mean squared error) or
+    /// `surface` (the TSDF's error, near-surface cells weighted more). Stored in the checkpoint.
+    #[arg(long, value_enum, default_value_t = DetailLossArg::Bands, conflicts_with = "resume")]
+    pub detail_loss: DetailLossArg,
+}
+
+/// `--detail-loss`: the detail decoder's loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DetailLossArg {
+    /// Mean squared error of the normalised bands.
+    Bands,
+    /// TSDF error, weighted towards the surface.
+    Surface,
+}
+
+impl From<DetailLossArg> for DetailLoss {
+    fn from(v: DetailLossArg) -> Self {
+        match v {
+            DetailLossArg::Bands => Self::Bands,
+            DetailLossArg::Surface => Self::Surface,
+        }
+    }
 }
 
 /// `--only`: the networks a run trains.
@@ -170,6 +193,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             seed: args.seed,
             detail_batch: args.detail_batch,
             networks: args.only.into(),
+            detail_loss: args.detail_loss.into(),
             warmup_steps: args.warmup,
             adamw: cns_edit_engine::nn::optim::AdamWConfig {
                 lr: args.lr,

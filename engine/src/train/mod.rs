@@ -8,6 +8,7 @@
 //! U-Net kept as they are), e.g. to train the small detail decoder further on its own.
 
 pub mod bench_set;
+pub mod detail_loss;
 pub mod ema;
 
 use std::collections::HashMap;
@@ -24,6 +25,7 @@ use crate::model::config::DetailConfig;
 use crate::model::weights::{self, ModelConfig, ShapeModel};
 use crate::nn::optim::{AdamW, AdamWConfig};
 use crate::{Error, Result};
+use detail_loss::{DetailLoss, SurfaceLoss};
 use ema::Ema;
 
 /// File names inside a checkpoint folder.
@@ -55,6 +57,9 @@ pub struct TrainConfig {
     /// Which networks the run trains; the others stay as they were initialised (or loaded).
     #[serde(default)]
     pub networks: TrainNetworks,
+    /// The detail decoder's loss (checkpoints from before it was a setting: `bands`).
+    #[serde(default)]
+    pub detail_loss: DetailLoss,
 }
 
 /// The networks a run trains.
@@ -94,6 +99,7 @@ impl Default for TrainConfig {
             },
             detail_batch: None,
             networks: TrainNetworks::All,
+            detail_loss: DetailLoss::Bands,
         }
     }
 }
@@ -145,6 +151,19 @@ struct CheckpointState {
 
 fn cerr(e: candle_core::Error) -> Error {
     Error::from_candle("training", e)
+}
+
+/// The detail decoder's loss: the `surface` loss when given, else the bands' mean squared error.
+fn detail_loss_of(
+    surface: Option<&SurfaceLoss>,
+    input: &Tensor,
+    pred: &Tensor,
+    target: &Tensor,
+) -> candle_core::Result<Tensor> {
+    match surface {
+        Some(s) => s.loss(input, pred, target),
+        None => (pred - target)?.sqr()?.mean_all(),
+    }
 }
 
 /// A training run in memory.
@@ -319,14 +338,31 @@ impl Trainer {
             .map(|_| self.rng.below(data.len() as u64) as usize)
             .collect();
         let batch = data.batch(&indices, &self.device)?;
+        let surface = self.surface_loss()?;
         if self.config.networks == TrainNetworks::Detail {
-            return self.detail_step_on(&batch).map_err(cerr)?;
+            return self
+                .detail_step_on(&batch, surface.as_ref())
+                .map_err(cerr)?;
         }
         let t = self.sampler.sample_batch(b, &mut self.rng);
         let weights = self.sampler.loss_weights(&t);
         let noise = randn_like(&batch.coarse, &mut self.rng).map_err(cerr)?;
-        let stats = self.step_on(&batch, &t, &weights, &noise).map_err(cerr)?;
+        let stats = self
+            .step_on(&batch, &t, &weights, &noise, surface.as_ref())
+            .map_err(cerr)?;
         Ok(stats)
+    }
+
+    /// The `surface` loss for the model's representation and band statistics, when the run
+    /// trains the detail decoder on it (built per step: the statistics are set after creation).
+    fn surface_loss(&self) -> Result<Option<SurfaceLoss>> {
+        if self.config.detail_loss != DetailLoss::Surface {
+            return Ok(None);
+        }
+        let norm = self.model_config.fine_norm.first().ok_or_else(|| {
+            Error::Invalid("the surface loss needs the detail bands' normalisation".into())
+        })?;
+        SurfaceLoss::new(&self.model_config.representation, norm, &self.device).map(Some)
     }
 
     fn step_on(
@@ -335,6 +371,7 @@ impl Trainer {
         t: &[usize],
         weights: &[f32],
         noise: &Tensor,
+        surface: Option<&SurfaceLoss>,
     ) -> candle_core::Result<StepStats> {
         let b = t.len();
         let x0 = &batch.coarse;
@@ -356,7 +393,7 @@ impl Trainer {
                 (input.clone(), target.clone())
             };
             let pred = self.model.detail.forward(&input)?;
-            let ld = (pred - &target)?.sqr()?.mean_all()?;
+            let ld = detail_loss_of(surface, &input, &pred, &target)?;
             loss_detail_value = ld.to_scalar::<f32>()?;
             loss = (loss + ld)?;
         }
@@ -372,14 +409,18 @@ impl Trainer {
 
     /// A step of the detail decoder alone ([`TrainNetworks::Detail`]); the outer `Result` is
     /// candle's, the inner one says the batch has no detail data.
-    fn detail_step_on(&mut self, batch: &TrainBatch) -> candle_core::Result<Result<StepStats>> {
+    fn detail_step_on(
+        &mut self,
+        batch: &TrainBatch,
+        surface: Option<&SurfaceLoss>,
+    ) -> candle_core::Result<Result<StepStats>> {
         let Some((input, target)) = &batch.detail else {
             return Ok(Err(Error::Invalid(
                 "training the detail decoder alone needs batches with detail data".into(),
             )));
         };
         let pred = self.model.detail.forward(input)?;
-        let loss = (pred - target)?.sqr()?.mean_all()?;
+        let loss = detail_loss_of(surface, input, &pred, target)?;
         let (step, grad_norm, lr) = self.optimise(&loss)?;
         Ok(Ok(StepStats {
             step,

@@ -363,3 +363,32 @@ fn a_wider_detail_decoder_starts_fresh_beside_the_loaded_networks() {
         "the export's config names the new decoder"
     );
 }
+
+#[test]
+fn the_surface_loss_trains_the_detail_decoder() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    // The toy's detail volumes are 8^3: a 16^3 representation.
+    let mut model = tiny_model();
+    model.representation.resolution = 16;
+    model.fine_norm = vec![crate::data::representation::Normalization::identity(7)];
+    let cfg = |detail_loss| TrainConfig {
+        networks: TrainNetworks::Detail,
+        detail_loss,
+        ..train_config()
+    };
+    let mut bands = Trainer::new(model.clone(), cfg(DetailLoss::Bands), &dev).expect("trainer");
+    let mut surface = Trainer::new(model.clone(), cfg(DetailLoss::Surface), &dev).expect("trainer");
+    // Same weights and batch, another loss.
+    let a = bands.train_step(&data).expect("step");
+    let b = surface.train_step(&data).expect("step");
+    assert!(b.loss_detail.is_finite() && b.loss_detail > 0.0);
+    assert_ne!(a.loss_detail, b.loss_detail);
+    let mut fresh = Trainer::new(model, cfg(DetailLoss::Surface), &dev).expect("trainer");
+    assert_detail_loss_halves(&mut fresh, &data, |s| assert_eq!(s.loss_eps, 0.0));
+    // Checkpoints from before the setting existed still load, with the bands' loss.
+    let mut json = serde_json::to_value(train_config()).expect("json");
+    json.as_object_mut().expect("object").remove("detail_loss");
+    let old: TrainConfig = serde_json::from_value(json).expect("old config");
+    assert_eq!(old.detail_loss, DetailLoss::Bands);
+}

@@ -85,6 +85,23 @@ pub fn idwt_len(nc: usize, w: Wavelet, m: Mode) -> usize {
     }
 }
 
+/// The single-level synthesis along one axis as a dense matrix, row-major `[n_out][2 nc]`:
+/// column `j < nc` is approximation coefficient `j`, column `nc + j` detail coefficient `j`,
+/// so `line = M [approx; detail]` reconstructs the first `n_out <= idwt_len(nc)` samples as
+/// [`idwt3`](super::idwt3) does along each axis. For transforms written as tensor products
+/// (e.g. a differentiable inverse DWT in a training loss).
+pub fn synthesis_matrix(nc: usize, n_out: usize, w: Wavelet, m: Mode) -> Vec<f32> {
+    let op = AxisOp::synthesis(nc, n_out, w, m);
+    let mut out = vec![0.0_f32; n_out * 2 * nc];
+    for r in 0..n_out {
+        let (src, coeff) = op.taps(r);
+        for (&s, &c) in src.iter().zip(coeff) {
+            out[r * 2 * nc + s] += c;
+        }
+    }
+    out
+}
+
 /// `pywt.dwt_max_level(n, wavelet)`: the deepest level at which some coefficients are still
 /// free of boundary effects (`floor(log2(n / (F - 1)))`, 0 when `n < F - 1`).
 pub fn dwt_max_level(n: usize, w: Wavelet) -> usize {

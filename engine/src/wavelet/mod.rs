@@ -33,7 +33,7 @@ pub mod position;
 mod tests;
 
 pub use array3::Array3;
-pub use dwt1::{Mode, dwt_coeff_len, dwt_max_level, dwtn_max_level, idwt_len};
+pub use dwt1::{Mode, dwt_coeff_len, dwt_max_level, dwtn_max_level, idwt_len, synthesis_matrix};
 pub use dwt3::{
     Coeffs1, DETAIL_KEYS, MAX_LEVELS, SUBBAND_KEYS, WaveletCoeffs, dwt3, idwt3, wavedec3, waverec3,
 };
