@@ -35,6 +35,15 @@ by default, f32 by default, names and config exactly as engine/src/model/weights
 them, so ``ShapeModel::load`` reads the folder), ``losses.csv`` (the Rust trainer's
 columns: step,loss_eps,loss_detail,grad_norm,lr,elapsed_secs) and ``summary.json``.
 
+Data-parallel (``torchrun --nproc_per_node N tools/gpu/train.py ...``: gloo on the CPU, NCCL
+on GPUs, one GPU per process): ``--batch`` (and ``--detail-batch``) are per process, so the
+step sees ``N * batch`` shapes. Every process draws the whole step's shapes, timesteps and
+noise from the same generator and takes its own slice, and the networks are wrapped in
+``DistributedDataParallel`` (gradients averaged over the processes), so N processes take
+exactly the step one process takes with ``N * batch`` (``ddp_check.py`` checks it). Process 0
+alone logs, validates, checkpoints and exports; the processes agree each step on whether to
+stop (budget, ``--steps``, signals).
+
 ``--minutes`` bounds the wall time: training stops when the next step would end past the
 budget minus the time the export needs, then exports. SIGTERM / SIGINT stop it the same way
 (after the current step: final validation, export, checkpoint).
@@ -63,7 +72,9 @@ import time
 
 import numpy as np
 import torch
+import torch.distributed as dist
 import torch.nn.functional as F
+from torch.nn.parallel import DistributedDataParallel
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -179,6 +190,39 @@ def open_log(path, header, append):
     return w, f
 
 
+class StepNets(torch.nn.Module):
+    """The networks one step runs, as one module, so that ``DistributedDataParallel`` sees
+    the whole step's forward: the encoder and U-Net (unless ``x_t`` is None) and the detail
+    decoder (unless ``d_in`` is None)."""
+
+    def __init__(self, unet, encoder, detail):
+        super().__init__()
+        self.unet, self.encoder, self.detail = unet, encoder, detail
+
+    def forward(self, x0, x_t, t, d_in, amp):
+        eps = pred = None
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+            if x_t is not None:
+                eps = self.unet(x_t, t, self.encoder(x0))
+            if d_in is not None:
+                pred = self.detail(d_in)
+        return eps, pred
+
+
+def init_distributed(device):
+    """(rank, world size, device) of this process: under torchrun (``WORLD_SIZE`` > 1) the
+    process group is set up (NCCL on CUDA, one GPU per local rank; gloo on the CPU)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, torch.device(device)
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+        torch.cuda.set_device(dev)
+    dist.init_process_group(backend="nccl" if dev.type == "cuda" else "gloo")
+    return dist.get_rank(), dist.get_world_size(), dev
+
+
 def validation_loss(unet, encoder, x0, sqrt_ab, sqrt_1mab, amp, batch=64, seed=1234):
     """Mean eps-MSE on ``x0`` at fixed timesteps (an even grid over 0..T, so it estimates the
     uniform-t objective) and fixed noise: comparable across steps and runs."""
@@ -263,7 +307,8 @@ def main():
 
     t_start = time.time()
     torch.set_num_threads(args.threads)
-    dev = torch.device(args.device)
+    rank, world, dev = init_distributed(args.device)
+    main_process = rank == 0
     cuda = dev.type == "cuda"
     if cuda:
         torch.backends.cudnn.benchmark = True
@@ -389,10 +434,10 @@ def main():
         return d.eval()
 
     vlog = vfile = None
-    if args.resume:
+    if args.resume and main_process:
         for name in ("losses.csv", "valid.csv"):
             drop_rows_after(os.path.join(args.out, name), step0)
-    if valid is not None or d_valid is not None:
+    if (valid is not None or d_valid is not None) and main_process:
         vlog, vfile = open_log(os.path.join(args.out, "valid.csv"),
                                ["step", "weights",
                                 "valid_loss_detail" if args.only_detail else "valid_loss_eps",
@@ -418,9 +463,12 @@ def main():
         valid_secs[0] += time.time() - tv
         return v
 
-    writer, log = open_log(os.path.join(args.out, "losses.csv"),
-                           ["step", "loss_eps", "loss_detail", "grad_norm", "lr",
-                            "elapsed_secs"], args.resume)
+    writer = log = None
+    if main_process:
+        writer, log = open_log(os.path.join(args.out, "losses.csv"),
+                               ["step", "loss_eps", "loss_detail", "grad_norm", "lr",
+                                "elapsed_secs"], args.resume)
+
     def out_config(step, local, loop_secs):
         """The model config with this run's training record (``gpu_run``: the whole run,
         across resumes)."""
@@ -428,13 +476,15 @@ def main():
         record = out_cfg.get("training") if isinstance(out_cfg.get("training"), dict) else {}
         record = dict(record)
         record.update({
-            "batch_size": b, "step": step, "weights": args.export, "train_shapes": n_shapes,
+            "batch_size": b * world, "step": step, "weights": args.export,
+            "train_shapes": n_shapes,
             "gpu_run": {"init": origin_init, "init_step": origin_step,
                         "steps": steps_before + local,
                         "device": torch.cuda.get_device_name(dev) if cuda else "cpu",
                         "lr": lr, "amp": args.amp if cuda else "none",
                         "secs": round(secs_before + loop_secs, 1),
-                        "detail_trained": has_detail, "only_detail": args.only_detail},
+                        "detail_trained": has_detail, "only_detail": args.only_detail,
+                        "processes": world},
         })
         out_cfg["training"] = record
         return out_cfg
@@ -481,7 +531,7 @@ def main():
             "run": {"init": origin_init, "init_step": origin_step,
                     "steps": steps_before + local, "secs": round(secs_before + loop_secs, 1),
                     "wall_secs": round(wall_before + time.time() - t_start, 1)},
-            "train": {"batch_size": b, "warmup_steps": warmup_global, "run_warmup": args.warmup,
+            "train": {"batch_size": b * world, "processes": world, "warmup_steps": warmup_global, "run_warmup": args.warmup,
                       "grad_clip": args.grad_clip, "ema_decay": ema_decay, "seed": args.seed,
                       "adamw": {"lr": lr, "beta1": beta1, "beta2": beta2, "eps": eps_adam,
                                 "weight_decay": args.weight_decay},
@@ -511,7 +561,28 @@ def main():
     step = step0
     local = 0
     step_times = []
-    validating = valid is not None or d_valid is not None
+    validating = (valid is not None or d_valid is not None) and main_process
+    nets = StepNets(unet, encoder, detail)
+    if world > 1:
+        nets = DistributedDataParallel(nets, device_ids=[dev.index] if cuda else None)
+    lo, hi = rank * b, (rank + 1) * b
+
+    def all_agree_to_stop(local_stop):
+        """True when any process wants to stop (every process calls this each step)."""
+        if world == 1:
+            return local_stop
+        flag = torch.tensor([1.0 if local_stop else 0.0], device=dev)
+        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        return bool(flag.item() > 0)
+
+    def global_mean(v):
+        """``v`` (a 0-d tensor) averaged over the processes, for the logs."""
+        if world == 1:
+            return v
+        v = v.detach().clone()
+        dist.all_reduce(v)
+        return v / world
+
     if validating:
         validate(step, "live")
         export_margin += 10.0
@@ -520,37 +591,37 @@ def main():
     ckpt_every = args.checkpoint_minutes * 60.0
     last_ckpt = time.time()
     while True:
-        if stop["signal"] is not None:
-            break
-        if args.steps and local >= args.steps:
-            break
         elapsed = time.time() - t_start
         per_step = (sum(step_times[-20:]) / len(step_times[-20:])) if step_times else 0.0
-        if not args.steps and elapsed + per_step + export_margin > budget:
+        if all_agree_to_stop(stop["signal"] is not None
+                             or (args.steps and local >= args.steps)
+                             or (not args.steps and elapsed + per_step + export_margin > budget)):
             break
         ts = time.time()
-        if args.only_detail:
-            loss_eps = torch.zeros((), device=dev)
-            loss = loss_eps
-        else:
-            idx = torch.randint(0, n_shapes, (b,), generator=dev_gen, device=dev)
+        # The whole step's draws (all processes alike), then this process's slice.
+        x0 = x_t = t = w = noise = d_batch = didx = None
+        if not args.only_detail:
+            idx = torch.randint(0, n_shapes, (b * world,), generator=dev_gen, device=dev)
+            t, w = sampler.sample(b * world, dev_gen, dev)
+            noise = torch.randn((b * world,) + tuple(coarse.shape[1:]), generator=dev_gen,
+                                device=dev)
+            idx, t, w, noise = idx[lo:hi], t[lo:hi], w[lo:hi], noise[lo:hi]
             x0 = coarse[idx].float()
-            t, w = sampler.sample(b, dev_gen, dev)
-            noise = torch.randn(x0.shape, generator=dev_gen, device=dev)
             x_t = (sqrt_ab[t].view(-1, 1, 1, 1, 1) * x0
                    + sqrt_1mab[t].view(-1, 1, 1, 1, 1) * noise)
-            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-                z = encoder(x0)
-                eps = unet(x_t, t.float(), z)
-            per_item = (eps.float() - noise).pow(2).flatten(1).mean(1)
-            loss_eps = (per_item * w).mean()
-            loss = loss_eps
-        loss_detail = torch.zeros((), device=dev)
         if has_detail:
             k = b if args.only_detail else min(args.detail_batch, b)
-            didx = torch.randint(0, d_in.shape[0], (k,), generator=dev_gen, device=dev)
-            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-                pred = detail(d_in[didx].float())
+            didx = torch.randint(0, d_in.shape[0], (k * world,), generator=dev_gen, device=dev)
+            didx = didx[rank * k:(rank + 1) * k]
+            d_batch = d_in[didx].float()
+        eps, pred = nets(x0, x_t, None if t is None else t.float(), d_batch, amp)
+        loss_eps = torch.zeros((), device=dev)
+        if eps is not None:
+            per_item = (eps.float() - noise).pow(2).flatten(1).mean(1)
+            loss_eps = (per_item * w).mean()
+        loss = loss_eps
+        loss_detail = torch.zeros((), device=dev)
+        if pred is not None:
             loss_detail = F.mse_loss(pred.float(), d_tg[didx].float())
             loss = loss + loss_detail
         opt.zero_grad(set_to_none=True)
@@ -574,7 +645,12 @@ def main():
             sh = [shadow[k] for k, _ in params]
             torch._foreach_mul_(sh, d)
             torch._foreach_add_(sh, live_t, alpha=1.0 - d)
-        if local % args.log_every == 0 or local <= 3 or args.steps:
+        logging = local % args.log_every == 0 or local <= 3 or args.steps
+        printing = local % (args.log_every * 4) == 0 or local <= 3
+        if logging or printing:
+            # the whole step's losses (every process takes part: the condition is the same)
+            loss_eps, loss_detail = global_mean(loss_eps), global_mean(loss_detail)
+        if logging and main_process:
             writer.writerow([step, f"{loss_eps.item():.7g}", f"{loss_detail.item():.7g}",
                              f"{gnorm.item():.7g}", f"{step_lr:.7g}",
                              f"{wall_before + time.time() - t_start:.1f}"])
@@ -584,11 +660,11 @@ def main():
         if cuda and local <= 2:
             torch.cuda.synchronize()
         step_times.append(time.time() - ts)
-        if local % (args.log_every * 4) == 0 or local <= 3:
+        if printing and main_process:
             print(f"step {step} loss_eps {loss_eps.item():.4f} detail {loss_detail.item():.4f} "
                   f"gnorm {gnorm.item():.3f} lr {step_lr:.2e} "
                   f"{time.time() - t_start:.0f}s", flush=True)
-        if ckpt_every > 0 and time.time() - last_ckpt >= ckpt_every:
+        if main_process and ckpt_every > 0 and time.time() - last_ckpt >= ckpt_every:
             tc = time.time()
             log.flush()
             checkpoint_and_export(step, local, time.time() - t_loop - valid_secs[0])
@@ -598,6 +674,10 @@ def main():
     if cuda:
         torch.cuda.synchronize()
     loop_secs = time.time() - t_loop - valid_secs[0]
+    if not main_process:
+        dist.barrier()
+        dist.destroy_process_group()
+        return
     log.close()
     final_valid = {}
     if validating:
@@ -605,8 +685,9 @@ def main():
         vfile.close()
 
     checkpoint_and_export(step, local, loop_secs)
-    shapes_per_s = local * b / loop_secs if loop_secs > 0 else 0.0
-    summary = {"steps": local, "final_step": step, "batch": b, "loop_secs": loop_secs,
+    shapes_per_s = local * b * world / loop_secs if loop_secs > 0 else 0.0
+    summary = {"steps": local, "final_step": step, "batch": b * world, "processes": world,
+               "loop_secs": loop_secs,
                "run_steps": steps_before + local, "stopped_by_signal": stop["signal"],
                "steps_per_s": local / loop_secs if loop_secs > 0 else 0.0,
                "shapes_per_s": shapes_per_s, "device": torch.cuda.get_device_name(dev) if cuda else "cpu",
@@ -617,6 +698,9 @@ def main():
     print(f"done: {local} steps in {loop_secs:.1f}s ({summary['steps_per_s']:.2f} steps/s, "
           f"{shapes_per_s:.1f} shapes/s), exported {args.export} weights to "
           f"{os.path.join(args.out, 'model')}", flush=True)
+    if world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
 
 
 if __name__ == "__main__":
