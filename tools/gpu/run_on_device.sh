@@ -8,7 +8,7 @@
 # Settings by environment (e.g. "MINUTES=7 LR=3e-4 bash tools/gpu/run_on_device.sh"):
 #   MINUTES (8)  BATCH (128)  LR (4e-4)  WARMUP (200)  INIT (gpu_pack/init if present, else
 #   assets/models/bench)  PACK (gpu_pack/bench_pack.npz)  VALID (gpu_pack/bench_valid.npz)
-#   DEVICE (cuda; cpu for a dry run)  EXTRA (more train.py flags, e.g. "--compile" or "--dtype f16")
+#   DEVICE (cuda; cpu for a dry run)  NPROC (processes: the GPU count)  EXTRA (more train.py flags, e.g. "--compile" or "--dtype f16")
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 export PYTHONUNBUFFERED=1
@@ -43,7 +43,14 @@ python3 tools/gpu/parity.py "$INIT" --vs-cpu --device "$DEVICE" --json "$OUT/par
 echo "== train: init $INIT, $MINUTES min, batch $BATCH, lr $LR"
 VALID_ARGS=()
 if [ -f "$VALID" ]; then VALID_ARGS=(--valid "$VALID"); fi
-python3 tools/gpu/train.py --pack "$PACK" "${VALID_ARGS[@]}" --init "$INIT" --out "$OUT" \
+# One process per GPU (data-parallel, NCCL) when the machine has several; BATCH is per process.
+NPROC=${NPROC:-$(nvidia-smi -L 2>/dev/null | wc -l)}
+LAUNCH=(python3)
+if [ "${NPROC:-0}" -gt 1 ]; then
+  LAUNCH=(python3 -m torch.distributed.run --standalone "--nproc_per_node=$NPROC")
+  echo "data-parallel: $NPROC processes, $BATCH shapes each"
+fi
+"${LAUNCH[@]}" tools/gpu/train.py --pack "$PACK" "${VALID_ARGS[@]}" --init "$INIT" --out "$OUT" \
   --device "$DEVICE" --minutes "$MINUTES" --batch "$BATCH" --lr "$LR" --warmup "$WARMUP" \
   --log-every 50 --valid-every 2000 $EXTRA 2>&1 | tee "$OUT/train_log.txt"
 rc=${PIPESTATUS[0]}
