@@ -128,6 +128,34 @@ pub fn torus(center: Vec3, major: f32, minor: f32, rings: usize, sides: usize) -
     TriMesh::new(positions, triangles)
 }
 
+/// An airplane (fuselage along z, wings, tailplane and fin): a shape a bench or chair model
+/// was never meant for (the honest-limits test and the fit measures' checks).
+pub fn airplane() -> TriMesh {
+    let mut fuselage = cylinder(Vec3::ZERO, 0.12, 1.8, 32);
+    fuselage.transform_points(|p| Vec3::new(p.x, p.z, p.y));
+    soup([
+        fuselage,
+        cuboid(Vec3::new(-0.9, -0.02, -0.1), Vec3::new(0.9, 0.02, 0.25)),
+        cuboid(Vec3::new(-0.35, -0.02, -0.85), Vec3::new(0.35, 0.02, -0.7)),
+        cuboid(Vec3::new(-0.02, 0.0, -0.88), Vec3::new(0.02, 0.35, -0.7)),
+    ])
+}
+
+/// A machined part: a wheel of 12 teeth on a hub (see [`airplane`]).
+pub fn gear() -> TriMesh {
+    let mut parts = vec![
+        cylinder(Vec3::ZERO, 0.6, 0.2, 48),
+        cylinder(Vec3::ZERO, 0.22, 0.5, 32),
+    ];
+    for t in 0..12 {
+        let mut tooth = cuboid(Vec3::new(0.55, -0.1, -0.06), Vec3::new(0.75, 0.1, 0.06));
+        let turn = glam::Quat::from_rotation_y(TAU * t as f32 / 12.0);
+        tooth.transform_points(|p| turn * p);
+        parts.push(tooth);
+    }
+    soup(parts)
+}
+
 /// A simple procedural bench (seat, backrest, four legs) as a soup of overlapping boxes, in
 /// canonical coordinates: the stand-in default shape until a learned model ships.
 pub fn demo_bench() -> TriMesh {

@@ -58,6 +58,45 @@ impl ShapeModel {
         timesteps: &[usize],
         seed: u64,
     ) -> Result<f64> {
+        let mse = self
+            .denoising_loss(x0, z, timesteps, seed)?
+            .to_scalar::<f32>()
+            .map_err(cerr)?;
+        Ok(f64::from(mse))
+    }
+
+    /// [`Self::denoising_error`] and its gradient with respect to the code `z` (`z_dim`
+    /// values): one backward through the same batched U-Net call. How hard the shape pulls
+    /// at the code: small where the model explains the shape with it (what the z refinement
+    /// would follow, at the price of one step instead of ten).
+    pub fn denoising_error_and_gradient(
+        &self,
+        x0: &Tensor,
+        z: &Tensor,
+        timesteps: &[usize],
+        seed: u64,
+    ) -> Result<(f64, Vec<f32>)> {
+        let var = Var::from_tensor(&z.detach()).map_err(cerr)?;
+        let loss = self.denoising_loss(x0, var.as_tensor(), timesteps, seed)?;
+        let error = f64::from(loss.to_scalar::<f32>().map_err(cerr)?);
+        let grads = loss.backward().map_err(cerr)?;
+        let gradient = match grads.get(var.as_tensor()) {
+            Some(g) => g.flatten_all().and_then(|g| g.to_vec1()).map_err(cerr)?,
+            // A code the U-Net ignores (e.g. zero-initialised z layers) has no gradient.
+            None => vec![0.0; var.elem_count()],
+        };
+        Ok((error, gradient))
+    }
+
+    /// [`Self::denoising_error`] as a scalar tensor: differentiable in `z` (and `x0`) when
+    /// they are variables.
+    pub fn denoising_loss(
+        &self,
+        x0: &Tensor,
+        z: &Tensor,
+        timesteps: &[usize],
+        seed: u64,
+    ) -> Result<Tensor> {
         let k = timesteps.len();
         if k == 0 {
             return Err(Error::Invalid(
@@ -86,12 +125,10 @@ impl ShapeModel {
             .and_then(|z| z.contiguous())
             .map_err(cerr)?;
         let eps = self.unet.forward(&x_t, &t, &z).map_err(cerr)?;
-        let mse = (eps - noise)
+        (eps - noise)
             .and_then(|d| d.sqr())
             .and_then(|d| d.mean_all())
-            .and_then(|m| m.to_scalar::<f32>())
-            .map_err(cerr)?;
-        Ok(f64::from(mse))
+            .map_err(cerr)
     }
 
     /// Predicted noise for `x` (`[b, c, s, s, s]`) at timestep `t` (the same for the whole
@@ -306,5 +343,52 @@ mod tests {
         });
         assert!(matches!(stopped, Err(Error::Cancelled)));
         assert_eq!(calls, 2);
+    }
+
+    #[test]
+    fn the_denoising_gradient_matches_finite_differences() {
+        let model = tiny_model();
+        let [ch, s, _, _] = model.coarse_shape();
+        let mut rng = SeededRng::new(5);
+        let x0 = randn(&mut rng, (1, ch, s, s, s), DType::F32, &Device::Cpu).unwrap();
+        let zd = model.config.unet.z_dim;
+        let z = (randn(&mut rng, (1, zd), DType::F32, &Device::Cpu).unwrap() * 0.5).unwrap();
+        let ts = [25, 150, 400];
+        let (error, g) = model.denoising_error_and_gradient(&x0, &z, &ts, 3).unwrap();
+        assert_eq!(g.len(), zd);
+        let direct = model.denoising_error(&x0, &z, &ts, 3).unwrap();
+        assert!((error - direct).abs() < 1e-6, "{error} vs {direct}");
+        let norm = g.iter().map(|v| f64::from(*v).powi(2)).sum::<f64>().sqrt();
+        assert!(norm > 0.0, "the code matters to the loss");
+        // Along the gradient and along a random direction, the central difference of the
+        // error equals the gradient's dot product with the direction.
+        let random: Vec<f32> = randn(&mut rng, zd, DType::F32, &Device::Cpu)
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        for dir in [g.clone(), random] {
+            let len = dir
+                .iter()
+                .map(|v| f64::from(*v).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            let unit: Vec<f32> = dir.iter().map(|v| (f64::from(*v) / len) as f32).collect();
+            let h = 1e-2f32;
+            let at = |sign: f32| {
+                let u = Tensor::from_vec(unit.clone(), (1, zd), &Device::Cpu).unwrap();
+                let zz = (&z + (u * f64::from(sign * h)).unwrap()).unwrap();
+                model.denoising_error(&x0, &zz, &ts, 3).unwrap()
+            };
+            let numeric = (at(1.0) - at(-1.0)) / (2.0 * f64::from(h));
+            let analytic: f64 = g
+                .iter()
+                .zip(&unit)
+                .map(|(a, b)| f64::from(*a) * f64::from(*b))
+                .sum();
+            assert!(
+                (numeric - analytic).abs() < 0.02 * norm,
+                "numeric {numeric}, analytic {analytic}, |g| {norm}"
+            );
+        }
     }
 }

@@ -25,35 +25,6 @@ use glam::Vec3;
 /// A validation bench (never trained on) of `../shared/data/shapenet-bench`.
 const VALIDATION_BENCH: &str = "1695ec4ee4d2e60b50039fe1590fc615";
 
-/// An airplane: fuselage, wings, tailplane and fin.
-fn airplane() -> TriMesh {
-    let mut fuselage = primitives::cylinder(Vec3::ZERO, 0.12, 1.8, 32);
-    // The fuselage along z.
-    fuselage.transform_points(|p| Vec3::new(p.x, p.z, p.y));
-    primitives::soup([
-        fuselage,
-        primitives::cuboid(Vec3::new(-0.9, -0.02, -0.1), Vec3::new(0.9, 0.02, 0.25)),
-        primitives::cuboid(Vec3::new(-0.35, -0.02, -0.85), Vec3::new(0.35, 0.02, -0.7)),
-        primitives::cuboid(Vec3::new(-0.02, 0.0, -0.88), Vec3::new(0.02, 0.35, -0.7)),
-    ])
-}
-
-/// A machined part: a toothed wheel on a hub.
-fn gear() -> TriMesh {
-    let mut parts = vec![
-        primitives::cylinder(Vec3::ZERO, 0.6, 0.2, 48),
-        primitives::cylinder(Vec3::ZERO, 0.22, 0.5, 32),
-    ];
-    for t in 0..12 {
-        let mut tooth =
-            primitives::cuboid(Vec3::new(0.55, -0.1, -0.06), Vec3::new(0.75, 0.1, 0.06));
-        let turn = glam::Quat::from_rotation_y(std::f32::consts::TAU * t as f32 / 12.0);
-        tooth.transform_points(|p| turn * p);
-        parts.push(tooth);
-    }
-    primitives::soup(parts)
-}
-
 /// Opens `path` and waits for its encode.
 fn open(harness: &mut Harness<'static, EditorApp>, path: &Path) {
     let ctx = harness.ctx.clone();
@@ -84,8 +55,8 @@ fn shapes_the_model_does_not_know_are_called_so() {
             "torus.obj",
             primitives::torus(Vec3::ZERO, 0.6, 0.25, 48, 24),
         ),
-        ("airplane.obj", airplane()),
-        ("gear.obj", gear()),
+        ("airplane.obj", primitives::airplane()),
+        ("gear.obj", primitives::gear()),
     ];
     for (name, mesh) in shapes {
         let path = dir.path().join(name);
