@@ -125,6 +125,7 @@ pub fn load_session(dir: &Path) -> Result<Document> {
                 mesh: state.mesh,
                 model_volume,
                 denoising_error: None,
+                denoising_gradient: None,
             });
         }
         match &mut history {

@@ -63,12 +63,13 @@ pub fn fit_limits(args: &FitLimitsArgs) -> Result<()> {
         let fit = ModelFit::of(&state, prior.as_ref());
         bar.suspend(|| {
             println!(
-                "{:<40} IoU {:.4}  code distance {}  denoising error {}",
+                "{:<40} IoU {:.4}  code distance {}  denoising error {}  code gradient {}",
                 split.ids()[i],
                 fit.recon_iou,
                 fit.code_distance.map_or("-".into(), |d| format!("{d:.3}")),
                 fit.denoising_error
-                    .map_or("-".into(), |e| format!("{e:.4}"))
+                    .map_or("-".into(), |e| format!("{e:.4}")),
+                fit.code_gradient.map_or("-".into(), |g| format!("{g:.5}"))
             )
         });
         fits.push(fit);
@@ -87,6 +88,26 @@ pub fn fit_limits(args: &FitLimitsArgs) -> Result<()> {
         limits
             .max_code_distance
             .map_or("-".into(), |d| format!("{d:.3}")),
+    );
+    println!(
+        "denoising error median {}, limit {}; code gradient median {}, limit {}",
+        limits
+            .median_denoising_error
+            .map_or("-".into(), |e| format!("{e:.4}")),
+        limits
+            .max_denoising_error
+            .map_or("-".into(), |e| format!("{e:.4}")),
+        limits
+            .median_code_gradient
+            .map_or("-".into(), |g| format!("{g:.5}")),
+        limits
+            .max_code_gradient
+            .map_or("-".into(), |g| format!("{g:.5}")),
+    );
+    let outside = fits.iter().filter(|f| limits.judge(f).is_some()).count();
+    println!(
+        "validation shapes these limits call unfamiliar: {outside} of {count} ({:.1}%)",
+        100.0 * outside as f64 / count.max(1) as f64
     );
     if args.write {
         limits

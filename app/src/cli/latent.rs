@@ -101,14 +101,17 @@ pub fn encode(args: &EncodeArgs) -> Result<()> {
     let state = load_input(&engine, &args.input, args.res)?;
     let (measured, unfamiliar) = fit.judge(&state);
     println!(
-        "model fit: reconstruction IoU {:.4}, code distance {}, denoising error {}",
+        "model fit: reconstruction IoU {:.4}, code distance {}, denoising error {}, code gradient {}",
         measured.recon_iou,
         measured
             .code_distance
             .map_or("-".into(), |d| format!("{d:.3}")),
         measured
             .denoising_error
-            .map_or("-".into(), |e| format!("{e:.4}"))
+            .map_or("-".into(), |e| format!("{e:.4}")),
+        measured
+            .code_gradient
+            .map_or("-".into(), |g| format!("{g:.5}"))
     );
     if let Some(why) = unfamiliar {
         println!("warning: the model does not know this shape well: {why}");

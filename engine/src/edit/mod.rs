@@ -84,7 +84,10 @@ impl Default for EditConfig {
     fn default() -> Self {
         Self {
             cns: CnsConfig::default(),
-            refine_steps: 10,
+            // Off: the edits and the reconstruction are the same without it (docs/EVAL.md,
+            // session 11), and the familiarity check that needed its drifting code measures
+            // the denoising error's gradient at the encoder's code instead (session 15).
+            refine_steps: 0,
             refine_lr: 5e-2,
             refine_batch: 2,
             // Measured on 3 validation benches with the interim model: reconstruction IoU
@@ -124,6 +127,9 @@ pub struct ShapeState {
     /// loaded ([`model_fit::FIT_TIMESTEPS`]); `None` for states made otherwise (edits,
     /// decoded latents).
     pub denoising_error: Option<f64>,
+    /// The gradient of that error with respect to the code (`z_dim` values, measured with
+    /// it): how hard the shape pulls at its code ([`model_fit::ModelFit::code_gradient`]).
+    pub denoising_gradient: Option<Vec<f32>>,
 }
 
 impl ShapeState {
@@ -137,6 +143,7 @@ impl ShapeState {
             mesh,
             model_volume,
             denoising_error: None,
+            denoising_gradient: None,
         }
     }
 }
@@ -304,9 +311,12 @@ impl EditEngine {
         let model_input = tsdf.resampled(self.layout.resolution);
         let x0 = self.model.coarse_of(&model_input, &self.device)?;
         let z0 = self.model.encode(&x0)?;
-        let denoising_error =
-            self.model
-                .denoising_error(&x0, &z0, &model_fit::FIT_TIMESTEPS, model_fit::FIT_SEED)?;
+        let (denoising_error, denoising_gradient) = self.model.denoising_error_and_gradient(
+            &x0,
+            &z0,
+            &model_fit::FIT_TIMESTEPS,
+            model_fit::FIT_SEED,
+        )?;
         let z = self.refine_z(&x0, &z0, &mut || tick(on_step))?;
         let x_t = self.x_t_of(&x0, &z, &mut || tick(on_step))?;
         let latent = ShapeLatent {
@@ -317,6 +327,7 @@ impl EditEngine {
             self.decode_volume(&x_t, &z, self.config.cns.t, &mut || tick(on_step))?;
         Ok(ShapeState {
             denoising_error: Some(denoising_error),
+            denoising_gradient: Some(denoising_gradient),
             ..ShapeState::new(latent, tsdf, Arc::new(model_volume))
         })
     }

@@ -53,6 +53,11 @@ pub struct ModelFit {
     /// The denoising error at load ([`ShapeState::denoising_error`]).
     #[serde(default)]
     pub denoising_error: Option<f64>,
+    /// How hard the shape pulls at its code: the gradient of the denoising error with respect
+    /// to the code, in the prior's units ([`LatentPrior::whitened_norm`] of
+    /// [`ShapeState::denoising_gradient`]), when the model has a prior.
+    #[serde(default)]
+    pub code_gradient: Option<f64>,
 }
 
 impl ModelFit {
@@ -64,6 +69,12 @@ impl ModelFit {
             recon_iou: measure::iou(&shape, model),
             code_distance: prior.and_then(|p| p.code_distance(&state.latent.z)),
             denoising_error: state.denoising_error,
+            code_gradient: prior.and_then(|p| {
+                state
+                    .denoising_gradient
+                    .as_ref()
+                    .and_then(|g| p.whitened_norm(g))
+            }),
         }
     }
 }
@@ -87,6 +98,12 @@ pub struct FitLimits {
     /// See [`Self::median_recon_iou`].
     #[serde(default)]
     pub median_denoising_error: Option<f64>,
+    /// Shapes pulling harder at their code than this are unfamiliar (none when not measured).
+    #[serde(default)]
+    pub max_code_gradient: Option<f64>,
+    /// See [`Self::median_recon_iou`].
+    #[serde(default)]
+    pub median_code_gradient: Option<f64>,
 }
 
 impl FitLimits {
@@ -101,14 +118,22 @@ impl FitLimits {
         let with_distances = distances.len() == fits.len();
         let errors: Vec<f64> = fits.iter().filter_map(|f| f.denoising_error).collect();
         let with_errors = errors.len() == fits.len();
+        let pulls: Vec<f64> = fits.iter().filter_map(|f| f.code_gradient).collect();
+        let with_pulls = pulls.len() == fits.len();
         Ok(FitLimits {
             min_recon_iou: quantile(&ious, TAIL),
-            max_code_distance: with_distances.then(|| quantile(&distances, 1.0 - TAIL)),
+            // The code's pull replaces its distance where both are measured: the distance
+            // only told the unfamiliar apart for a code the z refinement had moved, and as a
+            // fourth measure it would call more shapes like the training data unfamiliar.
+            max_code_distance: (with_distances && !with_pulls)
+                .then(|| quantile(&distances, 1.0 - TAIL)),
             shapes: fits.len(),
             median_recon_iou: quantile(&ious, 0.5),
             median_code_distance: with_distances.then(|| quantile(&distances, 0.5)),
             max_denoising_error: with_errors.then(|| quantile(&errors, 1.0 - TAIL)),
             median_denoising_error: with_errors.then(|| quantile(&errors, 0.5)),
+            max_code_gradient: with_pulls.then(|| quantile(&pulls, 1.0 - TAIL)),
+            median_code_gradient: with_pulls.then(|| quantile(&pulls, 0.5)),
         })
     }
 
@@ -143,6 +168,17 @@ impl FitLimits {
                 self.median_denoising_error.unwrap_or(f64::NAN)
             ));
         }
+        if let (Some(g), Some(max)) = (fit.code_gradient, self.max_code_gradient)
+            && g > max
+        {
+            why.push(format!(
+                "the shape pulls at its code with strength {g:.4} (the denoising error's \
+                 gradient), beyond the {max:.4} of {:.1}% of its validation shapes (median \
+                 {:.4})",
+                PERCENT,
+                self.median_code_gradient.unwrap_or(f64::NAN)
+            ));
+        }
         (!why.is_empty()).then(|| why.join("; "))
     }
 
@@ -156,14 +192,19 @@ impl FitLimits {
         };
         let limits: FitLimits = serde_json::from_str(&text)
             .map_err(|e| Error::import(&path, format!("not valid fit limits: {e}")))?;
-        let finite =
-            limits.min_recon_iou.is_finite() && limits.max_code_distance.is_none_or(f64::is_finite);
+        let finite = limits.min_recon_iou.is_finite()
+            && limits.max_code_distance.is_none_or(f64::is_finite)
+            && limits.max_denoising_error.is_none_or(f64::is_finite)
+            && limits.max_code_gradient.is_none_or(f64::is_finite);
         if !finite || !(0.0..=1.0).contains(&limits.min_recon_iou) {
             return Err(Error::import(
                 &path,
                 format!(
-                    "min_recon_iou must lie in [0, 1] and max_code_distance be finite (got {} and {:?})",
-                    limits.min_recon_iou, limits.max_code_distance
+                    "min_recon_iou must lie in [0, 1] and the other limits be finite (got {}, {:?}, {:?}, {:?})",
+                    limits.min_recon_iou,
+                    limits.max_code_distance,
+                    limits.max_denoising_error,
+                    limits.max_code_gradient
                 ),
             ));
         }
@@ -198,6 +239,7 @@ mod tests {
             recon_iou,
             code_distance: Some(code_distance),
             denoising_error: Some(0.1),
+            code_gradient: None,
         }
     }
 
@@ -225,17 +267,56 @@ mod tests {
             .judge(&noisy)
             .expect("denoising error above the limit");
         assert!(why.contains("denoising error 0.500"), "{why}");
+        // Where the code's pull is measured it is judged, and the code's distance is not.
+        let with_pull: Vec<ModelFit> = fits
+            .iter()
+            .enumerate()
+            .map(|(i, f)| ModelFit {
+                code_gradient: Some(0.001 * (1.0 + 0.05 * i as f64)),
+                ..*f
+            })
+            .collect();
+        let pull_limits = FitLimits::from_fits(&with_pull).unwrap();
+        assert_eq!(pull_limits.max_code_distance, None);
+        assert!((pull_limits.max_code_gradient.unwrap() - 0.00295).abs() < 1e-9);
+        assert!(pull_limits.median_code_distance.is_some());
+        let pulling = ModelFit {
+            code_gradient: Some(0.01),
+            ..fit(0.9, 2.0)
+        };
+        let why = pull_limits
+            .judge(&pulling)
+            .expect("gradient above the limit");
+        assert!(
+            why.contains("pulls at its code with strength 0.0100") && !why.contains("IoU"),
+            "{why}"
+        );
+        let far_but_calm = ModelFit {
+            code_gradient: Some(0.001),
+            ..fit(0.9, 50.0)
+        };
+        assert_eq!(pull_limits.judge(&far_but_calm), None);
         // Without a prior only the IoU is judged.
         let no_prior = FitLimits::from_fits(&[ModelFit {
             recon_iou: 0.9,
             code_distance: None,
             denoising_error: None,
+            code_gradient: None,
         }])
         .unwrap();
         assert_eq!(no_prior.max_code_distance, None);
         assert_eq!(no_prior.judge(&fit(0.95, 100.0)), None);
         assert_eq!(no_prior.max_denoising_error, None);
+        assert_eq!(no_prior.max_code_gradient, None);
         assert!(FitLimits::from_fits(&[]).is_err());
+        // Limits written before the gradient was measured still load, without that limit.
+        let mut old = serde_json::to_value(&pull_limits).unwrap();
+        let map = old.as_object_mut().unwrap();
+        map.remove("max_code_gradient");
+        map.remove("median_code_gradient");
+        let old: FitLimits = serde_json::from_value(old).unwrap();
+        assert_eq!(old.max_code_gradient, None);
+        assert_eq!(old.judge(&pulling), None);
     }
 
     #[test]

@@ -103,6 +103,27 @@ impl LatentPrior {
         Some((y.iter().map(|v| v * v).sum::<f64>() / d as f64).sqrt())
     }
 
+    /// The size of a gradient `g` with respect to the code in the prior's own units: `|L^T g|`
+    /// (the change of the function per standard deviation of the codes, along the direction
+    /// it changes fastest), or `None` when `g` has another length. A gradient along a
+    /// direction the codes barely vary in counts little; one along their spread counts fully.
+    pub fn whitened_norm(&self, g: &[f32]) -> Option<f64> {
+        let d = self.dim();
+        if g.len() != d {
+            return None;
+        }
+        // (L^T g)_j = sum over i >= j of L[i][j] g[i].
+        let sq: f64 = (0..d)
+            .map(|j| {
+                (j..d)
+                    .map(|i| f64::from(self.scale_tril[i * d + j]) * f64::from(g[i]))
+                    .sum::<f64>()
+                    .powi(2)
+            })
+            .sum();
+        Some(sq.sqrt())
+    }
+
     /// Draws `count` codes as a `[count, d]` tensor.
     pub fn sample(
         &self,
@@ -267,6 +288,26 @@ mod tests {
         let across = prior.code_distance(&[0.0, -0.5]).unwrap();
         assert!(across > 2.0 * along, "along {along}, across {across}");
         assert_eq!(prior.code_distance(&[0.0]), None);
+    }
+
+    #[test]
+    fn whitened_norm_measures_a_gradient_in_the_codes_spread() {
+        // Covariance diag(4, 0.01): L = diag(2, 0.1).
+        let prior = LatentPrior {
+            mean: vec![0.0, 0.0],
+            scale_tril: vec![2.0, 0.0, 0.0, 0.1],
+        };
+        let wide = prior.whitened_norm(&[1.0, 0.0]).unwrap();
+        let narrow = prior.whitened_norm(&[0.0, 1.0]).unwrap();
+        assert!((wide - 2.0).abs() < 1e-6 && (narrow - 0.1).abs() < 1e-6);
+        // A correlated prior: L = [[1, 0], [1, 1]]: L^T g = (g0 + g1, g1).
+        let tilted = LatentPrior {
+            mean: vec![0.0, 0.0],
+            scale_tril: vec![1.0, 0.0, 1.0, 1.0],
+        };
+        let n = tilted.whitened_norm(&[1.0, 2.0]).unwrap();
+        assert!((n - (9.0f64 + 4.0).sqrt()).abs() < 1e-6, "{n}");
+        assert_eq!(tilted.whitened_norm(&[1.0]), None);
     }
 
     #[test]
