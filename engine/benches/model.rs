@@ -295,6 +295,9 @@ struct LoadTimes {
     /// Its U-Net calls, and the t it starts from.
     decode_calls: usize,
     t: usize,
+    /// The decode's kernels by kind (seconds per decode, one profiled decode after the timed
+    /// ones).
+    decode_kinds: Vec<(OpKind, f64)>,
 }
 
 /// The kinds' seconds per step since the counters' last reset, over `steps` steps.
@@ -434,6 +437,15 @@ fn edit_profile(model_dir: &Path) -> Result<StepProfile> {
             .map(|_| ())
             .map_err(wrap)
     })?;
+    profile::reset();
+    profile::enable(true);
+    let profiled = engine
+        .from_latent_with(&shape.latent, None, &mut |_, _| Ok(()))
+        .map(|_| ())
+        .map_err(wrap);
+    profile::enable(false);
+    profiled?;
+    let decode_kinds = kinds_per(1);
     let load = Some(LoadTimes {
         load,
         load_calls: engine.load_steps(),
@@ -441,6 +453,7 @@ fn edit_profile(model_dir: &Path) -> Result<StepProfile> {
         decode,
         decode_calls,
         t: shape.latent.t,
+        decode_kinds,
     });
     let op = Operation::Delete {
         region: Region::Box {
@@ -490,6 +503,18 @@ fn print_load(p: &StepProfile) {
             format!("decode from t={} (shipped)", l.t),
             l.decode * 1e3,
             l.decode_calls
+        );
+        let timed: f64 = l.decode_kinds.iter().map(|(_, s)| s).sum();
+        let kinds: Vec<String> = l
+            .decode_kinds
+            .iter()
+            .filter(|(_, s)| *s > 0.0)
+            .map(|(k, s)| format!("{} {:.0}", k.label(), s * 1e3))
+            .collect();
+        println!(
+            "  decode kernels (ms, one profiled decode): {}; other {:.0}",
+            kinds.join(", "),
+            (l.decode - timed).max(0.0) * 1e3
         );
         println!(
             "{:<30} {:>10.1} ms (encode, denoising error, {} refine/inversion/decode calls)",
