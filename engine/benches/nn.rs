@@ -237,10 +237,13 @@ fn memory_bound(rounds: usize) -> Result<()> {
         "\n{:<22} {:>2} {:>4} {:>5} | {:>8} {:>8}",
         "layer", "b", "c", "size", "fwd ms", "bwd ms"
     );
-    // The detail decoder's activations at batch 8 and 1, then wider volumes.
+    // The detail decoder's activations at batch 8 and 1, the U-Net's first two levels at batch
+    // 1 (a decode's calls), then wider volumes.
     for &(b, c, n) in &[
         (8usize, 16usize, 32usize),
         (1, 16, 32),
+        (1, 16, 16),
+        (1, 32, 8),
         (1, 64, 32),
         (8, 64, 16),
         (8, 128, 8),

@@ -57,7 +57,8 @@ fn exp_f32(x: f32) -> f32 {
     // Round to nearest by the 1.5 * 2^23 trick (plain adds: `floor` is a libm call on the
     // default x86-64 target, which has no SSE4.1 rounding instruction).
     const ROUND: f32 = 12_582_912.0;
-    let k = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let shifted = x * std::f32::consts::LOG2_E + ROUND;
+    let k = shifted - ROUND;
     let f = (x - k * LN2_HI) - k * LN2_LO;
     // e^f (Horner; the terms are f^i / i!).
     let p = 1.0
@@ -66,7 +67,10 @@ fn exp_f32(x: f32) -> f32 {
                 + f * (1.0 / 6.0
                     + f * (1.0 / 24.0
                         + f * (1.0 / 120.0 + f * (1.0 / 720.0 + f * (1.0 / 5040.0)))))));
-    f32::from_bits((((k as i32) + 127) as u32) << 23) * p
+    // k as an integer from the bits of `shifted` (1.5 * 2^23 + k: k sits in the low mantissa
+    // bits), not by `k as i32`: that cast saturates, and its checks keep the loop scalar.
+    let k_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    f32::from_bits(k_bits.wrapping_add(127) << 23) * p
 }
 
 fn contiguous<'a, T: candle_core::WithDType>(
