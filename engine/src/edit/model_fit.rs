@@ -7,17 +7,21 @@
 //!
 //! Measured on the shipped bench model (session 10): refinement and the inversion at t = 200
 //! reconstruct almost anything (a torus at IoU 0.99, an airplane at 0.97), so the IoU only
-//! catches what the model cannot even reproduce. Over the 134 validation benches the
-//! denoising error runs up to 0.24 (median 0.106, limit 0.219) and the code distance up to
-//! 6.7 (median 2.19, limit 4.61): a torus (denoising error 0.251), an airplane (code 4.81) and
-//! a gear (0.237, code 5.17) fall outside; a machined bracket (0.209, code 4.16) inside, as
-//! well explained as the harder validation benches.
+//! catches what the model cannot even reproduce. Session 15: over the 134 validation benches
+//! the denoising error has median 0.106 and limit 0.219, and the code's pull (the gradient of
+//! that error with respect to the encoder's code, in the prior's units: one backward at load)
+//! median 0.0012 and limit 0.0040; a torus (denoising error 0.251), an airplane (pull 0.0045)
+//! and a gear (0.237, pull 0.0050) fall outside. The pull replaced the distance of a code the
+//! z refinement had moved for ten steps, which told the airplane apart by 4.5% where the pull
+//! does by 13% (`examples/fit_sweep.rs`, docs/EVAL.md), and let the refinement go (1.2 s of
+//! the load). The encoder's own code distance is reported but not judged where the pull is
+//! measured: it catches only what the denoising error catches.
 //!
 //! The limits are not guessed: `cns-edit fit-limits` loads every validation shape (never
 //! trained on) through the editor's own load path and writes [`FitLimits`] into the model
 //! folder ([`LIMITS_FILE`]) from the spread it measured. A shape is unfamiliar when its IoU is
-//! below what all but [`TAIL`] of the validation shapes reach, or its code further out than
-//! all but that share of theirs.
+//! below what all but [`TAIL`] of the validation shapes reach, or its denoising error or its
+//! code's pull is above all but that share of theirs.
 
 use std::path::Path;
 
@@ -38,8 +42,9 @@ pub const FIT_TIMESTEPS: [usize; 6] = [25, 75, 150, 250, 400, 600];
 /// The seed of the denoising error's noise (fixed: the same shape always measures the same).
 pub const FIT_SEED: u64 = 7;
 
-/// The share of validation shapes each limit lets fall outside (so at most twice this share
-/// of shapes like the training data is called unfamiliar).
+/// The share of validation shapes each limit lets fall outside (so at most three times this
+/// share of shapes like the training data is called unfamiliar; `fit-limits` prints how many
+/// of the validation shapes are).
 pub const TAIL: f64 = 0.025;
 
 /// How well the model knows one shape.
