@@ -15,7 +15,7 @@ use std::path::Path;
 use cns_edit_app::editor::EditorApp;
 use cns_edit_engine::edit::EditConfig;
 use cns_edit_engine::edit::composite::CompositeMode;
-use cns_edit_engine::geometry::{TriMesh, export, primitives};
+use cns_edit_engine::geometry::{export, primitives};
 use cns_edit_tests::editor::{harness, has_gpu, model, notification_texts, wait_idle};
 use cns_edit_tests::shared_data;
 use egui_kittest::Harness;
