@@ -19,13 +19,12 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use cns_edit_engine::candle_core::{Device, Var};
+use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::{BenchDataset, DatasetOptions, representation};
 use cns_edit_engine::edit::EditConfig;
 use cns_edit_engine::edit::model_fit::{FIT_SEED, FIT_TIMESTEPS, TAIL};
 use cns_edit_engine::geometry::import::LoadedShape;
 use cns_edit_engine::geometry::{Volume, pipeline, primitives};
-use cns_edit_engine::model::generate::RefineConfig;
 use cns_edit_engine::model::prior::LatentPrior;
 use cns_edit_engine::model::weights::ShapeModel;
 use glam::Vec3;
@@ -84,13 +83,14 @@ fn main() -> Res<()> {
     )?;
     let split = dataset.validation();
     let count = max.unwrap_or(split.len()).min(split.len());
-    let edit = EditConfig::default();
-    let refine = |steps: usize, lr: f64| RefineConfig {
-        steps,
-        lr,
-        batch: edit.refine_batch.max(1),
-        max_t: edit.cns.t + 1,
-        seed: edit.cns.seed ^ 0x5eed_0f2e_f14e,
+    // The load's own refinement, with each setting's steps and learning rate.
+    let refine = |refine_steps: usize, refine_lr: f64| {
+        EditConfig {
+            refine_steps,
+            refine_lr,
+            ..EditConfig::default()
+        }
+        .refine_config()
     };
 
     let params = rep.tsdf_params(DOCUMENT_RESOLUTION);
@@ -168,29 +168,15 @@ fn main() -> Res<()> {
 
     // One backward: the gradient of the denoising error at the encoder's code.
     let start = Instant::now();
-    let d = prior.dim();
     let mut rows: Vec<(Option<&str>, [f64; 4])> = Vec::new();
     for (name, x0, z0) in &coded {
-        let z = Var::from_tensor(z0)?;
-        let loss = model.denoising_loss(x0, z.as_tensor(), &FIT_TIMESTEPS, FIT_SEED)?;
-        let grads = loss.backward()?;
-        let g: Vec<f32> = grads
-            .get(z.as_tensor())
-            .ok_or("no gradient at z")?
-            .flatten_all()?
-            .to_vec1()?;
+        // The load's own measurement.
+        let (_, g) = model.denoising_error_and_gradient(x0, z0, &FIT_TIMESTEPS, FIT_SEED)?;
         let z0v: Vec<f32> = z0.flatten_all()?.to_vec1()?;
         let plain = g.iter().map(|v| f64::from(*v).powi(2)).sum::<f64>().sqrt();
-        // L^T g: column j of L dotted with g.
-        let whitened = (0..d)
-            .map(|j| {
-                (j..d)
-                    .map(|i| f64::from(prior.scale_tril[i * d + j]) * f64::from(g[i]))
-                    .sum::<f64>()
-                    .powi(2)
-            })
-            .sum::<f64>()
-            .sqrt();
+        let whitened = prior
+            .whitened_norm(&g)
+            .ok_or("the gradient does not fit the prior")?;
         let sign_step = |a: f32| {
             let z: Vec<f32> = z0v
                 .iter()

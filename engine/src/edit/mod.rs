@@ -80,6 +80,19 @@ pub struct EditConfig {
     pub composite: CompositeSettings,
 }
 
+impl EditConfig {
+    /// The load's z refinement with these settings (seeded noise, timesteps in `0..=t`).
+    pub fn refine_config(&self) -> RefineConfig {
+        RefineConfig {
+            steps: self.refine_steps,
+            lr: self.refine_lr,
+            batch: self.refine_batch.max(1),
+            max_t: self.cns.t + 1,
+            seed: self.cns.seed ^ 0x5eed_0f2e_f14e,
+        }
+    }
+}
+
 impl Default for EditConfig {
     fn default() -> Self {
         Self {
@@ -650,13 +663,7 @@ impl EditEngine {
         z0: &Tensor,
         tick: &mut dyn FnMut() -> Result<()>,
     ) -> Result<Tensor> {
-        let config = RefineConfig {
-            steps: self.config.refine_steps,
-            lr: self.config.refine_lr,
-            batch: self.config.refine_batch.max(1),
-            max_t: self.config.cns.t + 1,
-            seed: self.config.cns.seed ^ 0x5eed_0f2e_f14e,
-        };
+        let config = self.config.refine_config();
         self.model.refine_code(x0, z0, &config, |_, _| tick())
     }
 
