@@ -1,5 +1,6 @@
 //! End-to-end: `cns-edit render` draws shapes headless on the CPU; `cns-edit eval-recon`
-//! scores the shipped bench model on validation benches it never trained on.
+//! scores the shipped bench model on validation benches it never trained on, and
+//! `cns-edit eval-samples` judges its prior samples against them.
 
 use cns_edit_engine::geometry::{export, primitives};
 use cns_edit_tests::{repo_root, shared_data};
@@ -87,6 +88,60 @@ fn eval_recon_scores_the_shipped_model() {
         iou("detail"),
         iou("coarse")
     );
+}
+
+#[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
+fn eval_samples_judges_the_shipped_model_and_keeps_existing_files() {
+    let Some(data) = shared_data("eval_samples_judges_the_shipped_model_and_keeps_existing_files")
+    else {
+        return;
+    };
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let json = tmp.path().join("samples.json");
+    let grid = tmp.path().join("grid.png");
+    let run = |force: bool| {
+        let mut args = vec![
+            "cns-edit".to_string(),
+            "eval-samples".into(),
+            "--data".into(),
+            data.display().to_string(),
+            "--cache".into(),
+            tmp.path().join("cache").display().to_string(),
+            "--max-shapes".into(),
+            "60".into(),
+            "--count".into(),
+            "3".into(),
+            "--steps".into(),
+            "2".into(),
+            "--points".into(),
+            "200".into(),
+            "--json".into(),
+            json.display().to_string(),
+            "--grid".into(),
+            grid.display().to_string(),
+        ];
+        if force {
+            args.push("--force".into());
+        }
+        cns_edit_app::cli::run_args(args)
+    };
+    run(false).expect("eval-samples");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("report")).expect("JSON");
+    assert_eq!(report["drawn"], 3);
+    let references = report["references"].as_u64().expect("references");
+    assert!((1..=3).contains(&references), "{report}");
+    for key in ["cov", "nna"] {
+        let v = report[key].as_f64().expect(key);
+        assert!((0.0..=1.0).contains(&v), "{key} {v}");
+    }
+    assert!(report["mmd"].as_f64().expect("mmd") > 0.0, "{report}");
+    assert!(grid.is_file());
+    // Existing outputs are kept unless --force.
+    let err = run(false).expect_err("outputs exist");
+    assert!(format!("{err:#}").contains("--force"), "{err:#}");
+    run(true).expect("eval-samples --force");
 }
 
 /// The shipped chair model: its default latent decodes to the demo chair it was encoded from,

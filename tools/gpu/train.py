@@ -9,7 +9,9 @@ One step, as the Rust ``Trainer::step_on``:
   ``small_t_prob``, uniform within each part), loss weights ``(1/T) / p(t)``
   (engine/src/diffusion/timestep_sampler.rs), linear betas (schedule.rs),
   ``x_t = sqrt(abar) x0 + sqrt(1 - abar) noise``;
-* ``loss = mean_b(w_b * mean(eps_pred - noise)^2)`` (+ detail-decoder MSE when the pack has
+* ``loss = mean_b(w_b * mean(eps_pred - noise)^2)``, or for a v-model (the config's
+  ``schedule.prediction`` is ``"v"``) ``mean_b(w_b * mean(v_pred - v)^2)`` with
+  ``v = sqrt(abar) noise - sqrt(1 - abar) x0`` (+ detail-decoder MSE when the pack has
   ``detail_input`` / ``detail_target``, or ``--detail-pack`` gives them; otherwise the detail
   decoder is frozen and exported as it was loaded);
 * with ``--only-detail`` (the Rust ``TrainNetworks::Detail``): the detail-decoder MSE alone
@@ -223,9 +225,11 @@ def init_distributed(device):
     return dist.get_rank(), dist.get_world_size(), dev
 
 
-def validation_loss(unet, encoder, x0, sqrt_ab, sqrt_1mab, amp, batch=64, seed=1234):
+def validation_loss(unet, encoder, x0, sqrt_ab, sqrt_1mab, amp, batch=64, seed=1234,
+                    v_model=False):
     """Mean eps-MSE on ``x0`` at fixed timesteps (an even grid over 0..T, so it estimates the
-    uniform-t objective) and fixed noise: comparable across steps and runs."""
+    uniform-t objective) and fixed noise: comparable across steps and runs (a v-model's
+    output is converted to eps first)."""
     n = x0.shape[0]
     T = sqrt_ab.shape[0]
     g = torch.Generator(device=x0.device).manual_seed(seed)
@@ -238,8 +242,10 @@ def validation_loss(unet, encoder, x0, sqrt_ab, sqrt_1mab, amp, batch=64, seed=1
             noise = torch.randn(x.shape, generator=g, device=x.device)
             xt = sqrt_ab[t].view(-1, 1, 1, 1, 1) * x + sqrt_1mab[t].view(-1, 1, 1, 1, 1) * noise
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-                eps = unet(xt, t.float(), encoder(x))
-            total += (eps.float() - noise).pow(2).flatten(1).mean(1).sum().item()
+                eps = unet(xt, t.float(), encoder(x)).float()
+            if v_model:
+                eps = sqrt_ab[t].view(-1, 1, 1, 1, 1) * eps + sqrt_1mab[t].view(-1, 1, 1, 1, 1) * xt
+            total += (eps - noise).pow(2).flatten(1).mean(1).sum().item()
     return total / n
 
 
@@ -401,6 +407,9 @@ def main():
         unet, encoder = torch.compile(unet), torch.compile(encoder)
         detail = torch.compile(detail)
 
+    # engine/src/diffusion/schedule.rs `Prediction`: eps (absent) or v. The validation loss
+    # below stays the eps-MSE (a v-model's output converted), comparable across both.
+    v_model = cfg["schedule"].get("prediction", "epsilon") == "v"
     abar = torch.tensor(linear_alphas_cumprod(cfg["schedule"]), dtype=torch.float64)
     sqrt_ab = abar.sqrt().float().to(dev)
     sqrt_1mab = (1.0 - abar).sqrt().float().to(dev)
@@ -451,10 +460,10 @@ def main():
             v = detail_valid_loss(ema_detail() if which == "ema" else net.detail.eval())
         elif which == "ema":
             u, e = ema_view()
-            v = validation_loss(u, e, valid, sqrt_ab, sqrt_1mab, amp)
+            v = validation_loss(u, e, valid, sqrt_ab, sqrt_1mab, amp, v_model=v_model)
         else:
             u, e = net.unet.eval(), net.encoder.eval()
-            v = validation_loss(u, e, valid, sqrt_ab, sqrt_1mab, amp)
+            v = validation_loss(u, e, valid, sqrt_ab, sqrt_1mab, amp, v_model=v_model)
         net.train()
         vlog.writerow([step, which, f"{v:.7g}", f"{wall_before + time.time() - t_start:.1f}"])
         vfile.flush()
@@ -617,7 +626,9 @@ def main():
         eps, pred = nets(x0, x_t, None if t is None else t.float(), d_batch, amp)
         loss_eps = torch.zeros((), device=dev)
         if eps is not None:
-            per_item = (eps.float() - noise).pow(2).flatten(1).mean(1)
+            target = noise if not v_model else (sqrt_ab[t].view(-1, 1, 1, 1, 1) * noise
+                                                 - sqrt_1mab[t].view(-1, 1, 1, 1, 1) * x0)
+            per_item = (eps.float() - target).pow(2).flatten(1).mean(1)
             loss_eps = (per_item * w).mean()
         loss = loss_eps
         loss_detail = torch.zeros((), device=dev)

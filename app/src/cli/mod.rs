@@ -13,6 +13,7 @@ pub mod dataset;
 pub mod edit;
 pub mod eval;
 pub mod eval_recon;
+pub mod eval_samples;
 pub mod export_model;
 pub mod fit_limits;
 pub mod latent;
@@ -59,6 +60,9 @@ pub enum Command {
     ExportModel(crate::cli::export_model::ExportArgs),
     /// Reconstruct the validation split and report IoU, Chamfer distance and time per shape.
     EvalRecon(crate::cli::eval_recon::EvalReconArgs),
+    /// Draw samples from the prior and judge them against the validation split (MMD,
+    /// coverage, 1-NNA by Chamfer distance).
+    EvalSamples(crate::cli::eval_samples::EvalSamplesArgs),
     /// Measure how well the model knows its validation shapes; write the limits the editor
     /// judges opened shapes by.
     FitLimits(crate::cli::fit_limits::FitLimitsArgs),
@@ -106,6 +110,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Decode(args) => crate::cli::latent::decode(&args),
         Command::ExportModel(args) => crate::cli::export_model::export_model(&args),
         Command::EvalRecon(args) => crate::cli::eval_recon::eval_recon(&args),
+        Command::EvalSamples(args) => crate::cli::eval_samples::eval_samples(&args),
         Command::FitLimits(args) => crate::cli::fit_limits::fit_limits(&args),
         Command::Eval(args) => crate::cli::eval::eval(&args),
         Command::Sample(args) => crate::cli::sample::sample(&args),

@@ -1,7 +1,8 @@
 //! `cns-edit train`: prepares (or loads the cached) dataset, trains for a number of steps with
 //! a progress bar, logs losses to CSV, checkpoints every few minutes and at the end, resumes
 //! exactly with `--resume`, and exports the EMA weights as a model folder. `--init-model`
-//! starts from a trained model folder, and `--only detail` trains its detail decoder alone.
+//! starts from a trained model folder, `--only detail` trains its detail decoder alone and
+//! `--only diffusion` its encoder and U-Net alone; `--prediction v` moves an eps-model to v.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -11,6 +12,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::BenchDataset;
+use cns_edit_engine::diffusion::{Prediction, TimestepSampling};
 use cns_edit_engine::model::DetailConfig;
 use cns_edit_engine::model::weights::{ModelConfig, RepresentationConfig, load_config};
 use cns_edit_engine::train::bench_set::SplitTrainingSet;
@@ -70,8 +72,9 @@ pub struct TrainArgs {
     /// `assets/models/bench`) instead of a random initialisation.
     #[arg(long, conflicts_with_all = ["resume", "width"])]
     pub init_model: Option<PathBuf>,
-    /// Which networks to train: `all`, or `detail` (the detail decoder alone, the encoder and
-    /// U-Net kept; needs `--init-model`). Stored in the checkpoint.
+    /// Which networks to train: `all`, `detail` (the detail decoder alone, the encoder and
+    /// U-Net kept; needs `--init-model`) or `diffusion` (the encoder and U-Net, the detail
+    /// decoder kept; needs `--init-model`). Stored in the checkpoint.
     #[arg(long, value_enum, default_value_t = OnlyArg::All, conflicts_with = "resume")]
     pub only: OnlyArg,
     /// Width of the detail decoder. With `--init-model`, a width or block count other than
@@ -89,6 +92,42 @@ pub struct TrainArgs {
     /// `surface` (the TSDF's error, near-surface cells weighted more). Stored in the checkpoint.
     #[arg(long, value_enum, default_value_t = DetailLossArg::Bands, conflicts_with = "resume")]
     pub detail_loss: DetailLossArg,
+    /// What the U-Net predicts: `eps` or `v` (`sqrt(abar) eps - sqrt(1 - abar) x0`, usable
+    /// from pure noise). Default: the initial model's (`--init-model`), else `eps`. Given with
+    /// `--init-model`, an eps-model is fine-tuned to v. Stored in the model's config.
+    #[arg(long, value_enum, conflicts_with = "resume")]
+    pub prediction: Option<PredictionArg>,
+    /// How training timesteps are drawn: `edits` (half of them at t <= 250, where edits
+    /// decode, importance-weighted) or `uniform`. Stored in the checkpoint.
+    #[arg(long, value_enum, default_value_t = TimestepsArg::Edits, conflicts_with = "resume")]
+    pub timesteps: TimestepsArg,
+}
+
+/// `--prediction`: what the U-Net predicts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PredictionArg {
+    /// The noise.
+    Eps,
+    /// v = sqrt(abar) eps - sqrt(1 - abar) x0.
+    V,
+}
+
+impl From<PredictionArg> for Prediction {
+    fn from(v: PredictionArg) -> Self {
+        match v {
+            PredictionArg::Eps => Self::Epsilon,
+            PredictionArg::V => Self::V,
+        }
+    }
+}
+
+/// `--timesteps`: how training timesteps are drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TimestepsArg {
+    /// Half at t <= 250 (the edits' range), importance-weighted (the engine's default).
+    Edits,
+    /// Uniform over 0..T.
+    Uniform,
 }
 
 /// `--detail-loss`: the detail decoder's loss.
@@ -116,6 +155,8 @@ pub enum OnlyArg {
     All,
     /// The detail decoder alone.
     Detail,
+    /// The encoder and U-Net alone.
+    Diffusion,
 }
 
 impl From<OnlyArg> for TrainNetworks {
@@ -123,6 +164,7 @@ impl From<OnlyArg> for TrainNetworks {
         match v {
             OnlyArg::All => Self::All,
             OnlyArg::Detail => Self::Detail,
+            OnlyArg::Diffusion => Self::Diffusion,
         }
     }
 }
@@ -176,6 +218,11 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             "--only detail trains the detail decoder of a trained model: give that model with --init-model DIR"
         );
     }
+    if args.only == OnlyArg::Diffusion && args.init_model.is_none() {
+        bail!(
+            "--only diffusion keeps the detail decoder of a trained model: give that model with --init-model DIR"
+        );
+    }
     let device = Device::Cpu;
     let mut trainer = if args.resume {
         let mut t = Trainer::resume(&checkpoint_dir, &device)?;
@@ -195,13 +242,17 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             networks: args.only.into(),
             detail_loss: args.detail_loss.into(),
             warmup_steps: args.warmup,
+            timesteps: match args.timesteps {
+                TimestepsArg::Edits => TrainConfig::default().timesteps,
+                TimestepsArg::Uniform => TimestepSampling::Uniform,
+            },
             adamw: cns_edit_engine::nn::optim::AdamWConfig {
                 lr: args.lr,
                 ..Default::default()
             },
             ..TrainConfig::default()
         };
-        match &args.init_model {
+        let mut t = match &args.init_model {
             Some(dir) => {
                 let starting = || format!("starting from the model in {}", dir.display());
                 let shipped = load_config(dir).with_context(starting)?.detail;
@@ -234,7 +285,15 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                 model.detail = detail_config(model.detail, args);
                 Trainer::new(model, cfg, &device)?
             }
+        };
+        if let Some(p) = args.prediction {
+            let before = t.model_config.schedule.prediction;
+            t.set_prediction(p.into())?;
+            if before != t.model_config.schedule.prediction {
+                println!("the U-Net now learns {p:?} (the initial model predicted {before:?})");
+            }
         }
+        t
     };
     let representation = trainer.model_config.representation.clone();
     let dataset = prepare_dataset(args, &representation)?;
@@ -257,7 +316,11 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         trainer.model_config.coarse_norm = Some(dataset.coarse_norm().clone());
     }
     trainer.model_config.fine_norm = dataset.fine_norm().to_vec();
-    let train_set = SplitTrainingSet::new(dataset.train(), representation, true);
+    let train_set = SplitTrainingSet::new(
+        dataset.train(),
+        representation,
+        trainer.config.networks.trains_detail(),
+    );
     println!(
         "{} training / {} validation shapes, {} parameters",
         dataset.train().len(),

@@ -1,7 +1,8 @@
 //! Diffusion schedules and samplers for the wavelet-domain decoder (DESIGN §3-§5).
 //!
 //! Everything here is model-agnostic: the U-Net is an `FnMut(&Tensor, usize) -> Result<Tensor>`
-//! that predicts epsilon for a batch at one timestep. Scalar schedule math is done in `f64`;
+//! that predicts epsilon for a batch at one timestep (a v-model's output converted by
+//! [`NoiseSchedule::eps_from_output`]; [`Prediction`] says which the config's network is). Scalar schedule math is done in `f64`;
 //! the tensors (any device, usually `f32`) only ever see the final per-step coefficients.
 //!
 //! - [`ScheduleConfig`] / [`NoiseSchedule`]: linear betas (T = 1000, 1e-4..0.02 by default),
@@ -46,7 +47,7 @@ pub use ddpm::Posterior;
 pub use respacing::respaced_timesteps;
 pub use rng::{RandomSource, SeededRng, randn, randn_like};
 pub use sampling::{InversionTimestep, SampleStep};
-pub use schedule::{NoiseSchedule, ScheduleConfig};
+pub use schedule::{NoiseSchedule, Prediction, ScheduleConfig};
 pub use timestep_sampler::{TimestepSampler, TimestepSampling};
 
 /// A candle error carrying [`crate::Error::Invalid`] (bad timestep, shape or parameter).

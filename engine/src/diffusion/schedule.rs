@@ -1,4 +1,5 @@
-//! The linear beta schedule, `alphas_cumprod`, forward noising and the eps/x0 conversions.
+//! The linear beta schedule, `alphas_cumprod`, forward noising, the eps/x0 conversions and
+//! what the network predicts ([`Prediction`]: eps, or v = `sqrt(abar) eps - sqrt(1 - abar) x0`).
 
 use candle_core::{DType, Result, Tensor};
 use serde::{Deserialize, Serialize};
@@ -18,6 +19,30 @@ pub struct ScheduleConfig {
     pub beta_start: f64,
     /// `beta_{T-1}`, the noise variance added by the last step (default `0.02`).
     pub beta_end: f64,
+    /// What the network's output is (absent in a config: eps, the models before v).
+    #[serde(default, skip_serializing_if = "Prediction::is_epsilon")]
+    pub prediction: Prediction,
+}
+
+/// What the denoising network predicts. Every sampler works on eps: a v-model's output goes
+/// through [`NoiseSchedule::eps_from_output`] first.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Prediction {
+    /// The noise `eps` (Ho et al.). At large t its x0 is the output's error times
+    /// `sqrt(1 / abar - 1)` (about 156 at t = 999 of the linear schedule).
+    #[default]
+    Epsilon,
+    /// `v = sqrt(abar) eps - sqrt(1 - abar) x0` (Salimans & Ho, 2022): its x0
+    /// (`sqrt(abar) x_t - sqrt(1 - abar) v`) never multiplies the output's error by more than 1.
+    V,
+}
+
+impl Prediction {
+    /// Whether this is [`Prediction::Epsilon`] (the serialised default).
+    pub fn is_epsilon(&self) -> bool {
+        *self == Self::Epsilon
+    }
 }
 
 impl Default for ScheduleConfig {
@@ -27,6 +52,7 @@ impl Default for ScheduleConfig {
             num_train_timesteps: 1000,
             beta_start: 1e-4,
             beta_end: 0.02,
+            prediction: Prediction::Epsilon,
         }
     }
 }
@@ -189,6 +215,47 @@ impl NoiseSchedule {
         let cx: Vec<f64> = abar.iter().map(|a| 1.0 / (1.0 - a).sqrt()).collect();
         let c0: Vec<f64> = abar.iter().map(|a| -(a / (1.0 - a)).sqrt()).collect();
         lin_comb(x_t, &cx, x0, &c0)
+    }
+
+    /// What the network predicts.
+    pub fn prediction(&self) -> Prediction {
+        self.config.prediction
+    }
+
+    /// The noise a network output stands for at `x_t`: the output itself for an eps-model,
+    /// `sqrt(abar_t) v + sqrt(1 - abar_t) x_t` for a v-model. Batch and `t` rules as in
+    /// [`Self::q_sample`].
+    pub fn eps_from_output(&self, x_t: &Tensor, t: &[usize], output: &Tensor) -> Result<Tensor> {
+        match self.config.prediction {
+            Prediction::Epsilon => {
+                self.batch_abar(x_t, t)?;
+                Ok(output.clone())
+            }
+            Prediction::V => {
+                let abar = self.batch_abar(x_t, t)?;
+                let cv: Vec<f64> = abar.iter().map(|a| a.sqrt()).collect();
+                let cx: Vec<f64> = abar.iter().map(|a| (1.0 - a).sqrt()).collect();
+                lin_comb(output, &cv, x_t, &cx)
+            }
+        }
+    }
+
+    /// What the network should output for `x_t = q_sample(x0, t, noise)`: `noise` for an
+    /// eps-model, `v = sqrt(abar_t) noise - sqrt(1 - abar_t) x0` for a v-model. Batch and `t`
+    /// rules as in [`Self::q_sample`].
+    pub fn target(&self, x0: &Tensor, t: &[usize], noise: &Tensor) -> Result<Tensor> {
+        match self.config.prediction {
+            Prediction::Epsilon => {
+                self.batch_abar(x0, t)?;
+                Ok(noise.clone())
+            }
+            Prediction::V => {
+                let abar = self.batch_abar(x0, t)?;
+                let cn: Vec<f64> = abar.iter().map(|a| a.sqrt()).collect();
+                let c0: Vec<f64> = abar.iter().map(|a| -(1.0 - a).sqrt()).collect();
+                lin_comb(noise, &cn, x0, &c0)
+            }
+        }
     }
 
     /// `abar` per batch item of `x`, checking that `t` has one entry per item (or just one).

@@ -131,6 +131,7 @@ fn schedule_config_validation_and_serde() -> TestResult {
         num_train_timesteps: 1,
         beta_start: 0.5,
         beta_end: 0.5,
+        ..Default::default()
     })?;
     assert_eq!(one.alphas_cumprod(), &[0.5]);
 
@@ -141,6 +142,52 @@ fn schedule_config_validation_and_serde() -> TestResult {
         r#"{"num_train_timesteps":1000,"beta_start":0.0001,"beta_end":0.02}"#
     );
     assert_eq!(serde_json::from_str::<ScheduleConfig>(&json)?, cfg);
+    // A v-model says so; a config without the field is an eps-model's.
+    let v = ScheduleConfig {
+        prediction: Prediction::V,
+        ..cfg
+    };
+    let json = serde_json::to_string(&v)?;
+    assert!(json.ends_with(r#","prediction":"v"}"#), "{json}");
+    assert_eq!(serde_json::from_str::<ScheduleConfig>(&json)?, v);
+    assert!(serde_json::from_str::<ScheduleConfig>(&json.replace("\"v\"", "\"x0\"")).is_err());
+    Ok(())
+}
+
+#[test]
+fn v_prediction_round_trips_to_eps_and_x0() -> TestResult {
+    let s = NoiseSchedule::new(ScheduleConfig {
+        prediction: Prediction::V,
+        ..Default::default()
+    })?;
+    let x0 = normal_batch(11);
+    let noise = normal_batch(12);
+    for t in [vec![0usize, 500, 999], vec![999]] {
+        let x_t = s.q_sample(&x0, &t, &noise)?;
+        let v = s.target(&x0, &t, &noise)?;
+        // The exact v gives back the exact noise, and through it the exact x0, even at t = 999
+        // where an eps-model's x0 multiplies errors by 156.
+        assert!(max_abs_diff(&s.eps_from_output(&x_t, &t, &v)?, &noise) < 1e-5);
+        let eps = s.eps_from_output(&x_t, &t, &v)?;
+        assert!(max_abs_diff(&s.x0_from_eps(&x_t, &t, &eps)?, &x0) < 2e-3);
+        // An output error of 0.01 moves x0 by at most 0.01 * sqrt(1 - abar) <= 0.01.
+        let off = s.eps_from_output(&x_t, &t, &(v.clone() + 0.01)?)?;
+        let x0_off = s.x0_from_eps(&x_t, &t, &off)?;
+        let moved = max_abs_diff(&x0_off, &s.x0_from_eps(&x_t, &t, &eps)?);
+        assert!(moved < 0.0102 && moved > 0.009, "{moved}");
+        // v at a single timestep by hand.
+        let a = s.alpha_bar(t[0])?;
+        let by_hand = (noise.affine(a.sqrt(), 0.0)? - x0.affine((1.0 - a).sqrt(), 0.0)?)?;
+        let first = |x: &Tensor| x.narrow(0, 0, 1);
+        assert!(max_abs_diff(&first(&v)?, &first(&by_hand)?) < 1e-6);
+    }
+    // An eps-model's output is the noise itself, and its target the noise.
+    let e = NoiseSchedule::default();
+    let x_t = e.q_sample(&x0, &[7], &noise)?;
+    assert_eq!(host(&e.eps_from_output(&x_t, &[7], &noise)?), host(&noise));
+    assert_eq!(host(&e.target(&x0, &[7], &noise)?), host(&noise));
+    assert!(is_candle_invalid(s.target(&x0, &[1000], &noise)));
+    assert!(is_candle_invalid(e.eps_from_output(&x_t, &[1000], &noise)));
     Ok(())
 }
 

@@ -629,11 +629,13 @@ impl EditEngine {
     /// decoded (with or without the detail decoder) and meshed.
     fn preview(&self, view: &StepView<'_>, t: usize) -> Result<Volume> {
         let c = cerr("edit preview");
-        let eps = self.model.unet.finish(view.cut).map_err(&c)?.detach();
-        let x0_hat = self
+        let output = self.model.unet.finish(view.cut).map_err(&c)?.detach();
+        let x_t = view.x_t.detach();
+        let eps = self
             .schedule
-            .x0_from_eps(&view.x_t.detach(), &[t], &eps)
+            .eps_from_output(&x_t, &[t], &output)
             .map_err(&c)?;
+        let x0_hat = self.schedule.x0_from_eps(&x_t, &[t], &eps).map_err(&c)?;
         if self.config.preview_detail {
             self.model.decode(&x0_hat)
         } else {
@@ -706,11 +708,12 @@ impl EditEngine {
         }
     }
 
-    /// The U-Net's noise prediction at one timestep.
+    /// The U-Net's noise prediction at one timestep (a v-model's output converted).
     fn eps(&self, x: &Tensor, t: usize, z: &Tensor) -> Result<Tensor> {
         let c = cerr("U-Net");
         let tt = Tensor::new(&[t as f32], &self.device).map_err(&c)?;
-        Ok(self.model.unet.forward(x, &tt, z).map_err(&c)?.detach())
+        let output = self.model.unet.forward(x, &tt, z).map_err(&c)?.detach();
+        self.schedule.eps_from_output(x, &[t], &output).map_err(&c)
     }
 
     /// Deterministic DDIM from x_t at `t` to the clean sample with z, then the detail decoder.

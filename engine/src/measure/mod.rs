@@ -2,11 +2,13 @@
 //! ([`occupied`]), the occupancy IoU of two volumes ([`iou`], [`iou_where`],
 //! [`iou_where_index`], [`iou_mapped`]), surface samples and the Chamfer distance ([`surface`]), a region's
 //! occupancy, axis and extent ([`region`]), a solid's thin parts ([`thickness`]), and how an edit turned out by DESIGN §7
-//! ([`edit_quality`]: matching, preservation, symmetry, joins, plausibility). The tests, the
+//! ([`edit_quality`]: matching, preservation, symmetry, joins, plausibility), and how generated
+//! shapes compare with real ones ([`samples`]: MMD, coverage, 1-NNA). The tests, the
 //! benchmarks, `eval`, `eval-recon` and the composite's zone check all measure through here.
 
 pub mod edit_quality;
 pub mod region;
+pub mod samples;
 pub mod surface;
 pub mod thickness;
 

@@ -1,5 +1,6 @@
 //! Surfaces measured: area-weighted random samples on a mesh, and the Chamfer distance between
-//! two surfaces from those samples to the exact closest point on the other (through a BVH).
+//! two surfaces from those samples to the exact closest point on the other (through a BVH;
+//! [`SampledSurface`] keeps both for shapes measured against many others).
 
 use glam::Vec3;
 
@@ -35,6 +36,62 @@ pub fn surface_samples(mesh: &TriMesh, n: usize, rng: &mut impl RandomSource) ->
         .collect()
 }
 
+/// A surface prepared for Chamfer distances: its mesh's BVH (exact closest points) and
+/// `samples` random points on it, so that many pairs of shapes are measured without redoing
+/// either.
+pub struct SampledSurface {
+    points: Vec<Vec3>,
+    bvh: MeshBvh,
+}
+
+impl SampledSurface {
+    /// `samples` points on `mesh` (seeded) and its BVH.
+    pub fn new(mesh: &TriMesh, samples: usize, seed: u64) -> Self {
+        let mut rng = SeededRng::new(seed);
+        Self::with_rng(mesh, samples, &mut rng)
+    }
+
+    fn with_rng(mesh: &TriMesh, samples: usize, rng: &mut SeededRng) -> Self {
+        Self {
+            points: surface_samples(mesh, samples, rng),
+            bvh: MeshBvh::new(mesh),
+        }
+    }
+
+    /// The surface of a TSDF's zero level set (see [`Self::new`]).
+    pub fn of_volume(volume: &Volume, samples: usize, seed: u64) -> Self {
+        Self::new(&marching_cubes::extract(volume, 0.0), samples, seed)
+    }
+
+    /// Whether there is no surface (no point was drawn).
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Mean distance from these points to `other`'s surface; `None` when either is empty.
+    pub fn mean_distance_to(&self, other: &Self) -> Option<f64> {
+        if self.points.is_empty() || other.points.is_empty() {
+            return None;
+        }
+        let sum: f64 = self
+            .points
+            .iter()
+            .map(|&p| {
+                other
+                    .bvh
+                    .closest_point(p, f32::INFINITY)
+                    .map_or(0.0, |h| f64::from(h.distance))
+            })
+            .sum();
+        Some(sum / self.points.len() as f64)
+    }
+
+    /// Symmetric Chamfer distance: [`Self::mean_distance_to`] both ways, summed.
+    pub fn chamfer(&self, other: &Self) -> Option<f64> {
+        Some(self.mean_distance_to(other)? + other.mean_distance_to(self)?)
+    }
+}
+
 /// Symmetric Chamfer distance between two surfaces: the mean distance from `samples` random
 /// points on `a` to `b`, plus the same from `b` to `a` (world units; the L1-of-distances
 /// form). `None` when either surface is empty.
@@ -43,22 +100,9 @@ pub fn chamfer_distance(a: &TriMesh, b: &TriMesh, samples: usize, seed: u64) -> 
         return None;
     }
     let mut rng = SeededRng::new(seed);
-    let one_way = |from: &TriMesh, to: &TriMesh, rng: &mut SeededRng| -> Option<f64> {
-        let points = surface_samples(from, samples, rng);
-        if points.is_empty() {
-            return None;
-        }
-        let bvh = MeshBvh::new(to);
-        let sum: f64 = points
-            .iter()
-            .map(|&p| {
-                bvh.closest_point(p, f32::INFINITY)
-                    .map_or(0.0, |h| f64::from(h.distance))
-            })
-            .sum();
-        Some(sum / points.len() as f64)
-    };
-    Some(one_way(a, b, &mut rng)? + one_way(b, a, &mut rng)?)
+    let a = SampledSurface::with_rng(a, samples, &mut rng);
+    let b = SampledSurface::with_rng(b, samples, &mut rng);
+    a.chamfer(&b)
 }
 
 /// Chamfer distance between the zero level sets of two TSDFs (see [`chamfer_distance`]).

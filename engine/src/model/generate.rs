@@ -124,7 +124,10 @@ impl ShapeModel {
             .broadcast_as((k, z.dim(1).map_err(cerr)?))
             .and_then(|z| z.contiguous())
             .map_err(cerr)?;
-        let eps = self.unet.forward(&x_t, &t, &z).map_err(cerr)?;
+        let output = self.unet.forward(&x_t, &t, &z).map_err(cerr)?;
+        let eps = schedule
+            .eps_from_output(&x_t, timesteps, &output)
+            .map_err(cerr)?;
         (eps - noise)
             .and_then(|d| d.sqr())
             .and_then(|d| d.mean_all())
@@ -135,13 +138,16 @@ impl ShapeModel {
     /// batch) with codes `z` (`[b, z_dim]`, or `[1, z_dim]` broadcast to the batch).
     pub fn eps(&self, x: &Tensor, t: usize, z: &Tensor) -> candle_core::Result<Tensor> {
         let b = x.dim(0)?;
-        let t = Tensor::full(t as f32, b, x.device())?;
+        let tt = Tensor::full(t as f32, b, x.device())?;
         let z = if z.dim(0)? == b {
             z.clone()
         } else {
             z.broadcast_as((b, z.dim(1)?))?.contiguous()?
         };
-        self.unet.forward(x, &t, &z)
+        let output = self.unet.forward(x, &tt, &z)?;
+        self.schedule()
+            .map_err(candle_core::Error::wrap)?
+            .eps_from_output(x, &[t], &output)
     }
 
     /// Deterministic DDIM (eta = 0) from `x_t` at timestep `t_start` to a clean coarse volume

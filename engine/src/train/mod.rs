@@ -1,11 +1,14 @@
 //! Training of the shape model (issue 4): the encoder and the z-conditioned U-Net together
-//! (DiffAE style: z = encoder(x0) conditions the denoiser, epsilon-MSE), the detail decoder on
+//! (DiffAE style: z = encoder(x0) conditions the denoiser, the MSE of its eps or v output, as
+//! the model's [`crate::diffusion::Prediction`] says), the detail decoder on
 //! its own loss in the same step, AdamW, an EMA copy of the weights, global-norm clipping,
 //! deterministic batches and noise from a seed, and checkpoints that resume exactly.
 //!
 //! A run can also start from a trained model folder ([`Trainer::from_model`]) and train only
 //! some of its networks ([`TrainNetworks::Detail`]: the detail decoder alone, the encoder and
-//! U-Net kept as they are), e.g. to train the small detail decoder further on its own.
+//! U-Net kept as they are; [`TrainNetworks::Diffusion`]: the other way round), e.g. to train
+//! the small detail decoder further on its own, or to move a trained eps-model to v
+//! ([`Trainer::set_prediction`]).
 
 pub mod bench_set;
 pub mod detail_loss;
@@ -19,7 +22,8 @@ use candle_nn::{VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
 
 use crate::diffusion::{
-    NoiseSchedule, RandomSource, SeededRng, TimestepSampler, TimestepSampling, randn_like,
+    NoiseSchedule, Prediction, RandomSource, SeededRng, TimestepSampler, TimestepSampling,
+    randn_like,
 };
 use crate::model::config::DetailConfig;
 use crate::model::weights::{self, ModelConfig, ShapeModel};
@@ -71,6 +75,8 @@ pub enum TrainNetworks {
     All,
     /// Only the detail decoder (tensor prefix `detail.`); no diffusion forward pass at all.
     Detail,
+    /// The encoder and U-Net; the detail decoder kept as it is (no detail pass at all).
+    Diffusion,
 }
 
 impl TrainNetworks {
@@ -80,6 +86,15 @@ impl TrainNetworks {
         match self {
             Self::All => true,
             Self::Detail => name.starts_with("detail."),
+            Self::Diffusion => !name.starts_with("detail."),
+        }
+    }
+
+    /// True when the detail decoder is trained (its batches need detail data).
+    pub fn trains_detail(self) -> bool {
+        match self {
+            Self::All | Self::Detail => true,
+            Self::Diffusion => false,
         }
     }
 }
@@ -314,6 +329,26 @@ impl Trainer {
         Ok(trainer)
     }
 
+    /// Makes the U-Net predict `prediction` from now on (e.g. a run from an eps-model that
+    /// fine-tunes it to v); the exported config says so. Only before the first step: a run's
+    /// objective does not change midway ([`crate::Error::Invalid`] after it).
+    pub fn set_prediction(&mut self, prediction: Prediction) -> Result<()> {
+        if prediction == self.schedule.prediction() {
+            return Ok(());
+        }
+        if self.step() > 0 {
+            return Err(Error::Invalid(format!(
+                "training: the run is at step {} with {:?}; the prediction is chosen before the first step",
+                self.step(),
+                self.schedule.prediction()
+            )));
+        }
+        self.model_config.schedule.prediction = prediction;
+        self.model.config.schedule.prediction = prediction;
+        self.schedule = NoiseSchedule::new(self.model_config.schedule)?;
+        Ok(())
+    }
+
     /// Steps taken so far.
     pub fn step(&self) -> u64 {
         self.opt.step_count()
@@ -379,13 +414,18 @@ impl Trainer {
         let x_t = self.schedule.q_sample(x0, t, noise)?;
         let t_f: Vec<f32> = t.iter().map(|&v| v as f32).collect();
         let t_tensor = Tensor::from_vec(t_f, b, &self.device)?;
-        let eps = self.model.unet.forward(&x_t, &t_tensor, &z)?;
+        let output = self.model.unet.forward(&x_t, &t_tensor, &z)?;
+        let target = self.schedule.target(x0, t, noise)?;
         let w = Tensor::from_vec(weights.to_vec(), (b, 1), &self.device)?;
-        let per_item = (eps - noise)?.sqr()?.flatten_from(1)?.mean_keepdim(1)?;
+        let per_item = (output - target)?.sqr()?.flatten_from(1)?.mean_keepdim(1)?;
         let loss_eps = per_item.broadcast_mul(&w)?.mean_all()?;
         let mut loss = loss_eps.clone();
         let mut loss_detail_value = 0.0;
-        if let Some((input, target)) = &batch.detail {
+        let detail = batch
+            .detail
+            .as_ref()
+            .filter(|_| self.config.networks.trains_detail());
+        if let Some((input, target)) = detail {
             let k = self.config.detail_batch.unwrap_or(b).clamp(1, b);
             let (input, target) = if k < input.dim(0)? {
                 (input.narrow(0, 0, k)?, target.narrow(0, 0, k)?)

@@ -392,3 +392,84 @@ fn the_surface_loss_trains_the_detail_decoder() {
     let old: TrainConfig = serde_json::from_value(json).expect("old config");
     assert_eq!(old.detail_loss, DetailLoss::Bands);
 }
+
+#[test]
+fn an_eps_model_moves_to_v_with_its_detail_decoder_kept() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    let mut base = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+    for _ in 0..3 {
+        base.train_step(&data).expect("step");
+    }
+    let base_dir = tempfile::tempdir().expect("tempdir");
+    base.export_weights(base_dir.path(), DType::F32, true, WeightSource::Live)
+        .expect("export");
+    let before = folder_tensors(base_dir.path());
+
+    let cfg = TrainConfig {
+        networks: TrainNetworks::Diffusion,
+        timesteps: TimestepSampling::Uniform,
+        ..train_config()
+    };
+    let mut t = Trainer::from_model(base_dir.path(), cfg, &dev).expect("from model");
+    assert!(
+        t.opt
+            .params()
+            .iter()
+            .all(|(k, _)| !k.starts_with("detail."))
+    );
+    t.set_prediction(Prediction::V)
+        .expect("before the first step");
+    // The loss is the v-MSE: at step 0 the output is the eps-model's, whose error against v
+    // differs from its error against the noise.
+    let mut eps_twin = Trainer::from_model(
+        base_dir.path(),
+        TrainConfig {
+            networks: TrainNetworks::Diffusion,
+            timesteps: TimestepSampling::Uniform,
+            ..train_config()
+        },
+        &dev,
+    )
+    .expect("from model");
+    let first_v = t.train_step(&data).expect("step");
+    let first_eps = eps_twin.train_step(&data).expect("step");
+    assert_ne!(first_v.loss_eps, first_eps.loss_eps);
+    assert_eq!(
+        first_v.loss_detail, 0.0,
+        "the detail decoder is not trained"
+    );
+    assert!(
+        t.set_prediction(Prediction::Epsilon).is_err(),
+        "the objective changed midway"
+    );
+    let mut losses = vec![first_v.loss_eps];
+    for _ in 0..59 {
+        losses.push(t.train_step(&data).expect("step").loss_eps);
+    }
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    assert!(
+        mean(&losses[50..]) < 0.9 * mean(&losses[..10]),
+        "{} -> {}",
+        mean(&losses[..10]),
+        mean(&losses[50..])
+    );
+    // The export says v, keeps the decoder bit for bit, and loads as a v-model.
+    let out = tempfile::tempdir().expect("tempdir");
+    t.export(out.path(), DType::F32, true).expect("export");
+    for (k, v) in folder_tensors(out.path()) {
+        if k.starts_with("detail.") {
+            assert_eq!(v, before[&k], "{k} changed");
+        }
+    }
+    let model = ShapeModel::load(out.path(), &dev).expect("loads");
+    assert_eq!(model.config.schedule.prediction, Prediction::V);
+    // A checkpoint resumes as the v-run it was.
+    let ck = tempfile::tempdir().expect("tempdir");
+    t.save_checkpoint(ck.path(), 1.0).expect("checkpoint");
+    let mut resumed = Trainer::resume(ck.path(), &dev).expect("resume");
+    assert_eq!(resumed.model_config.schedule.prediction, Prediction::V);
+    let a = t.train_step(&data).expect("step");
+    let b = resumed.train_step(&data).expect("step");
+    assert_eq!(a.loss_eps, b.loss_eps);
+}

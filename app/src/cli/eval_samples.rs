@@ -1,0 +1,164 @@
+//! `cns-edit eval-samples`: how well a model's samples ([`crate::cli::sample`]: codes from
+//! the prior, coarse volumes denoised from pure noise, details decoded) match real shapes it
+//! never trained on. As many validation shapes as samples are the reference set (the first
+//! of the split, so that 1-NNA's 0.5 means "indistinguishable"); both sides are meshed at the
+//! model's resolution and compared by the Chamfer distance (surface samples to the other's
+//! exact surface):
+//! MMD, coverage and 1-NNA ([`cns_edit_engine::measure::samples`]).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use cns_edit_engine::data::representation;
+use cns_edit_engine::measure::samples::{SampleQuality, sample_quality};
+use cns_edit_engine::measure::surface::SampledSurface;
+use cns_edit_engine::model::prior::{LatentPrior, PRIOR_FILE};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::cli::dataset::{Validation, ValidationArgs};
+use crate::cli::render::{render_grid, save_png};
+use crate::cli::sample::sample_volumes;
+
+/// Arguments of `cns-edit eval-samples`.
+#[derive(Debug, Args)]
+pub struct EvalSamplesArgs {
+    /// The model, the data (the validation split is the reference set).
+    #[command(flatten)]
+    pub validation: ValidationArgs,
+    /// Samples drawn, and validation shapes compared against (at most the split's size).
+    #[arg(long, default_value_t = 64)]
+    pub count: usize,
+    /// Seed of the codes and the noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// DDIM steps from pure noise.
+    #[arg(long, default_value_t = 25)]
+    pub steps: usize,
+    /// Surface samples per shape for the Chamfer distance.
+    #[arg(long, default_value_t = 2048)]
+    pub points: usize,
+    /// Write a PNG grid of the samples here.
+    #[arg(long)]
+    pub grid: Option<PathBuf>,
+    /// Write the metrics as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Replace the grid or JSON file if it exists.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// Runs `cns-edit eval-samples`.
+pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
+    if args.count == 0 || args.steps == 0 || args.points == 0 {
+        bail!("--count, --steps and --points must be at least 1");
+    }
+    for path in [&args.grid, &args.json].into_iter().flatten() {
+        if path.exists() && !args.force {
+            bail!("{} exists: pass --force to replace it", path.display());
+        }
+    }
+    let Validation {
+        dir,
+        model,
+        dataset,
+        count: available,
+    } = args.validation.load()?;
+    let prior = LatentPrior::load(&dir).with_context(|| {
+        format!(
+            "the model in {} has no code prior ({PRIOR_FILE}); write one with `cns-edit export-model`",
+            dir.display()
+        )
+    })?;
+    let count = args.count.min(available);
+    if count < args.count {
+        tracing::warn!(
+            samples = args.count,
+            references = count,
+            "fewer validation shapes than samples: 1-NNA's 0.5 no longer means indistinguishable"
+        );
+    }
+    let split = dataset.validation();
+    let rep = &model.config.representation;
+    let bar = ProgressBar::new((args.count + count) as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "eval-samples [{bar:30}] {pos}/{len} shapes ({elapsed}, eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let started = Instant::now();
+    let volumes = sample_volumes(&model, &prior, args.count, args.seed, args.steps, |_| {
+        bar.inc(1)
+    })?;
+    let sample_secs = started.elapsed().as_secs_f64() / args.count as f64;
+    let samples: Vec<SampledSurface> = volumes
+        .iter()
+        .enumerate()
+        .map(|(i, v)| SampledSurface::of_volume(v, args.points, i as u64))
+        .collect();
+    let mut references = Vec::with_capacity(count);
+    for i in 0..count {
+        let truth = representation::decode(split.coarse(i), Some(split.fine(i)), rep)?;
+        references.push(SampledSurface::of_volume(
+            &truth,
+            args.points,
+            1_000_000 + i as u64,
+        ));
+        bar.inc(1);
+    }
+    bar.set_message("distances");
+    let quality = sample_quality(&samples, &references)
+        .context("neither the samples nor the validation shapes have a surface")?;
+    bar.finish_and_clear();
+    print_quality(&quality, &dir, args, sample_secs);
+    if let Some(path) = &args.grid {
+        save_png(&render_grid(&volumes, None, 256), path, args.force)?;
+        println!("sample grid: {}", path.display());
+    }
+    if let Some(path) = &args.json {
+        let json = serde_json::to_string_pretty(&serde_json::json!({
+            "model": dir,
+            "category": model.config.category,
+            "samples": quality.samples,
+            "drawn": args.count,
+            "references": quality.references,
+            "seed": args.seed,
+            "ddim_steps": args.steps,
+            "points": args.points,
+            "mmd": quality.mmd,
+            "cov": quality.cov,
+            "nna": quality.nna,
+            "secs_per_sample": sample_secs,
+        }))?;
+        cns_edit_engine::geometry::atomic::write_atomic(path, args.force, |w| {
+            w.write_all(json.as_bytes())
+        })
+        .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn print_quality(q: &SampleQuality, dir: &std::path::Path, args: &EvalSamplesArgs, secs: f64) {
+    println!(
+        "{} samples of {} ({} DDIM steps from pure noise, seed {}) against {} validation shapes, \
+         Chamfer of {} surface points:",
+        args.count,
+        dir.display(),
+        args.steps,
+        args.seed,
+        q.references,
+        args.points
+    );
+    println!(
+        "{:>10} {:>10} {:>10} {:>12} {:>10}",
+        "MMD", "COV", "1-NNA", "with surface", "s/sample"
+    );
+    println!(
+        "{:>10.5} {:>10.3} {:>10.3} {:>12} {:>10.2}",
+        q.mmd, q.cov, q.nna, q.samples, secs
+    );
+}
