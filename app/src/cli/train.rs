@@ -298,24 +298,22 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     let representation = trainer.model_config.representation.clone();
     let dataset = prepare_dataset(args, &representation)?;
     // The model works on normalised values: its config carries the statistics it was trained
-    // with, so decoding needs no dataset. A detail-only run keeps the statistics of the
-    // networks it does not train (the coarse volume's: the decoder's input is unnormalised)
-    // and takes the decoder's target statistics from the data it trains on.
-    let keeps_coarse = trainer.config.networks == TrainNetworks::Detail
-        && trainer.model_config.coarse_norm.is_some();
-    if args.init_model.is_some()
-        && (trainer.model_config.coarse_norm.as_ref() != Some(dataset.coarse_norm())
-            || trainer.model_config.fine_norm != dataset.fine_norm())
-    {
+    // with, so decoding needs no dataset. A run whose networks start trained (`--init-model`,
+    // or a checkpoint) keeps the statistics they were trained with: the dataset's may differ
+    // (another data preparation), and switching would shift every input the networks see.
+    // A fresh run takes the dataset's.
+    let differs = trainer.model_config.coarse_norm.as_ref() != Some(dataset.coarse_norm())
+        || trainer.model_config.fine_norm != dataset.fine_norm();
+    if trainer.model_config.coarse_norm.is_none() {
+        trainer.model_config.coarse_norm = Some(dataset.coarse_norm().clone());
+    } else if differs {
         tracing::warn!(
-            keeps_coarse,
-            "the initial model's normalisation differs from this dataset's: the run normalises with the dataset's"
+            "the model's normalisation differs from this dataset's: the run keeps the model's, which its networks were trained with"
         );
     }
-    if !keeps_coarse {
-        trainer.model_config.coarse_norm = Some(dataset.coarse_norm().clone());
+    if trainer.model_config.fine_norm.is_empty() {
+        trainer.model_config.fine_norm = dataset.fine_norm().to_vec();
     }
-    trainer.model_config.fine_norm = dataset.fine_norm().to_vec();
     let train_set = SplitTrainingSet::new(
         dataset.train(),
         representation,
