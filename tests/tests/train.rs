@@ -290,3 +290,91 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
     assert_eq!(cols[1], "0", "no diffusion loss: {last}");
     assert!(cols[2].parse::<f32>().expect("detail loss") > 0.0, "{last}");
 }
+
+/// `--init-model` + `--only diffusion --prediction v --timesteps uniform`: the shipped
+/// eps-model fine-tuned to v; the export says v, keeps the detail decoder bit for bit and the
+/// model's coarse statistics, and changes the U-Net. `--only diffusion` without a model is
+/// refused.
+#[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
+fn fine_tune_the_shipped_model_to_v_prediction() {
+    let Some(data) = shared_data("fine_tune_the_shipped_model_to_v_prediction") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/bench");
+    let out = tmp.path().join("v-run");
+    let s = |p: &std::path::Path| p.display().to_string();
+    let run = |extra: &[&str]| {
+        let mut args: Vec<String> = [
+            "cns-edit",
+            "train",
+            "--data",
+            &s(&data),
+            "--out",
+            &s(&out),
+            "--cache",
+            &s(&tmp.path().join("cache")),
+            "--steps",
+            "2",
+            "--batch",
+            "2",
+            "--max-shapes",
+            "6",
+            "--only",
+            "diffusion",
+            "--prediction",
+            "v",
+            "--timesteps",
+            "uniform",
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect();
+        args.extend(extra.iter().map(|a| a.to_string()));
+        cns_edit_app::cli::run_args(args)
+    };
+    let err = run(&[]).expect_err("--only diffusion needs a model");
+    assert!(format!("{err:#}").contains("--init-model"), "{err:#}");
+    run(&["--init-model", &s(&shipped), "--warmup", "1"]).expect("v run");
+    let load = |dir: &std::path::Path| {
+        cns_edit_engine::candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu)
+            .expect("weights")
+    };
+    let (before, after) = (load(&shipped), load(&out.join("model")));
+    assert_eq!(before.len(), after.len(), "every tensor is exported");
+    let values = |t: &cns_edit_engine::candle_core::Tensor| {
+        t.to_dtype(cns_edit_engine::candle_core::DType::F32)
+            .and_then(|t| t.flatten_all())
+            .and_then(|t| t.to_vec1::<f32>())
+            .expect("values")
+    };
+    let mut unet_changed = false;
+    for (name, t) in &before {
+        let same = values(t) == values(&after[name]);
+        if name.starts_with("detail.") {
+            assert!(same, "{name} changed in a diffusion-only run");
+        } else if name.starts_with("unet.") {
+            unet_changed |= !same;
+        }
+    }
+    assert!(unet_changed, "the U-Net did not train");
+    let config = |dir: &std::path::Path| {
+        cns_edit_engine::model::weights::load_config(dir).expect("model config")
+    };
+    let (exported, original) = (config(&out.join("model")), config(&shipped));
+    assert_eq!(
+        exported.schedule.prediction,
+        cns_edit_engine::diffusion::Prediction::V
+    );
+    assert_eq!(
+        original.schedule.prediction,
+        cns_edit_engine::diffusion::Prediction::Epsilon
+    );
+    assert_eq!(exported.coarse_norm, original.coarse_norm);
+    let csv = std::fs::read_to_string(out.join("losses.csv")).expect("loss log");
+    let last = csv.lines().last().expect("a row");
+    let cols: Vec<&str> = last.split(',').collect();
+    assert!(cols[1].parse::<f32>().expect("v loss") > 0.0, "{last}");
+    assert_eq!(cols[2], "0", "no detail loss: {last}");
+}
