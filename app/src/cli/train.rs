@@ -257,6 +257,11 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                 let starting = || format!("starting from the model in {}", dir.display());
                 let shipped = load_config(dir).with_context(starting)?.detail;
                 let detail = detail_config(shipped.clone(), args);
+                if detail != shipped && args.only == OnlyArg::Diffusion {
+                    bail!(
+                        "--detail-width / --detail-blocks make a new detail decoder, which --only diffusion would leave untrained"
+                    );
+                }
                 let t = if detail == shipped {
                     Trainer::from_model(dir, cfg, &device)
                 } else {
@@ -318,6 +323,10 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         dataset.train(),
         representation,
         trainer.config.networks.trains_detail(),
+    )
+    .normalized_by(
+        trainer.model_config.coarse_norm.clone(),
+        trainer.model_config.fine_norm.first().cloned(),
     );
     println!(
         "{} training / {} validation shapes, {} parameters",

@@ -199,14 +199,24 @@ impl ShapeSplit {
         normalized: bool,
         device: &Device,
     ) -> Result<Tensor> {
+        self.coarse_batch_by(indices, normalized.then_some(&self.coarse_norm), device)
+    }
+
+    /// [`Self::coarse_batch`] normalised with `norm` (e.g. a trained model's statistics in
+    /// place of this split's), or not at all.
+    pub fn coarse_batch_by(
+        &self,
+        indices: &[usize],
+        norm: Option<&Normalization>,
+        device: &Device,
+    ) -> Result<Tensor> {
         self.check_indices(indices)?;
         let mut out = Vec::with_capacity(indices.len() * self.layout.coarse_len());
         for &i in indices {
             out.extend_from_slice(self.coarse(i));
         }
-        if normalized {
-            self.coarse_norm
-                .normalize(&mut out, self.layout.coarse_channel_len())?;
+        if let Some(norm) = norm {
+            norm.normalize(&mut out, self.layout.coarse_channel_len())?;
         }
         let s = self.layout.coarse_size;
         Tensor::from_vec(out, (indices.len(), COARSE_CHANNELS, s, s, s), device).map_err(candle_err)
@@ -227,9 +237,29 @@ impl ShapeSplit {
         normalized: bool,
         device: &Device,
     ) -> Result<Tensor> {
+        let norm = if normalized {
+            Some(self.fine_norm.get(level).ok_or_else(|| {
+                Error::Invalid(format!(
+                    "fine level {level} does not exist: the representation has {} finer levels",
+                    self.layout.fine_levels()
+                ))
+            })?)
+        } else {
+            None
+        };
+        self.fine_level_batch_by(indices, level, norm, device)
+    }
+
+    /// [`Self::fine_level_batch`] normalised with `norm`, or not at all.
+    pub fn fine_level_batch_by(
+        &self,
+        indices: &[usize],
+        level: usize,
+        norm: Option<&Normalization>,
+        device: &Device,
+    ) -> Result<Tensor> {
         self.check_indices(indices)?;
-        let (Some(range), Some(norm)) = (self.layout.fine_range(level), self.fine_norm.get(level))
-        else {
+        let Some(range) = self.layout.fine_range(level) else {
             return Err(Error::Invalid(format!(
                 "fine level {level} does not exist: the representation has {} finer levels",
                 self.layout.fine_levels()
@@ -240,7 +270,7 @@ impl ShapeSplit {
             out.extend_from_slice(&self.fine(i)[range.clone()]);
         }
         let s = self.layout.fine_sizes[level];
-        if normalized {
+        if let Some(norm) = norm {
             norm.normalize(&mut out, s.pow(3))?;
         }
         Tensor::from_vec(out, (indices.len(), DETAIL_BANDS, s, s, s), device).map_err(candle_err)

@@ -19,7 +19,7 @@ use super::surface::SampledSurface;
 pub struct SampleQuality {
     /// Minimum matching distance (mean over reference shapes of the nearest sample's Chamfer).
     pub mmd: f64,
-    /// Coverage: share of reference shapes that some sample has as its nearest.
+    /// Coverage: share of reference shapes (with a surface) that some sample has as its nearest.
     pub cov: f64,
     /// 1-NN accuracy of telling samples from reference shapes (0.5 best).
     pub nna: f64,
@@ -76,7 +76,8 @@ pub fn sample_quality(
             covered[ri - g] = true;
         }
     }
-    let cov = covered.iter().filter(|&&c| c).count() as f64 / r as f64;
+    let with_surface = references.iter().filter(|s| !s.is_empty()).count();
+    let cov = covered.iter().filter(|&&c| c).count() as f64 / with_surface as f64;
     // 1-NNA: leave-one-out nearest neighbour over the pool.
     let correct = (0..n)
         .filter(|&i| {

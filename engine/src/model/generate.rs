@@ -259,6 +259,7 @@ impl ShapeModel {
             let loss = self
                 .unet
                 .forward(&x_t, &t, &zb)
+                .and_then(|output| schedule.eps_from_output(&x_t, &ts, &output))
                 .and_then(|eps| (eps - &noise)?.sqr()?.mean_all())
                 .map_err(cerr)?;
             on_step(step, loss.to_scalar::<f32>().map_err(cerr)?)?;

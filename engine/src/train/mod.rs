@@ -145,7 +145,8 @@ pub trait TrainingSet {
 pub struct StepStats {
     /// Step number after this step (1-based).
     pub step: u64,
-    /// Epsilon-prediction MSE.
+    /// The diffusion loss: the MSE of the U-Net's output against its target (the noise for an
+    /// eps-model, v for a v-model: [`crate::diffusion::Prediction`]); 0 in a detail-only step.
     pub loss_eps: f32,
     /// Detail-decoder MSE (0 when not trained on this batch).
     pub loss_detail: f32,
@@ -341,6 +342,12 @@ impl Trainer {
                 "training: the run is at step {} with {:?}; the prediction is chosen before the first step",
                 self.step(),
                 self.schedule.prediction()
+            )));
+        }
+        if !self.config.networks.trains("unet.") {
+            return Err(Error::Invalid(format!(
+                "training: a run that keeps the U-Net ({:?}) cannot change what it predicts",
+                self.config.networks
             )));
         }
         self.model_config.schedule.prediction = prediction;

@@ -420,6 +420,17 @@ fn an_eps_model_moves_to_v_with_its_detail_decoder_kept() {
     );
     t.set_prediction(Prediction::V)
         .expect("before the first step");
+    // A run that keeps the U-Net cannot relabel what it predicts.
+    let detail_only = TrainConfig {
+        networks: TrainNetworks::Detail,
+        ..train_config()
+    };
+    let mut keeps = Trainer::from_model(base_dir.path(), detail_only, &dev).expect("from model");
+    assert!(keeps.set_prediction(Prediction::V).is_err());
+    assert!(
+        keeps.set_prediction(Prediction::Epsilon).is_ok(),
+        "unchanged is fine"
+    );
     // The loss is the v-MSE: at step 0 the output is the eps-model's, whose error against v
     // differs from its error against the noise.
     let mut eps_twin = Trainer::from_model(
