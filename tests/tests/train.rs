@@ -205,6 +205,68 @@ fn train_a_chair_model() {
     assert!(format!("{err:#}").contains("table"), "{err:#}");
 }
 
+/// The shipped bench model's folder.
+fn shipped_bench() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/bench")
+}
+
+/// `cns-edit train` for 2 steps of batch 2 on the first 6 shapes of `data` into `out`, caching
+/// under `tmp`, with `args` and then `extra`.
+fn short_run(
+    data: &std::path::Path,
+    tmp: &std::path::Path,
+    out: &std::path::Path,
+    args: &[&str],
+    extra: &[&str],
+) -> anyhow::Result<()> {
+    let s = |p: &std::path::Path| p.display().to_string();
+    let all: Vec<String> = [
+        "cns-edit",
+        "train",
+        "--data",
+        &s(data),
+        "--out",
+        &s(out),
+        "--cache",
+        &s(&tmp.join("cache")),
+        "--steps",
+        "2",
+        "--batch",
+        "2",
+        "--max-shapes",
+        "6",
+    ]
+    .iter()
+    .chain(args)
+    .chain(extra)
+    .map(|a| a.to_string())
+    .collect();
+    cns_edit_app::cli::run_args(all)
+}
+
+/// Every tensor of a model folder's weights, as f32 values by name.
+fn weight_values(dir: &std::path::Path) -> std::collections::HashMap<String, Vec<f32>> {
+    cns_edit_engine::candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu)
+        .expect("weights")
+        .into_iter()
+        .map(|(name, t)| {
+            let v = t
+                .to_dtype(cns_edit_engine::candle_core::DType::F32)
+                .and_then(|t| t.flatten_all())
+                .and_then(|t| t.to_vec1::<f32>())
+                .expect("values");
+            (name, v)
+        })
+        .collect()
+}
+
+/// The last row of a run's loss log, split into its columns.
+fn last_loss_row(out: &std::path::Path) -> Vec<String> {
+    let csv = std::fs::read_to_string(out.join("losses.csv")).expect("loss log");
+    let last = csv.lines().last().expect("a row");
+    last.split(',').map(str::to_owned).collect()
+}
+
 /// `--init-model` + `--only detail`: a run that starts from the shipped model and trains its
 /// detail decoder alone; the exported model keeps the encoder and U-Net bit for bit (f16, as
 /// shipped) and changes the decoder. `--only detail` without a model to start from is refused.
@@ -215,60 +277,25 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
         return;
     };
     let tmp = tempfile::tempdir().expect("tempdir");
-    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/bench");
+    let shipped = shipped_bench();
     let out = tmp.path().join("detail-run");
-    let s = |p: &std::path::Path| p.display().to_string();
-    let run = |extra: &[&str]| {
-        let mut args: Vec<String> = [
-            "cns-edit",
-            "train",
-            "--data",
-            &s(&data),
-            "--out",
-            &s(&out),
-            "--cache",
-            &s(&tmp.path().join("cache")),
-            "--steps",
-            "2",
-            "--batch",
-            "2",
-            "--max-shapes",
-            "6",
-            "--only",
-            "detail",
-        ]
-        .iter()
-        .map(|a| a.to_string())
-        .collect();
-        args.extend(extra.iter().map(|a| a.to_string()));
-        cns_edit_app::cli::run_args(args)
-    };
+    let run = |extra: &[&str]| short_run(&data, tmp.path(), &out, &["--only", "detail"], extra);
     let err = run(&[]).expect_err("--only detail needs a model");
     assert!(format!("{err:#}").contains("--init-model"), "{err:#}");
     run(&[
         "--init-model",
-        &s(&shipped),
+        &shipped.display().to_string(),
         "--lr",
         "1e-3",
         "--warmup",
         "1",
     ])
     .expect("detail run");
-    let load = |dir: &std::path::Path| {
-        cns_edit_engine::candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu)
-            .expect("weights")
-    };
-    let (before, after) = (load(&shipped), load(&out.join("model")));
+    let (before, after) = (weight_values(&shipped), weight_values(&out.join("model")));
     assert_eq!(before.len(), after.len(), "every tensor is exported");
-    let values = |t: &cns_edit_engine::candle_core::Tensor| {
-        t.to_dtype(cns_edit_engine::candle_core::DType::F32)
-            .and_then(|t| t.flatten_all())
-            .and_then(|t| t.to_vec1::<f32>())
-            .expect("values")
-    };
     let mut detail_changed = false;
-    for (name, t) in &before {
-        let same = values(t) == values(&after[name]);
+    for (name, v) in &before {
+        let same = v == &after[name];
         if name.starts_with("detail.") {
             detail_changed |= !same;
         } else {
@@ -284,11 +311,12 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
         config(&out.join("model")).coarse_norm,
         config(&shipped).coarse_norm
     );
-    let csv = std::fs::read_to_string(out.join("losses.csv")).expect("loss log");
-    let last = csv.lines().last().expect("a row");
-    let cols: Vec<&str> = last.split(',').collect();
-    assert_eq!(cols[1], "0", "no diffusion loss: {last}");
-    assert!(cols[2].parse::<f32>().expect("detail loss") > 0.0, "{last}");
+    let cols = last_loss_row(&out);
+    assert_eq!(cols[1], "0", "no diffusion loss: {cols:?}");
+    assert!(
+        cols[2].parse::<f32>().expect("detail loss") > 0.0,
+        "{cols:?}"
+    );
 }
 
 /// `--init-model` + `--only diffusion --prediction v --timesteps uniform`: the shipped
@@ -302,56 +330,31 @@ fn fine_tune_the_shipped_model_to_v_prediction() {
         return;
     };
     let tmp = tempfile::tempdir().expect("tempdir");
-    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/bench");
+    let shipped = shipped_bench();
     let out = tmp.path().join("v-run");
-    let s = |p: &std::path::Path| p.display().to_string();
-    let run = |extra: &[&str]| {
-        let mut args: Vec<String> = [
-            "cns-edit",
-            "train",
-            "--data",
-            &s(&data),
-            "--out",
-            &s(&out),
-            "--cache",
-            &s(&tmp.path().join("cache")),
-            "--steps",
-            "2",
-            "--batch",
-            "2",
-            "--max-shapes",
-            "6",
-            "--only",
-            "diffusion",
-            "--prediction",
-            "v",
-            "--timesteps",
-            "uniform",
-        ]
-        .iter()
-        .map(|a| a.to_string())
-        .collect();
-        args.extend(extra.iter().map(|a| a.to_string()));
-        cns_edit_app::cli::run_args(args)
-    };
+    let args = [
+        "--only",
+        "diffusion",
+        "--prediction",
+        "v",
+        "--timesteps",
+        "uniform",
+    ];
+    let run = |extra: &[&str]| short_run(&data, tmp.path(), &out, &args, extra);
     let err = run(&[]).expect_err("--only diffusion needs a model");
     assert!(format!("{err:#}").contains("--init-model"), "{err:#}");
-    run(&["--init-model", &s(&shipped), "--warmup", "1"]).expect("v run");
-    let load = |dir: &std::path::Path| {
-        cns_edit_engine::candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu)
-            .expect("weights")
-    };
-    let (before, after) = (load(&shipped), load(&out.join("model")));
+    run(&[
+        "--init-model",
+        &shipped.display().to_string(),
+        "--warmup",
+        "1",
+    ])
+    .expect("v run");
+    let (before, after) = (weight_values(&shipped), weight_values(&out.join("model")));
     assert_eq!(before.len(), after.len(), "every tensor is exported");
-    let values = |t: &cns_edit_engine::candle_core::Tensor| {
-        t.to_dtype(cns_edit_engine::candle_core::DType::F32)
-            .and_then(|t| t.flatten_all())
-            .and_then(|t| t.to_vec1::<f32>())
-            .expect("values")
-    };
     let mut unet_changed = false;
-    for (name, t) in &before {
-        let same = values(t) == values(&after[name]);
+    for (name, v) in &before {
+        let same = v == &after[name];
         if name.starts_with("detail.") {
             assert!(same, "{name} changed in a diffusion-only run");
         } else if name.starts_with("unet.") {
@@ -372,9 +375,7 @@ fn fine_tune_the_shipped_model_to_v_prediction() {
         cns_edit_engine::diffusion::Prediction::Epsilon
     );
     assert_eq!(exported.coarse_norm, original.coarse_norm);
-    let csv = std::fs::read_to_string(out.join("losses.csv")).expect("loss log");
-    let last = csv.lines().last().expect("a row");
-    let cols: Vec<&str> = last.split(',').collect();
-    assert!(cols[1].parse::<f32>().expect("v loss") > 0.0, "{last}");
-    assert_eq!(cols[2], "0", "no detail loss: {last}");
+    let cols = last_loss_row(&out);
+    assert!(cols[1].parse::<f32>().expect("v loss") > 0.0, "{cols:?}");
+    assert_eq!(cols[2], "0", "no detail loss: {cols:?}");
 }

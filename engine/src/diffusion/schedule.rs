@@ -226,13 +226,10 @@ impl NoiseSchedule {
     /// `sqrt(abar_t) v + sqrt(1 - abar_t) x_t` for a v-model. Batch and `t` rules as in
     /// [`Self::q_sample`].
     pub fn eps_from_output(&self, x_t: &Tensor, t: &[usize], output: &Tensor) -> Result<Tensor> {
+        let abar = self.batch_abar(x_t, t)?;
         match self.config.prediction {
-            Prediction::Epsilon => {
-                self.batch_abar(x_t, t)?;
-                Ok(output.clone())
-            }
+            Prediction::Epsilon => Ok(output.clone()),
             Prediction::V => {
-                let abar = self.batch_abar(x_t, t)?;
                 let cv: Vec<f64> = abar.iter().map(|a| a.sqrt()).collect();
                 let cx: Vec<f64> = abar.iter().map(|a| (1.0 - a).sqrt()).collect();
                 lin_comb(output, &cv, x_t, &cx)
@@ -244,13 +241,10 @@ impl NoiseSchedule {
     /// eps-model, `v = sqrt(abar_t) noise - sqrt(1 - abar_t) x0` for a v-model. Batch and `t`
     /// rules as in [`Self::q_sample`].
     pub fn target(&self, x0: &Tensor, t: &[usize], noise: &Tensor) -> Result<Tensor> {
+        let abar = self.batch_abar(x0, t)?;
         match self.config.prediction {
-            Prediction::Epsilon => {
-                self.batch_abar(x0, t)?;
-                Ok(noise.clone())
-            }
+            Prediction::Epsilon => Ok(noise.clone()),
             Prediction::V => {
-                let abar = self.batch_abar(x0, t)?;
                 let cn: Vec<f64> = abar.iter().map(|a| a.sqrt()).collect();
                 let c0: Vec<f64> = abar.iter().map(|a| -(1.0 - a).sqrt()).collect();
                 lin_comb(noise, &cn, x0, &c0)

@@ -223,19 +223,25 @@ fn folder_tensors(dir: &Path) -> HashMap<String, Vec<f32>> {
         .collect()
 }
 
-#[test]
-fn detail_only_run_from_a_model_folder_trains_the_decoder_and_keeps_the_rest() {
-    let data = Toy::new();
-    let dev = Device::Cpu;
-    // A "trained" model folder: a few joint steps, exported.
-    let mut base = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
+/// A "trained" model folder: a few joint steps on `data`, exported (live weights, f32), with
+/// its tensors.
+fn trained_folder(data: &Toy, dev: &Device) -> (tempfile::TempDir, HashMap<String, Vec<f32>>) {
+    let mut base = Trainer::new(tiny_model(), train_config(), dev).expect("trainer");
     for _ in 0..3 {
-        base.train_step(&data).expect("step");
+        base.train_step(data).expect("step");
     }
     let base_dir = tempfile::tempdir().expect("tempdir");
     base.export_weights(base_dir.path(), DType::F32, true, WeightSource::Live)
         .expect("export");
     let before = folder_tensors(base_dir.path());
+    (base_dir, before)
+}
+
+#[test]
+fn detail_only_run_from_a_model_folder_trains_the_decoder_and_keeps_the_rest() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    let (base_dir, before) = trained_folder(&data, &dev);
 
     let cfg = TrainConfig {
         networks: TrainNetworks::Detail,
@@ -397,14 +403,7 @@ fn the_surface_loss_trains_the_detail_decoder() {
 fn an_eps_model_moves_to_v_with_its_detail_decoder_kept() {
     let data = Toy::new();
     let dev = Device::Cpu;
-    let mut base = Trainer::new(tiny_model(), train_config(), &dev).expect("trainer");
-    for _ in 0..3 {
-        base.train_step(&data).expect("step");
-    }
-    let base_dir = tempfile::tempdir().expect("tempdir");
-    base.export_weights(base_dir.path(), DType::F32, true, WeightSource::Live)
-        .expect("export");
-    let before = folder_tensors(base_dir.path());
+    let (base_dir, before) = trained_folder(&data, &dev);
 
     let cfg = TrainConfig {
         networks: TrainNetworks::Diffusion,
