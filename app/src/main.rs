@@ -13,6 +13,8 @@ fn main() -> std::process::ExitCode {
         .init();
     // Before any tensor: freed tensors are reused in place instead of mapped afresh.
     cns_edit_engine::allocator::tune();
+    // Before any thread: candle's spinning element-wise pool would take the kernels' cores.
+    cns_edit_engine::threads::configure();
     let cli = Cli::parse();
     let result = match cli.command {
         Some(command) => {

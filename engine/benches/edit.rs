@@ -189,6 +189,7 @@ fn measure(
 
 fn main() -> Result<()> {
     cns_edit_engine::allocator::tune();
+    cns_edit_engine::threads::configure();
     let args: Vec<String> = std::env::args().collect();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let model_dir: PathBuf =

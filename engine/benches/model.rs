@@ -57,6 +57,7 @@ fn matmul_rate(dev: &Device) -> Result<f64> {
 
 fn main() -> Result<()> {
     cns_edit_engine::allocator::tune();
+    cns_edit_engine::threads::configure();
     let args: Vec<String> = std::env::args().collect();
     let steps: usize = args
         .iter()

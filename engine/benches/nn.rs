@@ -91,6 +91,7 @@ fn seconds(f: impl FnOnce() -> Result<()>) -> Result<f64> {
 
 fn main() -> Result<()> {
     cns_edit_engine::allocator::tune();
+    cns_edit_engine::threads::configure();
     let args: Vec<String> = std::env::args().collect();
     let rounds = args
         .iter()

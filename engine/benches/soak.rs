@@ -124,6 +124,7 @@ fn invalid(shape: &ShapeState, res: usize) -> Option<String> {
 
 fn main() {
     cns_edit_engine::allocator::tune();
+    cns_edit_engine::threads::configure();
     let args: Vec<String> = std::env::args().collect();
     let edits: usize = arg(&args, "--edits").unwrap_or(200);
     let res: usize = arg(&args, "--res").unwrap_or(64);

@@ -2,6 +2,7 @@
 //!
 //! - [`geometry`]: meshes, import/export, the canonical frame, TSDF volumes, surface extraction.
 //! - [`allocator`]: the process's heap tuned for the neural passes' large, short-lived tensors.
+//! - [`threads`]: candle's element-wise thread pool kept out of the kernels' way.
 //! - [`cns`]: the coupled optimisation of x_t and/or z against feature targets (the edits' core).
 //! - [`edit`]: whole edits on a trained model: encode, decode, apply operations; latent files.
 //! - [`ops`]: the editing operators (copy, delete, resize, rotate, cut-paste) as feature targets.
@@ -31,6 +32,7 @@ pub mod model;
 pub mod nn;
 pub mod ops;
 pub mod strict;
+pub mod threads;
 pub mod train;
 pub mod wavelet;
 pub mod worker;
