@@ -448,8 +448,12 @@ unsafe fn planar_weight_tile<const TB: usize, const OB: usize>(
 }
 
 /// Voxel vectors and output channels `(nv, ob)` of the planar forward tiles compiled (each
-/// also with one vector, `(1, ob)`).
-pub(super) const PLANAR_TILE: (usize, usize) = (2, 6);
+/// also with one vector, `(1, ob)`). Four channels divide the model's 8, 16, 32 and 48, where
+/// six computed 12, 18 and 36 (a third and an eighth of the multiplies wasted); its 8
+/// accumulators still cover the FMA latency. `cargo bench --bench nn -- --filter U-Net`,
+/// interleaved builds on the 2-core AMD EPYC machine: forward at batch 1, 16 -> 16 at 16^3,
+/// 94-113 -> 117-126 GFLOP/s, 48 -> 16 114-124 -> 128-131, 32 -> 32 at 8^3 56-91 -> 90-95.
+pub(super) const PLANAR_TILE: (usize, usize) = (2, 4);
 
 /// Taps and output-gradient channels `(tb, ob)` of the planar weight-gradient tiles compiled:
 /// three taps (a kernel row), or one.
@@ -464,8 +468,8 @@ pub(super) fn planar_kernel(nv: usize, ob: usize) -> Option<PlanarFn> {
     #[cfg(target_arch = "x86_64")]
     {
         match (nv, ob) {
-            (2, 6) => Some(planar_tile::<2, 6> as PlanarFn),
-            (1, 6) => Some(planar_tile::<1, 6> as PlanarFn),
+            (2, 4) => Some(planar_tile::<2, 4> as PlanarFn),
+            (1, 4) => Some(planar_tile::<1, 4> as PlanarFn),
             _ => None,
         }
     }
