@@ -22,7 +22,8 @@ fn main() -> std::process::ExitCode {
             // `cat`, by SIGPIPE, instead of a panic in `println!` (Rust ignores SIGPIPE). The
             // editor keeps ignoring it: a closed log pipe must not take the window down.
             sigpipe::reset();
-            cns_edit_app::cli::run(command)
+            // On a rayon worker, so the command's kernels start in place.
+            cns_edit_engine::threads::on_pool(|| cns_edit_app::cli::run(command))
         }
         None => cns_edit_app::editor::run(cli.res, cli.file),
     };

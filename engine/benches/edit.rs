@@ -190,6 +190,11 @@ fn measure(
 fn main() -> Result<()> {
     cns_edit_engine::allocator::tune();
     cns_edit_engine::threads::configure();
+    // On a rayon worker, as the editor's engine thread and the CLI run.
+    cns_edit_engine::threads::on_pool(run)
+}
+
+fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let model_dir: PathBuf =

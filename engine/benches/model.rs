@@ -58,6 +58,11 @@ fn matmul_rate(dev: &Device) -> Result<f64> {
 fn main() -> Result<()> {
     cns_edit_engine::allocator::tune();
     cns_edit_engine::threads::configure();
+    // On a rayon worker, as the editor's engine thread and the CLI run.
+    cns_edit_engine::threads::on_pool(run)
+}
+
+fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let steps: usize = args
         .iter()

@@ -125,6 +125,11 @@ fn invalid(shape: &ShapeState, res: usize) -> Option<String> {
 fn main() {
     cns_edit_engine::allocator::tune();
     cns_edit_engine::threads::configure();
+    // On a rayon worker, as the editor's engine thread and the CLI run.
+    cns_edit_engine::threads::on_pool(run)
+}
+
+fn run() {
     let args: Vec<String> = std::env::args().collect();
     let edits: usize = arg(&args, "--edits").unwrap_or(200);
     let res: usize = arg(&args, "--res").unwrap_or(64);

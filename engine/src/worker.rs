@@ -162,7 +162,10 @@ impl<R: Send + 'static, O: Send + 'static> Worker<R, O> {
                         events: event_tx.clone(),
                         wake: wake.clone(),
                     };
-                    let outcome = catch_unwind(AssertUnwindSafe(|| backend.run(request, &ctx)));
+                    // On a rayon worker, so the job's kernels start in place (`threads::on_pool`).
+                    let outcome = catch_unwind(AssertUnwindSafe(|| {
+                        crate::threads::on_pool(|| backend.run(request, &ctx))
+                    }));
                     let event = match outcome {
                         Ok(Ok(output)) => Event::Done { job, output },
                         Ok(Err(Error::Cancelled)) => Event::Cancelled { job },
