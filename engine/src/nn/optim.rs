@@ -1,10 +1,19 @@
 //! AdamW (decoupled weight decay) over named candle `Var`s, with its state exposed so a
 //! checkpoint can resume exactly, and global-norm gradient clipping.
+//!
+//! For f32 parameters on the CPU the moments live in host vectors and one fused pass per
+//! parameter ([`FusedStep`], a candle in-place op on the parameter's storage) updates the two
+//! moments and the parameter, in parallel over chunks: the same arithmetic as the candle ops
+//! of the general path (kept for other devices and dtypes), which spent about fourteen
+//! allocated passes over every parameter per step.
 
 use std::collections::HashMap;
+use std::sync::Mutex;
 
+use candle_core::backend::BackendStorage;
 use candle_core::backprop::GradStore;
-use candle_core::{Result, Tensor, Var};
+use candle_core::{CpuStorage, DType, Device, InplaceOp2, Layout, Result, Tensor, Var};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// AdamW hyper-parameters.
@@ -34,29 +43,83 @@ impl Default for AdamWConfig {
     }
 }
 
+/// One parameter's first and second moments.
+enum Moments {
+    /// f32 on the CPU: host vectors, updated in place by [`FusedStep`] (in a mutex so the
+    /// in-place op, which candle hands `&self`, can write them).
+    Host(Mutex<(Vec<f32>, Vec<f32>)>),
+    /// Anything else: tensors, replaced by candle ops each step.
+    Tensors(Tensor, Tensor),
+}
+
+impl Moments {
+    fn zeros(p: &Tensor) -> Result<Self> {
+        if Self::fusable(p) {
+            let n = p.elem_count();
+            Ok(Self::Host(Mutex::new((vec![0.0; n], vec![0.0; n]))))
+        } else {
+            Ok(Self::Tensors(p.zeros_like()?, p.zeros_like()?))
+        }
+    }
+
+    fn fusable(p: &Tensor) -> bool {
+        matches!(p.device(), Device::Cpu) && p.dtype() == DType::F32
+    }
+
+    /// The moments as tensors of `p`'s shape.
+    fn tensors(&self, p: &Tensor) -> Result<(Tensor, Tensor)> {
+        match self {
+            Self::Host(mv) => {
+                let (m, v) = &*mv.lock().unwrap_or_else(|e| e.into_inner());
+                Ok((
+                    Tensor::from_slice(m, p.shape(), p.device())?,
+                    Tensor::from_slice(v, p.shape(), p.device())?,
+                ))
+            }
+            Self::Tensors(m, v) => Ok((m.clone(), v.clone())),
+        }
+    }
+}
+
 /// The optimiser: parameters with their first and second moments.
 pub struct AdamW {
     cfg: AdamWConfig,
     step: u64,
     params: Vec<(String, Var)>,
-    m: Vec<Tensor>,
-    v: Vec<Tensor>,
+    moments: Vec<Moments>,
 }
 
 impl AdamW {
     /// An optimiser over `params` (name, var), moments at zero.
     pub fn new(params: Vec<(String, Var)>, cfg: AdamWConfig) -> Result<Self> {
-        let m = params
+        let moments = params
             .iter()
-            .map(|(_, p)| p.as_tensor().zeros_like())
+            .map(|(_, p)| Moments::zeros(p.as_tensor()))
             .collect::<Result<Vec<_>>>()?;
-        let v = m.clone();
         Ok(Self {
             cfg,
             step: 0,
             params,
-            m,
-            v,
+            moments,
+        })
+    }
+
+    /// The same optimiser on the general path's tensor moments, whatever the device (the
+    /// fused path's test oracle).
+    #[cfg(test)]
+    fn new_unfused(params: Vec<(String, Var)>, cfg: AdamWConfig) -> Result<Self> {
+        let moments = params
+            .iter()
+            .map(|(_, p)| {
+                let p = p.as_tensor();
+                Ok(Moments::Tensors(p.zeros_like()?, p.zeros_like()?))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            cfg,
+            step: 0,
+            params,
+            moments,
         })
     }
 
@@ -92,14 +155,32 @@ impl AdamW {
             let Some(g) = grads.get(p.as_tensor()) else {
                 continue;
             };
-            let g = (g * grad_scale)?;
-            let m = ((&self.m[i] * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
-            let v = ((&self.v[i] * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
-            let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + c.eps)?)?;
-            let decayed = (p.as_tensor() * (1.0 - lr * c.weight_decay))?;
-            p.set(&(decayed - (update * lr)?)?)?;
-            self.m[i] = m;
-            self.v[i] = v;
+            match &mut self.moments[i] {
+                Moments::Host(mv) => {
+                    let g = g.to_dtype(DType::F32)?.contiguous()?;
+                    p.as_tensor().inplace_op2(
+                        &g,
+                        &FusedStep {
+                            moments: mv,
+                            cfg: c,
+                            lr,
+                            grad_scale,
+                            bc1,
+                            bc2,
+                        },
+                    )?;
+                }
+                Moments::Tensors(m_i, v_i) => {
+                    let g = (g * grad_scale)?;
+                    let m = ((&*m_i * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
+                    let v = ((&*v_i * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
+                    let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + c.eps)?)?;
+                    let decayed = (p.as_tensor() * (1.0 - lr * c.weight_decay))?;
+                    p.set(&(decayed - (update * lr)?)?)?;
+                    *m_i = m;
+                    *v_i = v;
+                }
+            }
         }
         Ok(())
     }
@@ -107,17 +188,22 @@ impl AdamW {
     /// The moments as named tensors (`m.<name>`, `v.<name>`), for checkpoints.
     pub fn state_tensors(&self) -> HashMap<String, Tensor> {
         let mut out = HashMap::new();
-        for (i, (name, _)) in self.params.iter().enumerate() {
-            out.insert(format!("m.{name}"), self.m[i].clone());
-            out.insert(format!("v.{name}"), self.v[i].clone());
+        for ((name, p), moments) in self.params.iter().zip(&self.moments) {
+            // A host copy of a parameter's shape cannot fail; a failure would be a bug.
+            let (m, v) = moments
+                .tensors(p.as_tensor())
+                .expect("moments match their parameter");
+            out.insert(format!("m.{name}"), m);
+            out.insert(format!("v.{name}"), v);
         }
         out
     }
 
     /// Restores the moments and the step count saved by [`AdamW::state_tensors`].
     pub fn load_state(&mut self, tensors: &HashMap<String, Tensor>, step: u64) -> Result<()> {
-        for (i, (name, p)) in self.params.iter().enumerate() {
-            for (prefix, slot) in [("m", &mut self.m[i]), ("v", &mut self.v[i])] {
+        let mut loaded = Vec::with_capacity(self.params.len());
+        for (name, p) in &self.params {
+            let [m, v] = ["m", "v"].map(|prefix| -> Result<Tensor> {
                 let key = format!("{prefix}.{name}");
                 let t = tensors
                     .get(&key)
@@ -125,10 +211,96 @@ impl AdamW {
                 if t.dims() != p.as_tensor().dims() {
                     candle_core::bail!("checkpoint tensor {key} has shape {:?}", t.dims());
                 }
-                *slot = t.to_device(p.as_tensor().device())?;
-            }
+                t.to_device(p.as_tensor().device())
+            });
+            let (m, v) = (m?, v?);
+            loaded.push(if Moments::fusable(p.as_tensor()) {
+                let host = |t: Tensor| t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>();
+                Moments::Host(Mutex::new((host(m)?, host(v)?)))
+            } else {
+                Moments::Tensors(m, v)
+            });
         }
+        self.moments = loaded;
         self.step = step;
+        Ok(())
+    }
+}
+
+/// Elements per parallel chunk of [`FusedStep`].
+const CHUNK: usize = 1 << 14;
+
+/// One AdamW update of an f32 CPU parameter in place, from its gradient (the op's second
+/// argument) and its host moments: per element, in the general path's order,
+/// `g' = g s`, `m = b1 m + (1 - b1) g'`, `v = b2 v + (1 - b2) g'^2`,
+/// `p = p (1 - lr wd) - lr (m / bc1) / (sqrt(v / bc2) + eps)`.
+struct FusedStep<'a> {
+    moments: &'a Mutex<(Vec<f32>, Vec<f32>)>,
+    cfg: AdamWConfig,
+    lr: f64,
+    grad_scale: f64,
+    bc1: f64,
+    bc2: f64,
+}
+
+impl InplaceOp2 for FusedStep<'_> {
+    fn name(&self) -> &'static str {
+        "adamw-step"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &mut CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<()> {
+        let Some((p0, p1)) = l1.contiguous_offsets() else {
+            candle_core::bail!("adamw: the parameter must be contiguous");
+        };
+        let g = super::contiguous_slice::<f32>(s2, l2, "adamw", "gradient")?;
+        let CpuStorage::F32(p) = s1 else {
+            candle_core::bail!("adamw: the parameter is {:?}, expected f32", s1.dtype());
+        };
+        let p = &mut p[p0..p1];
+        let mut guard = self.moments.lock().unwrap_or_else(|e| e.into_inner());
+        let (m, v) = &mut *guard;
+        if g.len() != p.len() || m.len() != p.len() || v.len() != p.len() {
+            candle_core::bail!(
+                "adamw: parameter of {} elements, gradient {}, moments {} / {}",
+                p.len(),
+                g.len(),
+                m.len(),
+                v.len()
+            );
+        }
+        let c = self.cfg;
+        // The scalars as the general path's affine ops apply them (f32).
+        let (scale, b1, a1, b2, a2) = (
+            self.grad_scale as f32,
+            c.beta1 as f32,
+            (1.0 - c.beta1) as f32,
+            c.beta2 as f32,
+            (1.0 - c.beta2) as f32,
+        );
+        let (inv_bc1, inv_bc2) = ((1.0 / self.bc1) as f32, (1.0 / self.bc2) as f32);
+        let (eps, decay, lr) = (
+            c.eps as f32,
+            (1.0 - self.lr * c.weight_decay) as f32,
+            self.lr as f32,
+        );
+        p.par_chunks_mut(CHUNK)
+            .zip(g.par_chunks(CHUNK))
+            .zip(m.par_chunks_mut(CHUNK).zip(v.par_chunks_mut(CHUNK)))
+            .for_each(|((p, g), (m, v))| {
+                for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
+                    let g = g * scale;
+                    *m = *m * b1 + g * a1;
+                    *v = *v * b2 + (g * g) * a2;
+                    let update = (*m * inv_bc1) / ((*v * inv_bc2).sqrt() + eps);
+                    *p = *p * decay - update * lr;
+                }
+            });
         Ok(())
     }
 }
@@ -174,5 +346,90 @@ mod tests {
         assert_eq!(fresh.step_count(), 2);
         assert!(fresh.load_state(&HashMap::new(), 2).is_err());
         let _ = Tensor::new(&[1f32], &Device::Cpu);
+    }
+
+    /// The fused CPU step against the general path's candle ops: several steps with weight
+    /// decay and a clipping scale on a parameter of several chunks, the moments saved from
+    /// the fused optimiser and loaded into a fresh one going on the same way.
+    #[test]
+    fn fused_step_matches_the_tensor_ops() {
+        let n = 3 * CHUNK + 123;
+        let values = |seed: u64| -> Vec<f32> {
+            crate::nn::testing::values(n, seed)
+                .into_iter()
+                .map(|v| v as f32)
+                .collect()
+        };
+        let cfg = AdamWConfig {
+            lr: 0.01,
+            weight_decay: 0.05,
+            ..AdamWConfig::default()
+        };
+        let make = |fused: bool| {
+            let p = Var::from_vec(values(1), n, &Device::Cpu).expect("var");
+            let params = vec![("w".to_string(), p.clone())];
+            let opt = if fused {
+                AdamW::new(params, cfg)
+            } else {
+                AdamW::new_unfused(params, cfg)
+            }
+            .expect("optimiser");
+            (p, opt)
+        };
+        let (pf, mut fused) = make(true);
+        let (pt, mut ops) = make(false);
+        assert!(matches!(fused.moments[0], Moments::Host(_)));
+        let step = |p: &Var, opt: &mut AdamW, k: u64| {
+            // loss = sum(p * r_k) + 0.5 sum(p^2): a gradient that changes with p and k.
+            let r = Tensor::from_vec(values(10 + k), n, &Device::Cpu).expect("r");
+            let loss = ((p.as_tensor() * &r).expect("mul").sum_all().expect("sum")
+                + (p.as_tensor().sqr().expect("sqr").sum_all().expect("sum") * 0.5).expect("half"))
+            .expect("loss");
+            let grads = loss.backward().expect("grads");
+            opt.step(&grads, cfg.lr, 0.7).expect("step");
+        };
+        let max_diff = |a: &Var, b: &Var| -> f32 {
+            let (a, b) = (
+                a.as_tensor().to_vec1::<f32>().expect("a"),
+                b.as_tensor().to_vec1::<f32>().expect("b"),
+            );
+            a.iter()
+                .zip(&b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f32::max)
+        };
+        for k in 0..3 {
+            step(&pf, &mut fused, k);
+            step(&pt, &mut ops, k);
+        }
+        assert!(
+            max_diff(&pf, &pt) <= 1e-7,
+            "after 3 steps: {}",
+            max_diff(&pf, &pt)
+        );
+        let moved = pf
+            .as_tensor()
+            .to_vec1::<f32>()
+            .expect("p")
+            .iter()
+            .zip(values(1))
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
+        assert!(moved > 0.01, "the parameter moved ({moved})");
+        // Resume: the fused moments saved and loaded into a fresh fused optimiser.
+        let (pr, mut resumed) = make(true);
+        pr.set(pf.as_tensor()).expect("copy the weights");
+        resumed
+            .load_state(&fused.state_tensors(), fused.step_count())
+            .expect("loads");
+        for k in 3..5 {
+            step(&pr, &mut resumed, k);
+            step(&pt, &mut ops, k);
+        }
+        assert!(
+            max_diff(&pr, &pt) <= 1e-7,
+            "after resuming: {}",
+            max_diff(&pr, &pt)
+        );
     }
 }
