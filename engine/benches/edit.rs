@@ -190,7 +190,7 @@ fn measure(
 fn main() -> Result<()> {
     cns_edit_engine::allocator::tune();
     cns_edit_engine::threads::configure();
-    // On a rayon worker, as the editor's engine thread and the CLI run.
+    // On a rayon worker, as the editor's engine thread runs its jobs and the CLI its command.
     cns_edit_engine::threads::on_pool(run)
 }
 

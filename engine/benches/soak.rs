@@ -125,8 +125,9 @@ fn invalid(shape: &ShapeState, res: usize) -> Option<String> {
 fn main() {
     cns_edit_engine::allocator::tune();
     cns_edit_engine::threads::configure();
-    // On a rayon worker, as the editor's engine thread and the CLI run.
-    cns_edit_engine::threads::on_pool(run)
+    // Not on the pool: the engine worker below runs its jobs there, and this thread waits for
+    // them (a pool worker waiting here would hold a core the jobs need).
+    run()
 }
 
 fn run() {

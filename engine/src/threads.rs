@@ -19,27 +19,64 @@
 //! [`on_pool`] runs a whole pass on one of rayon's workers, so its kernels start in place.
 //! Call [`configure`] once, first thing in `main` (the CLI, the editor, the benchmarks),
 //! before any other thread starts: candle reads the variable when its pool starts, at its
-//! first parallel op. Tests do not call it (they run inside a threaded harness, where setting
-//! the environment is unsound); their numbers do not depend on it.
+//! first parallel op, and it checks that the process has no other thread before it writes the
+//! environment (it leaves it alone otherwise, e.g. inside the threaded test harness, whose
+//! numbers do not depend on it).
 
 /// The environment variable candle sizes its element-wise pool by.
 pub const CANDLE_THREADS_VAR: &str = "CANDLE_NUM_THREADS";
 
-/// Gives candle's element-wise pool one thread unless [`CANDLE_THREADS_VAR`] is already set
-/// (see the module docs), and returns the value candle will read. It writes the environment:
-/// call it before any other thread of the process starts.
+/// Stack of each rayon worker: the main thread's usual 8 MiB, since [`on_pool`] moves the CLI's
+/// whole command (candle's backward walks its graph recursively) off the main thread.
+pub const WORKER_STACK_BYTES: usize = 8 << 20;
+
+/// Gives candle's element-wise pool one thread unless [`CANDLE_THREADS_VAR`] is already set,
+/// and starts rayon's global pool with [`WORKER_STACK_BYTES`] stacks (threads as
+/// `RAYON_NUM_THREADS` says, default one per core); see the module docs. Returns the value
+/// candle will read, or `None` when it left the environment alone: where the process already
+/// runs other threads (writing the environment would then be unsound) or is not on Linux,
+/// where that cannot be checked.
+pub fn configure() -> Option<String> {
+    let candle = configure_candle();
+    if let Err(e) = rayon::ThreadPoolBuilder::new()
+        .stack_size(WORKER_STACK_BYTES)
+        .build_global()
+    {
+        tracing::debug!("rayon's pool was already started: {e}");
+    }
+    candle
+}
+
 #[allow(unsafe_code)]
-pub fn configure() -> String {
+fn configure_candle() -> Option<String> {
     if let Some(set) = std::env::var_os(CANDLE_THREADS_VAR) {
         let set = set.to_string_lossy().into_owned();
         tracing::debug!(threads = %set, "{CANDLE_THREADS_VAR} kept as set");
-        return set;
+        return Some(set);
     }
-    // SAFETY: called first thing in `main`, before the process starts another thread, so no
-    // other thread reads or writes the environment concurrently (the documented contract).
+    if !single_threaded() {
+        tracing::warn!(
+            "{CANDLE_THREADS_VAR} not set: the process already runs other threads (call \
+             threads::configure first in main)"
+        );
+        return None;
+    }
+    // SAFETY: the process has one thread, this one, so nothing reads or writes the
+    // environment concurrently.
     unsafe { std::env::set_var(CANDLE_THREADS_VAR, "1") };
     tracing::debug!("candle's element-wise pool set to one thread");
-    "1".into()
+    Some("1".into())
+}
+
+/// Whether this process runs exactly one thread (Linux: `Threads:` of `/proc/self/status`);
+/// `false` where that cannot be read.
+fn single_threaded() -> bool {
+    std::fs::read_to_string("/proc/self/status").is_ok_and(|status| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("Threads:"))
+            .is_some_and(|n| n.trim() == "1")
+    })
 }
 
 /// Runs `f` on a worker of rayon's global pool and returns its result (the calling thread
@@ -48,7 +85,9 @@ pub fn configure() -> String {
 /// A parallel op started outside the pool is handed to the pool's queue and its caller blocks
 /// until the workers finish, so every kernel of a pass paid a queue hand-off, a wake-up and a
 /// latch. Started on a worker, the op's first part runs in place and the other worker steals
-/// the rest. The editor's engine thread and the CLI run their work through this. Measured with
+/// the rest. The editor's engine thread and the CLI run their work through this. `f` must not
+/// wait for other rayon work from outside its own parallel calls (a channel fed by a job of
+/// the pool, say): it holds a worker while it waits, and with one worker nothing would run. Measured with
 /// the model benchmark's edit profile (`--only edit`, three alternating pairs, 2 cores): edit
 /// step 38.6 / 39.7 / 43.8 ms from the calling thread, 32.2 / 33.2 / 37.7 ms on the pool.
 pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
@@ -61,6 +100,16 @@ pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
 #[cfg(test)]
 mod tests {
     use super::on_pool;
+
+    #[test]
+    fn the_environment_is_left_alone_once_other_threads_run() {
+        // The harness runs tests on threads of its own: writing the environment is refused.
+        assert!(!super::single_threaded());
+        if std::env::var_os(super::CANDLE_THREADS_VAR).is_none() {
+            assert_eq!(super::configure_candle(), None);
+            assert!(std::env::var_os(super::CANDLE_THREADS_VAR).is_none());
+        }
+    }
 
     #[test]
     fn on_pool_runs_on_a_rayon_worker_and_nests_in_place() {

@@ -17,13 +17,13 @@
 //!   output-gradient channels, accumulated over every output voxel, in passes of one block by 4
 //!   or 6 channels (8 or 12 accumulators), each streaming the block's voxels;
 //! - [`planar_tile`] and [`planar_weight_tile`]: the planar kernels of `avx512.rs` with 8
-//!   voxels (one ymm) per vector: 2 vectors by 6 output channels, and 3 taps by 3
+//!   voxels (one ymm) per vector: 2 vectors by 4 output channels, and 3 taps by 3
 //!   output-gradient channels (or 1 by 6).
 //!
 //! Like `avx512.rs`, this file is `unsafe`: `core::arch` intrinsics on raw pointers inside
 //! `#[target_feature(enable = "avx2,fma")]` functions (with `kernels.rs`, the engine's only
-//! `unsafe` pointer code; `nn/simd.rs` and `allocator.rs` hold the only other `unsafe`: calls
-//! into target-feature functions and into `mallopt`). Safety rests on the same two checks: the CPU supports AVX2 and FMA
+//! `unsafe` pointer code; `nn/simd.rs`, `allocator.rs` and `threads.rs` hold the only other
+//! `unsafe`: calls into target-feature functions, into `mallopt` and one `set_var`). Safety rests on the same two checks: the CPU supports AVX2 and FMA
 //! (`is_x86_feature_detected!`, checked by `forward_kernel`, `weight_kernel` and
 //! `pointwise_kernel` before they hand out a kernel), and every pointer offset a kernel reads
 //! or writes lies inside its slice (asserted per call from the same bounds the
@@ -449,7 +449,7 @@ unsafe fn planar_weight_tile<const TB: usize, const OB: usize>(
 
 /// Voxel vectors and output channels `(nv, ob)` of the planar forward tiles compiled (each
 /// also with one vector, `(1, ob)`). Four channels divide the model's 8, 16, 32 and 48, where
-/// six computed 12, 18 and 36 (a third and an eighth of the multiplies wasted); its 8
+/// six computed 12, 18 and 36 of them (50% and 12.5% more multiplies than needed); its 8
 /// accumulators still cover the FMA latency. `cargo bench --bench nn -- --filter U-Net`,
 /// interleaved builds on the 2-core AMD EPYC machine: forward at batch 1, 16 -> 16 at 16^3,
 /// 94-113 -> 117-126 GFLOP/s, 48 -> 16 114-124 -> 128-131, 32 -> 32 at 8^3 56-91 -> 90-95.

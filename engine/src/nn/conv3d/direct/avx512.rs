@@ -21,9 +21,9 @@
 //!   segments of 16 voxels (the lanes past a row's end masked off).
 //!
 //! This file, its AVX2 counterpart `avx2.rs` (the same kernels for CPUs without AVX-512) and
-//! the wrappers of `kernels.rs` are the engine's only `unsafe` pointer code (`nn/simd.rs` and
-//! `allocator.rs` hold the only other `unsafe`: calls into target-feature functions and into
-//! `mallopt`): `core::arch` intrinsics on raw pointers inside
+//! the wrappers of `kernels.rs` are the engine's only `unsafe` pointer code (`nn/simd.rs`,
+//! `allocator.rs` and `threads.rs` hold the only other `unsafe`: calls into target-feature
+//! functions, into `mallopt` and one `set_var`): `core::arch` intrinsics on raw pointers inside
 //! `#[target_feature(enable = "avx512f")]` functions. It is confined
 //! here because the safe alternatives do not reach gemm speed: the default x86-64 target has no
 //! FMA or AVX, so plain code autovectorises to 4-lane SSE2, and safe SIMD dispatch needs a
