@@ -87,9 +87,10 @@ fn single_threaded() -> bool {
 /// latch. Started on a worker, the op's first part runs in place and the other worker steals
 /// the rest. The editor's engine thread and the CLI run their work through this. `f` must not
 /// wait for other rayon work from outside its own parallel calls (a channel fed by a job of
-/// the pool, say): it holds a worker while it waits, and with one worker nothing would run. Measured with
-/// the model benchmark's edit profile (`--only edit`, three alternating pairs, 2 cores): edit
-/// step 38.6 / 39.7 / 43.8 ms from the calling thread, 32.2 / 33.2 / 37.7 ms on the pool.
+/// the pool, say): it holds a worker while it waits, and with one worker nothing would run.
+/// Measured with the model benchmark's edit profile (`--only edit`, three alternating pairs,
+/// 2 cores): edit step 38.6 / 39.7 / 43.8 ms from the calling thread, 32.2 / 33.2 / 37.7 ms on
+/// the pool.
 pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     if rayon::current_thread_index().is_some() {
         return f();

@@ -53,8 +53,9 @@ enum Moments {
 }
 
 impl Moments {
-    fn zeros(p: &Tensor) -> Result<Self> {
-        if Self::fusable(p) {
+    /// Zero moments for `p`: host vectors where `fuse` and the parameter allows it.
+    fn zeros(p: &Tensor, fuse: bool) -> Result<Self> {
+        if fuse && Self::fusable(p) {
             let n = p.elem_count();
             Ok(Self::Host(Mutex::new((vec![0.0; n], vec![0.0; n]))))
         } else {
@@ -92,28 +93,20 @@ pub struct AdamW {
 impl AdamW {
     /// An optimiser over `params` (name, var), moments at zero.
     pub fn new(params: Vec<(String, Var)>, cfg: AdamWConfig) -> Result<Self> {
-        let moments = params
-            .iter()
-            .map(|(_, p)| Moments::zeros(p.as_tensor()))
-            .collect::<Result<Vec<_>>>()?;
-        Ok(Self {
-            cfg,
-            step: 0,
-            params,
-            moments,
-        })
+        Self::with_moments(params, cfg, true)
     }
 
     /// The same optimiser on the general path's tensor moments, whatever the device (the
     /// fused path's test oracle).
     #[cfg(test)]
     fn new_unfused(params: Vec<(String, Var)>, cfg: AdamWConfig) -> Result<Self> {
+        Self::with_moments(params, cfg, false)
+    }
+
+    fn with_moments(params: Vec<(String, Var)>, cfg: AdamWConfig, fuse: bool) -> Result<Self> {
         let moments = params
             .iter()
-            .map(|(_, p)| {
-                let p = p.as_tensor();
-                Ok(Moments::Tensors(p.zeros_like()?, p.zeros_like()?))
-            })
+            .map(|(_, p)| Moments::zeros(p.as_tensor(), fuse))
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             cfg,
@@ -388,33 +381,25 @@ mod tests {
             let grads = loss.backward().expect("grads");
             opt.step(&grads, cfg.lr, 0.7).expect("step");
         };
-        let max_diff = |a: &Var, b: &Var| -> f32 {
-            let (a, b) = (
-                a.as_tensor().to_vec1::<f32>().expect("a"),
-                b.as_tensor().to_vec1::<f32>().expect("b"),
-            );
+        let max_diff = |a: &[f32], b: &[f32]| {
             a.iter()
-                .zip(&b)
+                .zip(b)
                 .map(|(x, y)| (x - y).abs())
                 .fold(0.0, f32::max)
         };
-        for k in 0..3 {
-            step(&pf, &mut fused, k);
-            step(&pt, &mut ops, k);
-        }
-        assert!(
-            max_diff(&pf, &pt) <= 1e-7,
-            "after 3 steps: {}",
-            max_diff(&pf, &pt)
-        );
-        let moved = pf
-            .as_tensor()
-            .to_vec1::<f32>()
-            .expect("p")
-            .iter()
-            .zip(values(1))
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max);
+        let values_of = |p: &Var| p.as_tensor().to_vec1::<f32>().expect("values");
+        // Steps `ks` on both, then the fused parameter against the oracle's.
+        let both =
+            |pf: &Var, fused: &mut AdamW, pt: &Var, ops: &mut AdamW, ks: std::ops::Range<u64>| {
+                for k in ks.clone() {
+                    step(pf, fused, k);
+                    step(pt, ops, k);
+                }
+                let diff = max_diff(&values_of(pf), &values_of(pt));
+                assert!(diff <= 1e-7, "after steps {ks:?}: {diff}");
+            };
+        both(&pf, &mut fused, &pt, &mut ops, 0..3);
+        let moved = max_diff(&values_of(&pf), &values(1));
         assert!(moved > 0.01, "the parameter moved ({moved})");
         // Resume: the fused moments saved and loaded into a fresh fused optimiser.
         let (pr, mut resumed) = make(true);
@@ -422,14 +407,6 @@ mod tests {
         resumed
             .load_state(&fused.state_tensors(), fused.step_count())
             .expect("loads");
-        for k in 3..5 {
-            step(&pr, &mut resumed, k);
-            step(&pt, &mut ops, k);
-        }
-        assert!(
-            max_diff(&pr, &pt) <= 1e-7,
-            "after resuming: {}",
-            max_diff(&pr, &pt)
-        );
+        both(&pr, &mut resumed, &pt, &mut ops, 3..5);
     }
 }
