@@ -81,6 +81,16 @@ pub struct EvalArgs {
     /// Step budget of our optimisation (default 300).
     #[arg(long)]
     pub max_steps: Option<usize>,
+    /// The composite's step budget of the model (default: the engine's; the lower of this and
+    /// `--max-steps` applies).
+    #[arg(long)]
+    pub max_model_steps: Option<usize>,
+    /// Model calls of the DDIM inversion to x_t (default: the engine's).
+    #[arg(long)]
+    pub inversion_steps: Option<usize>,
+    /// Model calls of the DDIM decode from x_t (default: the engine's).
+    #[arg(long)]
+    pub decode_steps: Option<usize>,
     /// Methods to run, comma-separated (`ours` and `warp` are the earlier names of `model`
     /// and `geometry`).
     #[arg(long, default_value = "composite,model,wavelet,geometry")]
@@ -138,6 +148,15 @@ fn edit_config(args: &EvalArgs) -> EditConfig {
     config.cns.t = args.t;
     if let Some(steps) = args.max_steps {
         config.cns.max_steps = steps;
+    }
+    if let Some(steps) = args.max_model_steps {
+        config.composite.max_model_steps = steps;
+    }
+    if let Some(steps) = args.inversion_steps {
+        config.inversion_steps = steps;
+    }
+    if let Some(steps) = args.decode_steps {
+        config.decode_steps = steps;
     }
     if let Some(steps) = args.refine_steps {
         config.refine_steps = steps;
@@ -442,6 +461,15 @@ fn command_line(args: &EvalArgs) -> String {
     flag("limit", args.limit.map(|v| v.to_string()));
     flag("max-shapes", args.max_shapes.map(|v| v.to_string()));
     flag("max-steps", args.max_steps.map(|v| v.to_string()));
+    flag(
+        "max-model-steps",
+        args.max_model_steps.map(|v| v.to_string()),
+    );
+    flag(
+        "inversion-steps",
+        args.inversion_steps.map(|v| v.to_string()),
+    );
+    flag("decode-steps", args.decode_steps.map(|v| v.to_string()));
     flag("refine-steps", args.refine_steps.map(|v| v.to_string()));
     flag("feature-block", args.feature_block.map(|v| v.to_string()));
     flag("methods", Some(args.methods.clone()));
@@ -528,6 +556,12 @@ mod tests {
             "forward",
             "--max-steps",
             "7",
+            "--max-model-steps",
+            "5",
+            "--inversion-steps",
+            "3",
+            "--decode-steps",
+            "4",
             "--optimize",
             "z",
         ])
@@ -536,6 +570,9 @@ mod tests {
         assert_eq!(config.cns.variables, OptimizedVariables::Z);
         assert_eq!(config.cns.t, 400);
         assert_eq!(config.cns.max_steps, 7);
+        assert_eq!(config.composite.max_model_steps, 5);
+        assert_eq!(config.inversion_steps, 3);
+        assert_eq!(config.decode_steps, 4);
         assert_eq!(config.x_t_method, XtMethod::ForwardNoise);
         assert_eq!(config.preview_every, 0);
     }

@@ -142,8 +142,13 @@ fn default_max_change() -> f32 {
     1.0
 }
 
+/// 30: on the eval suite (48 cases, the shipped bench model, session 18) budgets of 30, 60
+/// and 150 steps gave the same composite on every case (the same model share, every metric
+/// equal to four digits): the stop rules end 37 of the 48 cases by then, and the 11 that ran
+/// past 30 (5 drags at the budget among them) had their model change refused at every
+/// budget. Above 30 the steps cost time only (docs/EVAL.md, "Spending the faster step").
 fn default_max_model_steps() -> usize {
-    60
+    30
 }
 
 impl Default for CompositeSettings {
