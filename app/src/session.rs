@@ -126,6 +126,7 @@ pub fn load_session(dir: &Path) -> Result<Document> {
                 model_volume,
                 denoising_error: None,
                 denoising_gradient: None,
+                shape_energy: None,
             });
         }
         match &mut history {

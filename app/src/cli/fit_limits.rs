@@ -63,13 +63,14 @@ pub fn fit_limits(args: &FitLimitsArgs) -> Result<()> {
         let fit = ModelFit::of(&state, prior.as_ref());
         bar.suspend(|| {
             println!(
-                "{:<40} IoU {:.4}  code distance {}  denoising error {}  code gradient {}",
+                "{:<40} IoU {:.4}  code distance {}  denoising error {}  code gradient {}  relative error {}",
                 split.ids()[i],
                 fit.recon_iou,
                 fit.code_distance.map_or("-".into(), |d| format!("{d:.3}")),
                 fit.denoising_error
                     .map_or("-".into(), |e| format!("{e:.4}")),
-                fit.code_gradient.map_or("-".into(), |g| format!("{g:.5}"))
+                fit.code_gradient.map_or("-".into(), |g| format!("{g:.5}")),
+                fit.relative_error.map_or("-".into(), |r| format!("{r:.4}"))
             )
         });
         fits.push(fit);
@@ -103,6 +104,15 @@ pub fn fit_limits(args: &FitLimitsArgs) -> Result<()> {
         limits
             .max_code_gradient
             .map_or("-".into(), |g| format!("{g:.5}")),
+    );
+    println!(
+        "relative error median {}, limit {}",
+        limits
+            .median_relative_error
+            .map_or("-".into(), |r| format!("{r:.4}")),
+        limits
+            .max_relative_error
+            .map_or("-".into(), |r| format!("{r:.4}")),
     );
     let outside = fits.iter().filter(|f| limits.judge(f).is_some()).count();
     println!(

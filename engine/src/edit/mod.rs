@@ -143,6 +143,9 @@ pub struct ShapeState {
     /// The gradient of that error with respect to the code (`z_dim` values, measured with
     /// it): how hard the shape pulls at its code ([`model_fit::ModelFit::code_gradient`]).
     pub denoising_gradient: Option<Vec<f32>>,
+    /// How much shape the model's coarse volume of it holds, measured with the error
+    /// ([`crate::model::weights::ShapeModel::shape_energy`]).
+    pub shape_energy: Option<f64>,
 }
 
 impl ShapeState {
@@ -157,6 +160,7 @@ impl ShapeState {
             model_volume,
             denoising_error: None,
             denoising_gradient: None,
+            shape_energy: None,
         }
     }
 }
@@ -330,6 +334,7 @@ impl EditEngine {
             &model_fit::FIT_TIMESTEPS,
             model_fit::FIT_SEED,
         )?;
+        let shape_energy = self.model.shape_energy(&x0)?;
         let z = self.refine_z(&x0, &z0, &mut || tick(on_step))?;
         let x_t = self.x_t_of(&x0, &z, &mut || tick(on_step))?;
         let latent = ShapeLatent {
@@ -341,6 +346,7 @@ impl EditEngine {
         Ok(ShapeState {
             denoising_error: Some(denoising_error),
             denoising_gradient: Some(denoising_gradient),
+            shape_energy: Some(shape_energy),
             ..ShapeState::new(latent, tsdf, Arc::new(model_volume))
         })
     }

@@ -17,11 +17,20 @@
 //! the load). The encoder's own code distance is reported but not judged where the pull is
 //! measured: it catches only what the denoising error catches.
 //!
+//! Session 19: a v-prediction model denoises small, smooth shapes as easily as its median
+//! bench (the airplane: denoising error 0.122 against the validation median 0.116, its pull
+//! 0.58 of the limit), so neither measure calls it unfamiliar. The denoising error as a share
+//! of what the shape holds (its [`ModelFit::relative_error`]: the error over the coarse
+//! volume's distance from an empty one, the same load's numbers, no model call) does: the
+//! airplane 0.284 against the limit 0.198 (median 0.141), while the torus and the gear are
+//! caught by the error itself (`examples/familiarity_sweep.rs` compares the candidates: per
+//! timestep, with the prior's mean code, a DDIM round trip, the worst cells).
+//!
 //! The limits are not guessed: `cns-edit fit-limits` loads every validation shape (never
 //! trained on) through the editor's own load path and writes [`FitLimits`] into the model
 //! folder ([`LIMITS_FILE`]) from the spread it measured. A shape is unfamiliar when its IoU is
-//! below what all but [`TAIL`] of the validation shapes reach, or its denoising error or its
-//! code's pull is above all but that share of theirs.
+//! below what all but [`TAIL`] of the validation shapes reach, or its denoising error, its
+//! code's pull or its relative error is above all but that share of theirs.
 
 use std::path::Path;
 
@@ -42,7 +51,7 @@ pub const FIT_TIMESTEPS: [usize; 6] = [25, 75, 150, 250, 400, 600];
 /// The seed of the denoising error's noise (fixed: the same shape always measures the same).
 pub const FIT_SEED: u64 = 7;
 
-/// The share of validation shapes each limit lets fall outside (so at most three times this
+/// The share of validation shapes each limit lets fall outside (so at most four times this
 /// share of shapes like the training data is called unfamiliar; `fit-limits` prints how many
 /// of the validation shapes are).
 pub const TAIL: f64 = 0.025;
@@ -63,6 +72,12 @@ pub struct ModelFit {
     /// [`ShapeState::denoising_gradient`]), when the model has a prior.
     #[serde(default)]
     pub code_gradient: Option<f64>,
+    /// The denoising error over the shape's energy ([`ShapeState::shape_energy`]): the share
+    /// of what the shape holds that the model fails to explain. A small, smooth shape has a
+    /// small error whatever the model knows (an airplane's thin wing on a bar denoises as
+    /// easily as a median bench for the v-prediction model); over its energy it does not.
+    #[serde(default)]
+    pub relative_error: Option<f64>,
 }
 
 impl ModelFit {
@@ -80,6 +95,11 @@ impl ModelFit {
                     .as_ref()
                     .and_then(|g| p.whitened_norm(g))
             }),
+            relative_error: state
+                .denoising_error
+                .zip(state.shape_energy)
+                .filter(|&(_, energy)| energy > 0.0)
+                .map(|(error, energy)| error / energy),
         }
     }
 }
@@ -109,6 +129,13 @@ pub struct FitLimits {
     /// See [`Self::median_recon_iou`].
     #[serde(default)]
     pub median_code_gradient: Option<f64>,
+    /// Shapes whose denoising error is a larger share of their energy than this are
+    /// unfamiliar (none when not measured).
+    #[serde(default)]
+    pub max_relative_error: Option<f64>,
+    /// See [`Self::median_recon_iou`].
+    #[serde(default)]
+    pub median_relative_error: Option<f64>,
 }
 
 impl FitLimits {
@@ -125,6 +152,8 @@ impl FitLimits {
         let with_errors = errors.len() == fits.len();
         let pulls: Vec<f64> = fits.iter().filter_map(|f| f.code_gradient).collect();
         let with_pulls = pulls.len() == fits.len();
+        let relative: Vec<f64> = fits.iter().filter_map(|f| f.relative_error).collect();
+        let with_relative = relative.len() == fits.len();
         Ok(FitLimits {
             min_recon_iou: quantile(&ious, TAIL),
             // The code's pull replaces its distance where both are measured: the distance
@@ -139,6 +168,8 @@ impl FitLimits {
             median_denoising_error: with_errors.then(|| quantile(&errors, 0.5)),
             max_code_gradient: with_pulls.then(|| quantile(&pulls, 1.0 - TAIL)),
             median_code_gradient: with_pulls.then(|| quantile(&pulls, 0.5)),
+            max_relative_error: with_relative.then(|| quantile(&relative, 1.0 - TAIL)),
+            median_relative_error: with_relative.then(|| quantile(&relative, 0.5)),
         })
     }
 
@@ -184,6 +215,17 @@ impl FitLimits {
                 self.median_code_gradient.unwrap_or(f64::NAN)
             ));
         }
+        if let (Some(r), Some(max)) = (fit.relative_error, self.max_relative_error)
+            && r > max
+        {
+            why.push(format!(
+                "its denoising error is {r:.3} of what the shape holds (its distance from an \
+                 empty volume), above the {max:.3} of {:.1}% of its validation shapes (median \
+                 {:.3})",
+                PERCENT,
+                self.median_relative_error.unwrap_or(f64::NAN)
+            ));
+        }
         (!why.is_empty()).then(|| why.join("; "))
     }
 
@@ -200,16 +242,18 @@ impl FitLimits {
         let finite = limits.min_recon_iou.is_finite()
             && limits.max_code_distance.is_none_or(f64::is_finite)
             && limits.max_denoising_error.is_none_or(f64::is_finite)
-            && limits.max_code_gradient.is_none_or(f64::is_finite);
+            && limits.max_code_gradient.is_none_or(f64::is_finite)
+            && limits.max_relative_error.is_none_or(f64::is_finite);
         if !finite || !(0.0..=1.0).contains(&limits.min_recon_iou) {
             return Err(Error::import(
                 &path,
                 format!(
-                    "min_recon_iou must lie in [0, 1] and the other limits be finite (got {}, {:?}, {:?}, {:?})",
+                    "min_recon_iou must lie in [0, 1] and the other limits be finite (got {}, {:?}, {:?}, {:?}, {:?})",
                     limits.min_recon_iou,
                     limits.max_code_distance,
                     limits.max_denoising_error,
-                    limits.max_code_gradient
+                    limits.max_code_gradient,
+                    limits.max_relative_error
                 ),
             ));
         }
@@ -245,6 +289,7 @@ mod tests {
             code_distance: Some(code_distance),
             denoising_error: Some(0.1),
             code_gradient: None,
+            relative_error: None,
         }
     }
 
@@ -307,6 +352,7 @@ mod tests {
             code_distance: None,
             denoising_error: None,
             code_gradient: None,
+            relative_error: None,
         }])
         .unwrap();
         assert_eq!(no_prior.max_code_distance, None);
@@ -322,6 +368,51 @@ mod tests {
         let old: FitLimits = serde_json::from_value(old).unwrap();
         assert_eq!(old.max_code_gradient, None);
         assert_eq!(old.judge(&pulling), None);
+    }
+
+    #[test]
+    fn the_relative_error_is_judged_where_measured() {
+        // 41 shapes: relative error 0.10 ..= 0.30 in steps of 0.005.
+        let fits: Vec<ModelFit> = (0..=40)
+            .map(|i| ModelFit {
+                relative_error: Some(0.1 + 0.005 * i as f64),
+                ..fit(0.9, 1.0)
+            })
+            .collect();
+        let limits = FitLimits::from_fits(&fits).unwrap();
+        assert!((limits.max_relative_error.unwrap() - 0.295).abs() < 1e-9);
+        assert!((limits.median_relative_error.unwrap() - 0.2).abs() < 1e-9);
+        // A shape of small error but smaller energy: called unfamiliar by this measure alone.
+        let thin = ModelFit {
+            relative_error: Some(0.6),
+            ..fit(0.97, 1.0)
+        };
+        let why = limits.judge(&thin).expect("relative error above the limit");
+        assert!(
+            why.contains("0.600 of what the shape holds") && !why.contains("IoU"),
+            "{why}"
+        );
+        assert_eq!(
+            limits.judge(&ModelFit {
+                relative_error: Some(0.2),
+                ..thin
+            }),
+            None
+        );
+        // A limit file without the measure judges without it.
+        let mut old = serde_json::to_value(&limits).unwrap();
+        let map = old.as_object_mut().unwrap();
+        map.remove("max_relative_error");
+        map.remove("median_relative_error");
+        let old: FitLimits = serde_json::from_value(old).unwrap();
+        assert_eq!(old.judge(&thin), None);
+        // One shape without it (e.g. a restored session's): no limit is set.
+        let mut partial = fits.clone();
+        partial[0].relative_error = None;
+        assert_eq!(
+            FitLimits::from_fits(&partial).unwrap().max_relative_error,
+            None
+        );
     }
 
     #[test]

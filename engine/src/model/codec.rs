@@ -52,6 +52,23 @@ impl ShapeModel {
         Tensor::from_vec(coarse, (1, c, s, s, s), device).map_err(cerr)
     }
 
+    /// How much shape a normalised coarse volume `x0` holds: its mean squared distance from
+    /// the coarse volume of an empty TSDF (every sample at the truncation, outside), in the
+    /// model's normalised units. The scale the denoising error is judged in
+    /// ([`crate::edit::model_fit::ModelFit::relative_error`]): a small, smooth shape is easy to
+    /// denoise whatever the model knows.
+    pub fn shape_energy(&self, x0: &Tensor) -> Result<f64> {
+        let rep = &self.config.representation;
+        let empty = Volume::filled(rep.resolution, rep.truncation);
+        let empty = self.coarse_of(&empty, x0.device())?;
+        let energy = (x0 - empty)
+            .and_then(|d| d.sqr())
+            .and_then(|d| d.mean_all())
+            .and_then(|d| d.to_scalar::<f32>())
+            .map_err(cerr)?;
+        Ok(f64::from(energy))
+    }
+
     /// The code z (`[1, z_dim]`) of a normalised coarse volume.
     pub fn encode(&self, x0: &Tensor) -> Result<Tensor> {
         self.encoder.forward(x0).map_err(cerr)
@@ -133,6 +150,22 @@ mod tests {
         assert_eq!(decoded.n, 64);
         let iou = crate::measure::iou(&decoded, &sphere);
         assert!(iou > 0.95, "coarse sphere IoU {iou}");
+        // The shape energy: none for an empty volume, more for a larger shape.
+        let truncation = model.config.representation.truncation;
+        let empty = model
+            .coarse_of(&Volume::filled(64, truncation), &dev)
+            .expect("coarse");
+        assert_eq!(model.shape_energy(&empty).expect("energy"), 0.0);
+        let small = Volume::from_fn(64, |i, j, k| {
+            primitives::sphere_sdf(proto.cell_center(i, j, k), glam::Vec3::ZERO, 0.25)
+                .clamp(-truncation, truncation)
+        });
+        let small = model.coarse_of(&small, &dev).expect("coarse");
+        let (e_small, e_large) = (
+            model.shape_energy(&small).expect("energy"),
+            model.shape_energy(&x0).expect("energy"),
+        );
+        assert!(0.0 < e_small && e_small < e_large, "{e_small} {e_large}");
         // Without statistics the model refuses clearly.
         let bare = ShapeModel::from_var_builder(
             VarBuilder::from_varmap(&VarMap::new(), DType::F32, &dev),

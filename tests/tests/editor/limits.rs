@@ -5,7 +5,9 @@
 //! sets the Result to geometry only. Opening a bench of the validation split does not. The
 //! model runs with its default settings, the ones the limits were measured with. (A machined
 //! bracket falls inside the limits: the bench model explains it as well as its harder
-//! validation benches; see `edit::model_fit`.) Skipped
+//! validation benches; see `edit::model_fit`, which also tells which measure catches which:
+//! for the v-prediction model the denoising error catches the torus and the gear, its share
+//! of the shape's energy the airplane.) Skipped
 //! without a wgpu adapter, the model or (for the bench) the shared data, listed by
 //! `scripts/test.sh`, or failing when `CNS_REQUIRE_GPU` / `CNS_REQUIRE_MODEL` /
 //! `CNS_REQUIRE_DATA` is set.
