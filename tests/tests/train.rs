@@ -319,20 +319,22 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
     );
 }
 
-/// `--init-model` + `--only diffusion --prediction v --timesteps uniform`: the shipped
-/// eps-model fine-tuned to v; the export says v, keeps the detail decoder bit for bit and the
-/// model's coarse statistics, and changes the U-Net. `--only diffusion` without a model is
-/// refused.
+/// `--init-model` + `--only diffusion --prediction v --timesteps uniform`: an eps-model (the
+/// shipped chair model; the bench model is a v-model since session 19) fine-tuned to v; the
+/// export says v, keeps the detail decoder bit for bit and the model's coarse statistics, and
+/// changes the U-Net. `--only diffusion` without a model is refused.
 #[test]
 #[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
-fn fine_tune_the_shipped_model_to_v_prediction() {
-    let Some(data) = shared_data("fine_tune_the_shipped_model_to_v_prediction") else {
+fn fine_tune_an_eps_model_to_v_prediction() {
+    let Some(data) = shared_data("fine_tune_an_eps_model_to_v_prediction") else {
         return;
     };
     let tmp = tempfile::tempdir().expect("tempdir");
-    let shipped = shipped_bench();
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/chair");
     let out = tmp.path().join("v-run");
     let args = [
+        "--category",
+        "chair",
         "--only",
         "diffusion",
         "--prediction",
