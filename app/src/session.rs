@@ -125,7 +125,6 @@ pub fn load_session(dir: &Path) -> Result<Document> {
                 mesh: state.mesh,
                 model_volume,
                 denoising_error: None,
-                denoising_gradient: None,
                 shape_energy: None,
             });
         }

@@ -63,13 +63,12 @@ pub fn fit_limits(args: &FitLimitsArgs) -> Result<()> {
         let fit = ModelFit::of(&state, prior.as_ref());
         bar.suspend(|| {
             println!(
-                "{:<40} IoU {:.4}  code distance {}  denoising error {}  code gradient {}  relative error {}",
+                "{:<40} IoU {:.4}  code distance {}  denoising error {}  relative error {}",
                 split.ids()[i],
                 fit.recon_iou,
                 fit.code_distance.map_or("-".into(), |d| format!("{d:.3}")),
                 fit.denoising_error
                     .map_or("-".into(), |e| format!("{e:.4}")),
-                fit.code_gradient.map_or("-".into(), |g| format!("{g:.5}")),
                 fit.relative_error.map_or("-".into(), |r| format!("{r:.4}"))
             )
         });
@@ -91,22 +90,13 @@ pub fn fit_limits(args: &FitLimitsArgs) -> Result<()> {
             .map_or("-".into(), |d| format!("{d:.3}")),
     );
     println!(
-        "denoising error median {}, limit {}; code gradient median {}, limit {}",
+        "denoising error median {}, limit {}; relative error median {}, limit {}",
         limits
             .median_denoising_error
             .map_or("-".into(), |e| format!("{e:.4}")),
         limits
             .max_denoising_error
             .map_or("-".into(), |e| format!("{e:.4}")),
-        limits
-            .median_code_gradient
-            .map_or("-".into(), |g| format!("{g:.5}")),
-        limits
-            .max_code_gradient
-            .map_or("-".into(), |g| format!("{g:.5}")),
-    );
-    println!(
-        "relative error median {}, limit {}",
         limits
             .median_relative_error
             .map_or("-".into(), |r| format!("{r:.4}")),

@@ -101,7 +101,7 @@ pub fn encode(args: &EncodeArgs) -> Result<()> {
     let state = load_input(&engine, &args.input, args.res)?;
     let (measured, unfamiliar) = fit.judge(&state);
     println!(
-        "model fit: reconstruction IoU {:.4}, code distance {}, denoising error {}, code gradient {}, relative error {}",
+        "model fit: reconstruction IoU {:.4}, code distance {}, denoising error {}, relative error {}",
         measured.recon_iou,
         measured
             .code_distance
@@ -109,9 +109,6 @@ pub fn encode(args: &EncodeArgs) -> Result<()> {
         measured
             .denoising_error
             .map_or("-".into(), |e| format!("{e:.4}")),
-        measured
-            .code_gradient
-            .map_or("-".into(), |g| format!("{g:.5}")),
         measured
             .relative_error
             .map_or("-".into(), |r| format!("{r:.4}"))

@@ -140,9 +140,6 @@ pub struct ShapeState {
     /// loaded ([`model_fit::FIT_TIMESTEPS`]); `None` for states made otherwise (edits,
     /// decoded latents).
     pub denoising_error: Option<f64>,
-    /// The gradient of that error with respect to the code (`z_dim` values, measured with
-    /// it): how hard the shape pulls at its code ([`model_fit::ModelFit::code_gradient`]).
-    pub denoising_gradient: Option<Vec<f32>>,
     /// How much shape the model's coarse volume of it holds, measured with the error
     /// ([`crate::model::weights::ShapeModel::shape_energy`]).
     pub shape_energy: Option<f64>,
@@ -159,7 +156,6 @@ impl ShapeState {
             mesh,
             model_volume,
             denoising_error: None,
-            denoising_gradient: None,
             shape_energy: None,
         }
     }
@@ -328,12 +324,9 @@ impl EditEngine {
         let model_input = tsdf.resampled(self.layout.resolution);
         let x0 = self.model.coarse_of(&model_input, &self.device)?;
         let z0 = self.model.encode(&x0)?;
-        let (denoising_error, denoising_gradient) = self.model.denoising_error_and_gradient(
-            &x0,
-            &z0,
-            &model_fit::FIT_TIMESTEPS,
-            model_fit::FIT_SEED,
-        )?;
+        let denoising_error =
+            self.model
+                .denoising_error(&x0, &z0, &model_fit::FIT_TIMESTEPS, model_fit::FIT_SEED)?;
         let shape_energy = self.model.shape_energy(&x0)?;
         let z = self.refine_z(&x0, &z0, &mut || tick(on_step))?;
         let x_t = self.x_t_of(&x0, &z, &mut || tick(on_step))?;
@@ -345,7 +338,6 @@ impl EditEngine {
             self.decode_volume(&x_t, &z, self.config.cns.t, &mut || tick(on_step))?;
         Ok(ShapeState {
             denoising_error: Some(denoising_error),
-            denoising_gradient: Some(denoising_gradient),
             shape_energy: Some(shape_energy),
             ..ShapeState::new(latent, tsdf, Arc::new(model_volume))
         })

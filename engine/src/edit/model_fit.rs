@@ -14,8 +14,7 @@
 //! and a gear (0.237, pull 0.0050) fall outside. The pull replaced the distance of a code the
 //! z refinement had moved for ten steps, which told the airplane apart by 4.5% where the pull
 //! does by 13% (`examples/fit_sweep.rs`, docs/EVAL.md), and let the refinement go (1.2 s of
-//! the load). The encoder's own code distance is reported but not judged where the pull is
-//! measured: it catches only what the denoising error catches.
+//! the load).
 //!
 //! Session 19: a v-prediction model denoises small, smooth shapes as easily as its median
 //! bench (the airplane: denoising error 0.122 against the validation median 0.116, its pull
@@ -24,13 +23,19 @@
 //! volume's distance from an empty one, the same load's numbers, no model call) does: the
 //! airplane 0.284 against the limit 0.198 (median 0.141), while the torus and the gear are
 //! caught by the error itself (`examples/familiarity_sweep.rs` compares the candidates: per
-//! timestep, with the prior's mean code, a DDIM round trip, the worst cells).
+//! timestep, with the prior's mean code, a DDIM round trip, the worst cells). The same holds
+//! for the eps-model (torus and gear by the error, the airplane by the relative error, 0.260
+//! against 0.183), so the pull caught nothing the two others miss on either model and only
+//! added validation shapes called unfamiliar (11 of 134 with it on the eps-model, 9 without;
+//! 9 and 8 on the v-model): it is gone, and with it the load's backward pass. The encoder's
+//! own code distance is reported, and judged only for a model whose limits have no denoising
+//! error: it catches only what the denoising error catches.
 //!
 //! The limits are not guessed: `cns-edit fit-limits` loads every validation shape (never
 //! trained on) through the editor's own load path and writes [`FitLimits`] into the model
 //! folder ([`LIMITS_FILE`]) from the spread it measured. A shape is unfamiliar when its IoU is
-//! below what all but [`TAIL`] of the validation shapes reach, or its denoising error, its
-//! code's pull or its relative error is above all but that share of theirs.
+//! below what all but [`TAIL`] of the validation shapes reach, or its denoising error or its
+//! relative error is above all but that share of theirs.
 
 use std::path::Path;
 
@@ -51,7 +56,7 @@ pub const FIT_TIMESTEPS: [usize; 6] = [25, 75, 150, 250, 400, 600];
 /// The seed of the denoising error's noise (fixed: the same shape always measures the same).
 pub const FIT_SEED: u64 = 7;
 
-/// The share of validation shapes each limit lets fall outside (so at most four times this
+/// The share of validation shapes each limit lets fall outside (so at most three times this
 /// share of shapes like the training data is called unfamiliar; `fit-limits` prints how many
 /// of the validation shapes are).
 pub const TAIL: f64 = 0.025;
@@ -67,11 +72,6 @@ pub struct ModelFit {
     /// The denoising error at load ([`ShapeState::denoising_error`]).
     #[serde(default)]
     pub denoising_error: Option<f64>,
-    /// How hard the shape pulls at its code: the gradient of the denoising error with respect
-    /// to the code, in the prior's units ([`LatentPrior::whitened_norm`] of
-    /// [`ShapeState::denoising_gradient`]), when the model has a prior.
-    #[serde(default)]
-    pub code_gradient: Option<f64>,
     /// The denoising error over the shape's energy ([`ShapeState::shape_energy`]): the share
     /// of what the shape holds that the model fails to explain. A small, smooth shape has a
     /// small error whatever the model knows (an airplane's thin wing on a bar denoises as
@@ -89,12 +89,6 @@ impl ModelFit {
             recon_iou: measure::iou(&shape, model),
             code_distance: prior.and_then(|p| p.code_distance(&state.latent.z)),
             denoising_error: state.denoising_error,
-            code_gradient: prior.and_then(|p| {
-                state
-                    .denoising_gradient
-                    .as_ref()
-                    .and_then(|g| p.whitened_norm(g))
-            }),
             relative_error: state
                 .denoising_error
                 .zip(state.shape_energy)
@@ -123,12 +117,6 @@ pub struct FitLimits {
     /// See [`Self::median_recon_iou`].
     #[serde(default)]
     pub median_denoising_error: Option<f64>,
-    /// Shapes pulling harder at their code than this are unfamiliar (none when not measured).
-    #[serde(default)]
-    pub max_code_gradient: Option<f64>,
-    /// See [`Self::median_recon_iou`].
-    #[serde(default)]
-    pub median_code_gradient: Option<f64>,
     /// Shapes whose denoising error is a larger share of their energy than this are
     /// unfamiliar (none when not measured).
     #[serde(default)]
@@ -150,24 +138,20 @@ impl FitLimits {
         let with_distances = distances.len() == fits.len();
         let errors: Vec<f64> = fits.iter().filter_map(|f| f.denoising_error).collect();
         let with_errors = errors.len() == fits.len();
-        let pulls: Vec<f64> = fits.iter().filter_map(|f| f.code_gradient).collect();
-        let with_pulls = pulls.len() == fits.len();
         let relative: Vec<f64> = fits.iter().filter_map(|f| f.relative_error).collect();
         let with_relative = relative.len() == fits.len();
         Ok(FitLimits {
             min_recon_iou: quantile(&ious, TAIL),
-            // The code's pull replaces its distance where both are measured: the distance
-            // only told the unfamiliar apart for a code the z refinement had moved, and as a
-            // fourth measure it would call more shapes like the training data unfamiliar.
-            max_code_distance: (with_distances && !with_pulls)
+            // The denoising error replaces the code's distance where both are measured: the
+            // distance only catches what the error catches, and as one more measure it would
+            // call more shapes like the training data unfamiliar.
+            max_code_distance: (with_distances && !with_errors)
                 .then(|| quantile(&distances, 1.0 - TAIL)),
             shapes: fits.len(),
             median_recon_iou: quantile(&ious, 0.5),
             median_code_distance: with_distances.then(|| quantile(&distances, 0.5)),
             max_denoising_error: with_errors.then(|| quantile(&errors, 1.0 - TAIL)),
             median_denoising_error: with_errors.then(|| quantile(&errors, 0.5)),
-            max_code_gradient: with_pulls.then(|| quantile(&pulls, 1.0 - TAIL)),
-            median_code_gradient: with_pulls.then(|| quantile(&pulls, 0.5)),
             max_relative_error: with_relative.then(|| quantile(&relative, 1.0 - TAIL)),
             median_relative_error: with_relative.then(|| quantile(&relative, 0.5)),
         })
@@ -204,17 +188,6 @@ impl FitLimits {
                 self.median_denoising_error.unwrap_or(f64::NAN)
             ));
         }
-        if let (Some(g), Some(max)) = (fit.code_gradient, self.max_code_gradient)
-            && g > max
-        {
-            why.push(format!(
-                "the shape pulls at its code with strength {g:.4} (the denoising error's \
-                 gradient), beyond the {max:.4} of {:.1}% of its validation shapes (median \
-                 {:.4})",
-                PERCENT,
-                self.median_code_gradient.unwrap_or(f64::NAN)
-            ));
-        }
         if let (Some(r), Some(max)) = (fit.relative_error, self.max_relative_error)
             && r > max
         {
@@ -242,17 +215,15 @@ impl FitLimits {
         let finite = limits.min_recon_iou.is_finite()
             && limits.max_code_distance.is_none_or(f64::is_finite)
             && limits.max_denoising_error.is_none_or(f64::is_finite)
-            && limits.max_code_gradient.is_none_or(f64::is_finite)
             && limits.max_relative_error.is_none_or(f64::is_finite);
         if !finite || !(0.0..=1.0).contains(&limits.min_recon_iou) {
             return Err(Error::import(
                 &path,
                 format!(
-                    "min_recon_iou must lie in [0, 1] and the other limits be finite (got {}, {:?}, {:?}, {:?}, {:?})",
+                    "min_recon_iou must lie in [0, 1] and the other limits be finite (got {}, {:?}, {:?}, {:?})",
                     limits.min_recon_iou,
                     limits.max_code_distance,
                     limits.max_denoising_error,
-                    limits.max_code_gradient,
                     limits.max_relative_error
                 ),
             ));
@@ -287,15 +258,15 @@ mod tests {
         ModelFit {
             recon_iou,
             code_distance: Some(code_distance),
-            denoising_error: Some(0.1),
-            code_gradient: None,
+            denoising_error: None,
             relative_error: None,
         }
     }
 
     #[test]
     fn limits_come_from_the_tails_and_judge_both_measures() {
-        // 41 shapes: IoU 0.60 ..= 1.00 in steps of 0.01, distances 1.0 ..= 3.0.
+        // 41 shapes: IoU 0.60 ..= 1.00 in steps of 0.01, distances 1.0 ..= 3.0 (no denoising
+        // error: a model without the diffusion measures, judged by its code's distance).
         let fits: Vec<ModelFit> = (0..=40)
             .map(|i| fit(0.6 + 0.01 * i as f64, 1.0 + 0.05 * i as f64))
             .collect();
@@ -303,71 +274,62 @@ mod tests {
         assert!((limits.min_recon_iou - 0.61).abs() < 1e-9, "{limits:?}");
         assert!((limits.max_code_distance.unwrap() - 2.95).abs() < 1e-9);
         assert!((limits.median_recon_iou - 0.8).abs() < 1e-9);
+        assert_eq!(limits.max_denoising_error, None);
         assert_eq!(limits.judge(&fit(0.8, 2.0)), None);
         let low = limits.judge(&fit(0.4, 2.0)).expect("IoU below the limit");
         assert!(low.contains("IoU 0.40") && !low.contains("code"), "{low}");
         let far = limits.judge(&fit(0.9, 5.0)).expect("code beyond the limit");
         assert!(far.contains("5.00") && !far.contains("IoU"), "{far}");
         assert!(limits.judge(&fit(0.4, 5.0)).unwrap().contains("; "));
+        // Where the denoising error is measured it is judged, and the code's distance is not.
+        let with_error: Vec<ModelFit> = fits
+            .iter()
+            .enumerate()
+            .map(|(i, f)| ModelFit {
+                denoising_error: Some(0.1 * (1.0 + 0.05 * i as f64)),
+                ..*f
+            })
+            .collect();
+        let error_limits = FitLimits::from_fits(&with_error).unwrap();
+        assert_eq!(error_limits.max_code_distance, None);
+        assert!((error_limits.max_denoising_error.unwrap() - 0.295).abs() < 1e-9);
+        assert!(error_limits.median_code_distance.is_some());
         let noisy = ModelFit {
             denoising_error: Some(0.5),
             ..fit(0.9, 2.0)
         };
-        let why = limits
+        let why = error_limits
             .judge(&noisy)
             .expect("denoising error above the limit");
-        assert!(why.contains("denoising error 0.500"), "{why}");
-        // Where the code's pull is measured it is judged, and the code's distance is not.
-        let with_pull: Vec<ModelFit> = fits
-            .iter()
-            .enumerate()
-            .map(|(i, f)| ModelFit {
-                code_gradient: Some(0.001 * (1.0 + 0.05 * i as f64)),
-                ..*f
-            })
-            .collect();
-        let pull_limits = FitLimits::from_fits(&with_pull).unwrap();
-        assert_eq!(pull_limits.max_code_distance, None);
-        assert!((pull_limits.max_code_gradient.unwrap() - 0.00295).abs() < 1e-9);
-        assert!(pull_limits.median_code_distance.is_some());
-        let pulling = ModelFit {
-            code_gradient: Some(0.01),
-            ..fit(0.9, 2.0)
-        };
-        let why = pull_limits
-            .judge(&pulling)
-            .expect("gradient above the limit");
         assert!(
-            why.contains("pulls at its code with strength 0.0100") && !why.contains("IoU"),
+            why.contains("denoising error 0.500") && !why.contains("IoU"),
             "{why}"
         );
-        let far_but_calm = ModelFit {
-            code_gradient: Some(0.001),
+        let far_but_explained = ModelFit {
+            denoising_error: Some(0.1),
             ..fit(0.9, 50.0)
         };
-        assert_eq!(pull_limits.judge(&far_but_calm), None);
-        // Without a prior only the IoU is judged.
+        assert_eq!(error_limits.judge(&far_but_explained), None);
+        // Without a prior or the diffusion measures only the IoU is judged.
         let no_prior = FitLimits::from_fits(&[ModelFit {
             recon_iou: 0.9,
             code_distance: None,
             denoising_error: None,
-            code_gradient: None,
             relative_error: None,
         }])
         .unwrap();
         assert_eq!(no_prior.max_code_distance, None);
         assert_eq!(no_prior.judge(&fit(0.95, 100.0)), None);
         assert_eq!(no_prior.max_denoising_error, None);
-        assert_eq!(no_prior.max_code_gradient, None);
+        assert_eq!(no_prior.max_relative_error, None);
         assert!(FitLimits::from_fits(&[]).is_err());
-        // Limits written before the gradient was measured still load, without that limit.
-        let mut old = serde_json::to_value(&pull_limits).unwrap();
+        // Limits written when the code's pull was judged (sessions 15-18) still load, without it.
+        let mut old = serde_json::to_value(&error_limits).unwrap();
         let map = old.as_object_mut().unwrap();
-        map.remove("max_code_gradient");
-        map.remove("median_code_gradient");
+        map.insert("max_code_gradient".into(), serde_json::json!(0.004));
+        map.insert("median_code_gradient".into(), serde_json::json!(0.001));
         let old: FitLimits = serde_json::from_value(old).unwrap();
-        assert_eq!(old.max_code_gradient, None);
-        assert_eq!(old.judge(&pulling), None);
+        assert_eq!(old, error_limits);
     }
 
     #[test]
