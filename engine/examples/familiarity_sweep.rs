@@ -1,19 +1,20 @@
 //! Candidate familiarity measures, one table (issue 16: a v-prediction model explains an
-//! airplane and a gear as well as its validation benches by the load's one-pass measures, so
-//! the honest limits need one that still tells them apart).
+//! airplane as well as its validation benches by the load's one-pass measures, so the honest
+//! limits need one that still tells it apart).
 //!
-//! For every validation shape (decoded from the dataset cache, as `cns-edit fit-limits` loads
-//! it) and for shapes the model must call unfamiliar (the limits test's torus, airplane and
-//! gear) or must not (the shipped demo bench), at the editor's 128^3, each candidate measure:
-//! the denoising error at each timestep of [`TIMESTEPS`] alone (eps units, `--seeds` noises
-//! each), with the encoder's code and with the prior's mean code, their ratio (how much of
-//! the error the shape's own code explains), and the DDIM round trip from t (noise the coarse
-//! volume to t with a fixed noise, denoise in `--round-steps` calls with the encoder's code:
-//! the mean squared distance to where it started), the worst cells of the load's error, the
-//! shape's energy and the error over it (the load's
-//! [`cns_edit_engine::edit::model_fit::ModelFit::relative_error`]). Prints, per measure, the limit `fit-limits`
-//! would write (all but `TAIL` of the validation shapes within it), the median, and each
-//! other shape's value over the limit (above 1: called unfamiliar).
+//! For every validation shape of `shapenet-bench` (a bench model's; decoded from the dataset
+//! cache, as `cns-edit fit-limits` loads it) and for shapes the model must call unfamiliar
+//! (the limits test's torus, airplane and gear) or must not (the shipped demo bench), at the
+//! editor's 128^3, each candidate measure: the denoising error at each timestep of
+//! [`TIMESTEPS`] alone (eps units, `--seeds` noises each), with the encoder's code and with
+//! the prior's mean code, their ratio (how much of the error the shape's own code explains),
+//! the DDIM round trip from t (noise the coarse volume to t with a fixed noise, denoise in
+//! `--round-steps` calls with the encoder's code: the mean squared distance to where it
+//! started), the worst cells of a denoising error, the shape's energy and the load's error
+//! over it (the load's [`cns_edit_engine::edit::model_fit::ModelFit::relative_error`]).
+//! Prints, per measure, the limit `fit-limits` would write (all but `TAIL` of the validation
+//! shapes within it), the median, and each other shape's value over the limit (above 1:
+//! called unfamiliar).
 //!
 //! `cargo run --release -p cns-edit-engine --example familiarity_sweep -- [--model DIR]
 //! [--data DIR] [--cache DIR] [--seeds N] [--round-steps N] [--max N]`
@@ -42,21 +43,22 @@ const TIMESTEPS: [usize; 8] = [25, 75, 150, 250, 400, 600, 800, 950];
 /// The starts of the DDIM round trip.
 const ROUND_TRIPS: [usize; 2] = [300, 600];
 
+/// The `q` quantile of `values` by nearest rank, as `fit-limits` takes it.
 fn quantile(values: &[f64], q: f64) -> f64 {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
-    let pos = q * (v.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
+    let rank = (q * (v.len() - 1) as f64).round() as usize;
+    v[rank.min(v.len() - 1)]
 }
 
 fn mse(a: &Tensor, b: &Tensor) -> Res<f64> {
     Ok(f64::from((a - b)?.sqr()?.mean_all()?.to_scalar::<f32>()?))
 }
 
-/// Per-cell measures of the load's denoising error (its six timesteps, one call and one noise
-/// each): the mean of the worst 1% and 5% of cells, the worst cell, and the worst 1% over the
-/// median cell; then the shape's energy ([`ShapeModel::shape_energy`]).
+/// Per-cell measures of a denoising error at the load's six timesteps (one call and one
+/// noise of its own each, not the load's batched noise): the mean of the worst 1% and 5% of
+/// cells, the worst cell, and the worst 1% over the median cell; then the shape's energy
+/// ([`ShapeModel::shape_energy`]).
 fn cell_measures(
     model: &ShapeModel,
     schedule: &cns_edit_engine::diffusion::NoiseSchedule,
@@ -111,6 +113,9 @@ fn main() -> Res<()> {
         PathBuf::from,
     );
     let seeds: u64 = flag("--seeds").map_or(Ok(2), |v| v.parse())?;
+    if seeds == 0 {
+        return Err("--seeds must be at least 1".into());
+    }
     let round_steps: usize = flag("--round-steps").map_or(Ok(5), |v| v.parse())?;
     let max = flag("--max").map(|v| v.parse::<usize>()).transpose()?;
 

@@ -77,6 +77,19 @@ pub fn fit_limits(args: &FitLimitsArgs) -> Result<()> {
     }
     bar.finish_and_clear();
     let limits = FitLimits::from_fits(&fits)?;
+    let partly = |measured: usize, limit: bool| measured > 0 && !limit;
+    if partly(
+        fits.iter().filter(|f| f.denoising_error.is_some()).count(),
+        limits.max_denoising_error.is_some(),
+    ) || partly(
+        fits.iter().filter(|f| f.relative_error.is_some()).count(),
+        limits.max_relative_error.is_some(),
+    ) {
+        tracing::warn!(
+            "some validation shapes lack a denoising or relative error (an empty volume?): \
+             that measure gets no limit"
+        );
+    }
     println!(
         "{count} validation shapes, model {}: IoU median {:.4}, limit {:.4}; code distance median {}, limit {}",
         dir.display(),

@@ -101,6 +101,8 @@ impl EditorApp {
                     tracing::info!(
                         recon_iou = fit.recon_iou,
                         code_distance = fit.code_distance,
+                        denoising_error = fit.denoising_error,
+                        relative_error = fit.relative_error,
                         unfamiliar = unfamiliar.is_some(),
                         "how well the model knows the shape"
                     );

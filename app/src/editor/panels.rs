@@ -298,12 +298,21 @@ impl EditorApp {
                     Some(why) => jobs::unfamiliar_message(&report.category, why),
                     None => format!(
                         "How well the {} model reconstructs this shape (occupancy IoU of its \
-                         decode at the model's resolution){}: within what it knows",
+                         decode at the model's resolution){}{}: within what it knows",
                         report.category,
                         report
                             .fit
                             .code_distance
-                            .map_or(String::new(), |d| format!(", code distance {d:.2}"))
+                            .map_or(String::new(), |d| format!(", code distance {d:.2}")),
+                        report.fit.denoising_error.map_or(String::new(), |e| {
+                            format!(
+                                ", denoising error {e:.3}{}",
+                                report
+                                    .fit
+                                    .relative_error
+                                    .map_or(String::new(), |r| format!(" ({r:.3} of its energy)"))
+                            )
+                        })
                     ),
                 };
                 if report.unfamiliar.is_some() {

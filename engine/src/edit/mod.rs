@@ -141,7 +141,7 @@ pub struct ShapeState {
     /// decoded latents).
     pub denoising_error: Option<f64>,
     /// How much shape the model's coarse volume of it holds, measured with the error
-    /// ([`crate::model::weights::ShapeModel::shape_energy`]).
+    /// ([`crate::model::weights::ShapeModel::shape_energy`]); `None` where the error is.
     pub shape_energy: Option<f64>,
 }
 

@@ -1,8 +1,9 @@
 //! How well the model knows a shape, measured when the shape is loaded: its reconstruction
 //! IoU (the latent's decode against the shape itself, at the model's resolution), how far its
-//! code lies from the code prior, and its denoising error (the diffusion loss of the shape
+//! code lies from the code prior, its denoising error (the diffusion loss of the shape
 //! under the encoder's own code, before refinement fits the code to it: the likelihood proxy
-//! of a diffusion model). A model trained on benches pushes a torus toward a bench; the
+//! of a diffusion model) and that error over how much shape the volume holds (its relative
+//! error). A model trained on benches pushes a torus toward a bench; the
 //! editor says so instead of editing silently.
 //!
 //! Measured on the shipped bench model (session 10): refinement and the inversion at t = 200
@@ -17,12 +18,13 @@
 //! the load).
 //!
 //! Session 19: a v-prediction model denoises small, smooth shapes as easily as its median
-//! bench (the airplane: denoising error 0.122 against the validation median 0.116, its pull
-//! 0.58 of the limit), so neither measure calls it unfamiliar. The denoising error as a share
-//! of what the shape holds (its [`ModelFit::relative_error`]: the error over the coarse
-//! volume's distance from an empty one, the same load's numbers, no model call) does: the
-//! airplane 0.284 against the limit 0.198 (median 0.141), while the torus and the gear are
-//! caught by the error itself (`examples/familiarity_sweep.rs` compares the candidates: per
+//! bench (the session-18 candidate, fine-tune step 3647: the airplane's denoising error 0.122
+//! against the validation median 0.116, its pull 0.58 of the limit), so neither measure calls
+//! it unfamiliar. The denoising error over what the shape holds (its
+//! [`ModelFit::relative_error`]: the error over the coarse volume's distance from an empty
+//! one, the same load's numbers, no model call) does: with the shipped v-model (step 5305) the
+//! airplane's is 0.262 against the limit 0.184 (median 0.129), while the torus and the gear
+//! are caught by the error itself (`examples/familiarity_sweep.rs` compares the candidates: per
 //! timestep, with the prior's mean code, a DDIM round trip, the worst cells). The same holds
 //! for the eps-model (torus and gear by the error, the airplane by the relative error, 0.260
 //! against 0.183), so the pull caught nothing the two others miss on either model and only
@@ -72,9 +74,10 @@ pub struct ModelFit {
     /// The denoising error at load ([`ShapeState::denoising_error`]).
     #[serde(default)]
     pub denoising_error: Option<f64>,
-    /// The denoising error over the shape's energy ([`ShapeState::shape_energy`]): the share
-    /// of what the shape holds that the model fails to explain. A small, smooth shape has a
-    /// small error whatever the model knows (an airplane's thin wing on a bar denoises as
+    /// The denoising error over the shape's energy ([`ShapeState::shape_energy`]): a ratio
+    /// (error in noise units over energy in the coarse volume's), how much the model fails to
+    /// explain for how much shape there is. A small, smooth shape has a small error whatever
+    /// the model knows (an airplane's thin wing on a bar denoises as
     /// easily as a median bench for the v-prediction model); over its energy it does not.
     #[serde(default)]
     pub relative_error: Option<f64>,
@@ -89,13 +92,19 @@ impl ModelFit {
             recon_iou: measure::iou(&shape, model),
             code_distance: prior.and_then(|p| p.code_distance(&state.latent.z)),
             denoising_error: state.denoising_error,
-            relative_error: state
-                .denoising_error
-                .zip(state.shape_energy)
-                .filter(|&(_, energy)| energy > 0.0)
-                .map(|(error, energy)| error / energy),
+            relative_error: relative_error(state.denoising_error, state.shape_energy),
         }
     }
+}
+
+/// `error / energy` when both are measured and the ratio is finite (an empty volume has no
+/// energy: nothing to judge).
+fn relative_error(error: Option<f64>, energy: Option<f64>) -> Option<f64> {
+    error
+        .zip(energy)
+        .filter(|&(_, energy)| energy > 0.0)
+        .map(|(error, energy)| error / energy)
+        .filter(|r| r.is_finite())
 }
 
 /// The limits of the shapes a model knows, measured on its validation split.
@@ -128,7 +137,9 @@ pub struct FitLimits {
 
 impl FitLimits {
     /// The limits of `fits` (the validation split's): the [`TAIL`] quantile of the IoUs from
-    /// below and of the code distances from above.
+    /// below, and of the denoising and relative errors from above where every shape has them;
+    /// the code distances' from above only where the denoising error is not measured. (A
+    /// limit a file holds is judged: [`Self::judge`] does not repeat that rule.)
     pub fn from_fits(fits: &[ModelFit]) -> Result<FitLimits> {
         if fits.is_empty() {
             return Err(Error::Invalid("fit limits need at least one shape".into()));
@@ -368,6 +379,33 @@ mod tests {
         map.remove("median_relative_error");
         let old: FitLimits = serde_json::from_value(old).unwrap();
         assert_eq!(old.judge(&thin), None);
+        // Beside the denoising error (the shipped models' limits): a shape whose error is
+        // within its limit is still called unfamiliar by its relative error alone.
+        let both: Vec<ModelFit> = fits
+            .iter()
+            .map(|f| ModelFit {
+                denoising_error: Some(0.1),
+                ..*f
+            })
+            .collect();
+        let both_limits = FitLimits::from_fits(&both).unwrap();
+        assert!(both_limits.max_denoising_error.is_some());
+        assert_eq!(both_limits.max_code_distance, None);
+        let simple = ModelFit {
+            denoising_error: Some(0.05),
+            relative_error: Some(0.6),
+            ..fit(0.97, 1.0)
+        };
+        let why = both_limits.judge(&simple).expect("relative error above");
+        assert!(
+            why.contains("of what the shape holds") && !why.contains("explains the shape"),
+            "{why}"
+        );
+        // The ratio: nothing for an empty volume or an error that is not a number.
+        assert_eq!(relative_error(Some(0.2), Some(0.5)), Some(0.4));
+        assert_eq!(relative_error(Some(0.2), Some(0.0)), None);
+        assert_eq!(relative_error(Some(f64::NAN), Some(1.0)), None);
+        assert_eq!(relative_error(None, Some(1.0)), None);
         // One shape without it (e.g. a restored session's): no limit is set.
         let mut partial = fits.clone();
         partial[0].relative_error = None;

@@ -52,15 +52,20 @@ fn shapes_the_model_does_not_know_are_called_so() {
     let mut harness = harness(Some(model));
     wait_idle(&mut harness);
     let dir = tempfile::tempdir().expect("temp dir");
+    // Which measure catches each (`edit::model_fit`): the torus and the gear explain badly,
+    // the airplane explains well for how little shape it holds.
+    let by_error = "explains the shape with denoising error";
+    let by_relative = "of what the shape holds";
     let shapes = [
         (
             "torus.obj",
             primitives::torus(Vec3::ZERO, 0.6, 0.25, 48, 24),
+            by_error,
         ),
-        ("airplane.obj", primitives::airplane()),
-        ("gear.obj", primitives::gear()),
+        ("airplane.obj", primitives::airplane(), by_relative),
+        ("gear.obj", primitives::gear(), by_error),
     ];
-    for (name, mesh) in shapes {
+    for (name, mesh, measure) in shapes {
         let path = dir.path().join(name);
         export::save_mesh(&mesh, &path, false).expect("mesh written");
         open(&mut harness, &path);
@@ -68,6 +73,11 @@ fn shapes_the_model_does_not_know_are_called_so() {
         let (iou, why) = harness.state().model_fit().expect("measured on encode");
         eprintln!("{name}: reconstruction IoU {iou:.3}, unfamiliar: {why:?}");
         assert!(why.is_some(), "{name} (IoU {iou:.3}) is called unfamiliar");
+        let why = why.unwrap_or_default();
+        assert!(
+            why.contains(measure),
+            "{name}: caught by {measure:?}: {why}"
+        );
         let notes = notification_texts(&harness);
         assert!(
             notes.iter().any(|n| n.contains("does not know this shape")),
