@@ -19,23 +19,16 @@
 //! `cargo run --release -p cns-edit-engine --example familiarity_sweep -- [--model DIR]
 //! [--data DIR] [--cache DIR] [--seeds N] [--round-steps N] [--max N]`
 
-use std::path::PathBuf;
+mod fit_shapes;
+
 use std::time::Instant;
 
-use cns_edit_engine::candle_core::{Device, Tensor};
-use cns_edit_engine::data::{BenchDataset, DatasetOptions, representation};
+use cns_edit_engine::candle_core::Tensor;
 use cns_edit_engine::diffusion::{SeededRng, randn_like};
 use cns_edit_engine::edit::model_fit::{FIT_SEED, FIT_TIMESTEPS, TAIL};
-use cns_edit_engine::geometry::import::LoadedShape;
-use cns_edit_engine::geometry::{Volume, pipeline, primitives};
-use cns_edit_engine::model::prior::LatentPrior;
+use cns_edit_engine::geometry::primitives;
 use cns_edit_engine::model::weights::ShapeModel;
-use glam::Vec3;
-
-type Res<T> = Result<T, Box<dyn std::error::Error>>;
-
-/// The editor's document resolution for an opened mesh.
-const DOCUMENT_RESOLUTION: usize = 128;
+use fit_shapes::{Args, FitShapes, Res, odd_shapes};
 
 /// The timesteps measured one by one.
 const TIMESTEPS: [usize; 8] = [25, 75, 150, 250, 400, 600, 800, 950];
@@ -95,64 +88,24 @@ fn cell_measures(
 }
 
 fn main() -> Res<()> {
-    let args: Vec<String> = std::env::args().collect();
-    let flag = |name: &str| {
-        args.iter()
-            .position(|a| a == name)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-    };
-    let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
-    let model_dir = flag("--model").map_or_else(|| root.join("assets/models/bench"), PathBuf::from);
-    let data = flag("--data").map_or_else(|| root.join("../shared/data"), PathBuf::from);
-    let cache = flag("--cache").map_or_else(
-        || {
-            PathBuf::from(std::env::var("HOME").unwrap_or_else(|_| ".".into()))
-                .join(".cache/cns-edit")
-        },
-        PathBuf::from,
-    );
-    let seeds: u64 = flag("--seeds").map_or(Ok(2), |v| v.parse())?;
+    let args = Args::new();
+    let seeds: u64 = args.flag("--seeds").map_or(Ok(2), |v| v.parse())?;
     if seeds == 0 {
         return Err("--seeds must be at least 1".into());
     }
-    let round_steps: usize = flag("--round-steps").map_or(Ok(5), |v| v.parse())?;
-    let max = flag("--max").map(|v| v.parse::<usize>()).transpose()?;
-
-    let device = Device::Cpu;
-    let model = ShapeModel::load(&model_dir, &device)?;
-    let prior = LatentPrior::load(&model_dir)?;
+    let round_steps: usize = args.flag("--round-steps").map_or(Ok(5), |v| v.parse())?;
+    let mut named = odd_shapes();
+    named.push(("demo bench", primitives::demo_bench()));
+    let names: Vec<&str> = named.iter().map(|(n, _)| *n).collect();
+    let FitShapes {
+        device,
+        model,
+        prior,
+        count,
+        shapes,
+    } = FitShapes::load(&args, named)?;
     let schedule = model.schedule()?;
     let rep = model.config.representation.clone();
-    let dataset = BenchDataset::prepare_with(
-        &data.join("shapenet-bench"),
-        &cache,
-        &rep,
-        &DatasetOptions::for_category(&model.config.category),
-        &|_, _| {},
-    )?;
-    let split = dataset.validation();
-    let count = max.unwrap_or(split.len()).min(split.len());
-    let params = rep.tsdf_params(DOCUMENT_RESOLUTION);
-    let others: Vec<(&str, Volume)> = [
-        ("torus", primitives::torus(Vec3::ZERO, 0.6, 0.25, 48, 24)),
-        ("airplane", primitives::airplane()),
-        ("gear", primitives::gear()),
-        ("demo bench", primitives::demo_bench()),
-    ]
-    .into_iter()
-    .map(|(name, mesh)| {
-        let framed = pipeline::shape_tsdf(&LoadedShape::Mesh(mesh), &params, &|_, _| {})?;
-        Ok((name, framed.volume))
-    })
-    .collect::<Res<_>>()?;
-    let names: Vec<&str> = others.iter().map(|(n, _)| *n).collect();
-    let mut shapes = Vec::with_capacity(count + others.len());
-    for i in 0..count {
-        let volume = representation::decode(split.coarse(i), Some(split.fine(i)), &rep)?;
-        shapes.push((None, volume));
-    }
-    shapes.extend(others.into_iter().map(|(n, v)| (Some(n), v)));
 
     let mean_code = Tensor::from_vec(prior.mean.clone(), (1, prior.dim()), &device)?;
     let mut labels: Vec<String> = vec!["load's error (6 t, 1 noise)".into()];

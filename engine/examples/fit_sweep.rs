@@ -16,23 +16,13 @@
 //! `cargo run --release -p cns-edit-engine --example fit_sweep -- [--model DIR] [--data DIR]
 //! [--cache DIR] [--settings 0:0,10:0.05,4:0.125] [--max N]`
 
-use std::path::PathBuf;
+mod fit_shapes;
+
 use std::time::Instant;
 
-use cns_edit_engine::candle_core::Device;
-use cns_edit_engine::data::{BenchDataset, DatasetOptions, representation};
 use cns_edit_engine::edit::EditConfig;
 use cns_edit_engine::edit::model_fit::{FIT_SEED, FIT_TIMESTEPS, TAIL};
-use cns_edit_engine::geometry::import::LoadedShape;
-use cns_edit_engine::geometry::{Volume, pipeline, primitives};
-use cns_edit_engine::model::prior::LatentPrior;
-use cns_edit_engine::model::weights::ShapeModel;
-use glam::Vec3;
-
-type Res<T> = Result<T, Box<dyn std::error::Error>>;
-
-/// The editor's document resolution for an opened mesh.
-const DOCUMENT_RESOLUTION: usize = 128;
+use fit_shapes::{Args, FitShapes, Res, odd_shapes};
 
 fn quantile(values: &[f64], q: f64) -> f64 {
     let mut v = values.to_vec();
@@ -43,24 +33,9 @@ fn quantile(values: &[f64], q: f64) -> f64 {
 }
 
 fn main() -> Res<()> {
-    let args: Vec<String> = std::env::args().collect();
-    let flag = |name: &str| {
-        args.iter()
-            .position(|a| a == name)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-    };
-    let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
-    let model_dir = flag("--model").map_or_else(|| root.join("assets/models/bench"), PathBuf::from);
-    let data = flag("--data").map_or_else(|| root.join("../shared/data"), PathBuf::from);
-    let cache = flag("--cache").map_or_else(
-        || {
-            PathBuf::from(std::env::var("HOME").unwrap_or_else(|_| ".".into()))
-                .join(".cache/cns-edit")
-        },
-        PathBuf::from,
-    );
-    let settings: Vec<(usize, f64)> = flag("--settings")
+    let args = Args::new();
+    let settings: Vec<(usize, f64)> = args
+        .flag("--settings")
         .unwrap_or_else(|| "0:0,10:0.05,5:0.1,4:0.125,3:0.167,2:0.25".into())
         .split(',')
         .map(|s| {
@@ -68,21 +43,14 @@ fn main() -> Res<()> {
             Ok((k.parse()?, lr.parse()?))
         })
         .collect::<Res<_>>()?;
-    let max = flag("--max").map(|v| v.parse::<usize>()).transpose()?;
-
-    let device = Device::Cpu;
-    let model = ShapeModel::load(&model_dir, &device)?;
-    let prior = LatentPrior::load(&model_dir)?;
+    let FitShapes {
+        device,
+        model,
+        prior,
+        count,
+        shapes,
+    } = FitShapes::load(&args, odd_shapes())?;
     let rep = model.config.representation.clone();
-    let dataset = BenchDataset::prepare_with(
-        &data.join("shapenet-bench"),
-        &cache,
-        &rep,
-        &DatasetOptions::for_category(&model.config.category),
-        &|_, _| {},
-    )?;
-    let split = dataset.validation();
-    let count = max.unwrap_or(split.len()).min(split.len());
     // The load's own refinement, with each setting's steps and learning rate.
     let refine = |refine_steps: usize, refine_lr: f64| {
         EditConfig {
@@ -93,26 +61,7 @@ fn main() -> Res<()> {
         .refine_config()
     };
 
-    let params = rep.tsdf_params(DOCUMENT_RESOLUTION);
-    let odd: Vec<(&str, Volume)> = [
-        ("torus", primitives::torus(Vec3::ZERO, 0.6, 0.25, 48, 24)),
-        ("airplane", primitives::airplane()),
-        ("gear", primitives::gear()),
-    ]
-    .into_iter()
-    .map(|(name, mesh)| {
-        let framed = pipeline::shape_tsdf(&LoadedShape::Mesh(mesh), &params, &|_, _| {})?;
-        Ok((name, framed.volume))
-    })
-    .collect::<Res<_>>()?;
-
     // Each shape's x0 and encoder code once; every setting refines from them.
-    let mut shapes = Vec::with_capacity(count + odd.len());
-    for i in 0..count {
-        let volume = representation::decode(split.coarse(i), Some(split.fine(i)), &rep)?;
-        shapes.push((None, volume));
-    }
-    shapes.extend(odd.into_iter().map(|(n, v)| (Some(n), v)));
     let coded = shapes
         .iter()
         .map(|(name, volume)| {
