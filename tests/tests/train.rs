@@ -12,12 +12,13 @@ fn train(
     steps: u64,
     resume: bool,
 ) -> anyhow::Result<()> {
-    train_category(data, "bench", out, cache, steps, resume)
+    train_category(data, Some("bench"), out, cache, steps, resume)
 }
 
+/// A tiny `cns-edit train` run; `category: None` leaves `--category` out.
 fn train_category(
     data: &std::path::Path,
-    category: &str,
+    category: Option<&str>,
     out: &std::path::Path,
     cache: &std::path::Path,
     steps: u64,
@@ -27,8 +28,6 @@ fn train_category(
     let mut args = vec![
         "cns-edit".to_string(),
         "train".into(),
-        "--category".into(),
-        category.into(),
         "--data".into(),
         data.display().to_string(),
         "--out".into(),
@@ -44,6 +43,9 @@ fn train_category(
         "--max-shapes".into(),
         "6".into(),
     ];
+    if let Some(category) = category {
+        args.extend(["--category".into(), category.into()]);
+    }
     if resume {
         args.push("--resume".into());
     }
@@ -181,7 +183,8 @@ fn export_and_sample_a_tiny_run() {
 }
 
 /// Chairs (ModelNet10 occupancy) train through the same command and make a model of their
-/// own category.
+/// own category; a resumed chair run trains on chairs without being told (it once took the
+/// default, benches), and refuses another category.
 #[test]
 #[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn train_a_chair_model() {
@@ -190,12 +193,32 @@ fn train_a_chair_model() {
     };
     let tmp = tempfile::tempdir().expect("tempdir");
     let out = tmp.path().join("chair-run");
-    train_category(&data, "chair", &out, &tmp.path().join("cache"), 1, false).expect("chairs");
+    let cache = tmp.path().join("cache");
+    train_category(&data, Some("chair"), &out, &cache, 1, false).expect("chairs");
     let model = ShapeModel::load(&out.join("model"), &Device::Cpu).expect("chair model loads");
     assert_eq!(model.config.category, "chair");
+    // The dataset cache holds one prepared set per category and representation: a resume that
+    // loaded benches would add one.
+    let cached = || {
+        let mut names: Vec<_> = std::fs::read_dir(&cache)
+            .expect("dataset cache")
+            .map(|e| e.expect("cache entry").file_name())
+            .collect();
+        names.sort();
+        names
+    };
+    let before = cached();
+    train_category(&data, None, &out, &cache, 2, true).expect("resumed without --category");
+    assert_eq!(cached(), before, "the resumed run loaded another dataset");
+    let err = train_category(&data, Some("bench"), &out, &cache, 3, true)
+        .expect_err("a resume on another category");
+    assert!(
+        format!("{err:#}").contains("trains on chair shapes"),
+        "{err:#}"
+    );
     let err = train_category(
         &data,
-        "table",
+        Some("table"),
         &tmp.path().join("t"),
         &tmp.path().join("c"),
         1,
@@ -319,10 +342,12 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
     );
 }
 
-/// `--init-model` + `--only diffusion --prediction v --timesteps uniform`: an eps-model (the
-/// shipped chair model; the bench model is a v-model since session 19) fine-tuned to v; the
-/// export says v, keeps the detail decoder bit for bit and the model's coarse statistics, and
-/// changes the U-Net. `--only diffusion` without a model is refused.
+/// `--init-model` + `--only diffusion --prediction v --timesteps uniform`: an eps-model
+/// fine-tuned to v; the export says v, keeps the detail decoder bit for bit and the model's
+/// coarse statistics, and changes the U-Net. `--only diffusion` without a model is refused.
+/// The eps-model is a copy of the shipped chair model whose config declares eps-prediction
+/// (both shipped models are v-models now; the networks are the same either way, and the run
+/// reads the objective from the config).
 #[test]
 #[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn fine_tune_an_eps_model_to_v_prediction() {
@@ -330,7 +355,11 @@ fn fine_tune_an_eps_model_to_v_prediction() {
         return;
     };
     let tmp = tempfile::tempdir().expect("tempdir");
-    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/chair");
+    let shipped = tmp.path().join("eps-model");
+    copy_as_eps_model(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/chair"),
+        &shipped,
+    );
     let out = tmp.path().join("v-run");
     let args = [
         "--category",
@@ -380,4 +409,21 @@ fn fine_tune_an_eps_model_to_v_prediction() {
     let cols = last_loss_row(&out);
     assert!(cols[1].parse::<f32>().expect("v loss") > 0.0, "{cols:?}");
     assert_eq!(cols[2], "0", "no detail loss: {cols:?}");
+}
+
+/// Copies the model folder `from` (its config and weights) to `to`, with the config's
+/// `schedule.prediction` set to eps.
+fn copy_as_eps_model(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).expect("model copy folder");
+    for name in ["model.safetensors", "prior.safetensors"] {
+        std::fs::copy(from.join(name), to.join(name)).expect(name);
+    }
+    let text = std::fs::read_to_string(from.join("config.json")).expect("config.json");
+    let mut config: serde_json::Value = serde_json::from_str(&text).expect("config.json parses");
+    config["schedule"]["prediction"] = serde_json::Value::from("epsilon");
+    std::fs::write(
+        to.join("config.json"),
+        serde_json::to_string_pretty(&config).expect("config serialises"),
+    )
+    .expect("write config.json");
 }

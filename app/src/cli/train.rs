@@ -2,7 +2,8 @@
 //! a progress bar, logs losses to CSV, checkpoints every few minutes and at the end, resumes
 //! exactly with `--resume`, and exports the EMA weights as a model folder. `--init-model`
 //! starts from a trained model folder, `--only detail` trains its detail decoder alone and
-//! `--only diffusion` its encoder and U-Net alone; `--prediction v` moves an eps-model to v.
+//! `--only diffusion` its encoder and U-Net alone, `--only unet` the U-Net alone (on the kept
+//! encoder's codes, computed once per shape); `--prediction v` moves an eps-model to v.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -28,9 +29,11 @@ pub struct TrainArgs {
     /// The data folder (holding `shapenet-bench/`, `modelnet10-chair/`).
     #[arg(long)]
     pub data: PathBuf,
-    /// Shape category: `bench` (ShapeNet benches) or `chair` (ModelNet10 chairs).
-    #[arg(long, default_value = "bench")]
-    pub category: String,
+    /// Shape category: `bench` (ShapeNet benches) or `chair` (ModelNet10 chairs). Default:
+    /// the checkpoint's with `--resume` (another one is refused), the initial model's with
+    /// `--init-model`, else `bench`.
+    #[arg(long)]
+    pub category: Option<String>,
     /// Output folder: `checkpoint/`, `losses.csv`, and the exported `model/`.
     #[arg(long)]
     pub out: PathBuf,
@@ -73,8 +76,10 @@ pub struct TrainArgs {
     #[arg(long, conflicts_with_all = ["resume", "width"])]
     pub init_model: Option<PathBuf>,
     /// Which networks to train: `all`, `detail` (the detail decoder alone, the encoder and
-    /// U-Net kept; needs `--init-model`) or `diffusion` (the encoder and U-Net, the detail
-    /// decoder kept; needs `--init-model`). Stored in the checkpoint.
+    /// U-Net kept; needs `--init-model`), `diffusion` (the encoder and U-Net, the detail
+    /// decoder kept; needs `--init-model`) or `unet` (the U-Net alone on the kept encoder's
+    /// codes, each computed once: no encoder pass per step; needs `--init-model`). Stored in
+    /// the checkpoint.
     #[arg(long, value_enum, default_value_t = OnlyArg::All, conflicts_with = "resume")]
     pub only: OnlyArg,
     /// Width of the detail decoder. With `--init-model`, a width or block count other than
@@ -157,6 +162,20 @@ pub enum OnlyArg {
     Detail,
     /// The encoder and U-Net alone.
     Diffusion,
+    /// The U-Net alone.
+    Unet,
+}
+
+impl OnlyArg {
+    /// The flag's value, as typed.
+    fn name(self) -> &'static str {
+        match self {
+            Self::All => "all",
+            Self::Detail => "detail",
+            Self::Diffusion => "diffusion",
+            Self::Unet => "unet",
+        }
+    }
 }
 
 impl From<OnlyArg> for TrainNetworks {
@@ -165,6 +184,7 @@ impl From<OnlyArg> for TrainNetworks {
             OnlyArg::All => Self::All,
             OnlyArg::Detail => Self::Detail,
             OnlyArg::Diffusion => Self::Diffusion,
+            OnlyArg::Unet => Self::Unet,
         }
     }
 }
@@ -194,13 +214,29 @@ fn detail_config(base: DetailConfig, args: &TrainArgs) -> DetailConfig {
     }
 }
 
+/// The category of a fresh run without `--category` or `--init-model`.
+const DEFAULT_CATEGORY: &str = "bench";
+
+/// The category whose shapes the run trains on: `--category` where given, else the model's
+/// (a resumed run's checkpoint, or the initial model). A resumed run keeps its category: an
+/// explicit other one would switch its data midway, and is refused.
+fn data_category(args: &TrainArgs, model_category: &str) -> Result<String> {
+    match &args.category {
+        Some(category) if args.resume && category != model_category => bail!(
+            "--resume: the run in {} trains on {model_category} shapes; --category {category} would switch its data midway (leave --category out, or start another run)",
+            args.out.display()
+        ),
+        Some(category) => Ok(category.clone()),
+        None => Ok(model_category.to_owned()),
+    }
+}
+
 /// Runs `cns-edit train`.
 pub fn train(args: &TrainArgs) -> Result<()> {
-    if !CATEGORIES.contains(&args.category.as_str()) {
-        bail!(
-            "unknown category {:?}: choose one of {CATEGORIES:?}",
-            args.category
-        );
+    if let Some(category) = &args.category
+        && !CATEGORIES.contains(&category.as_str())
+    {
+        bail!("unknown category {category:?}: choose one of {CATEGORIES:?}");
     }
     let checkpoint_dir = args.out.join(CHECKPOINT_DIR);
     let has_checkpoint = checkpoint_dir.join(CHECKPOINT_STATE).is_file();
@@ -218,9 +254,10 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             "--only detail trains the detail decoder of a trained model: give that model with --init-model DIR"
         );
     }
-    if args.only == OnlyArg::Diffusion && args.init_model.is_none() {
+    if matches!(args.only, OnlyArg::Diffusion | OnlyArg::Unet) && args.init_model.is_none() {
         bail!(
-            "--only diffusion keeps the detail decoder of a trained model: give that model with --init-model DIR"
+            "--only {} keeps the detail decoder of a trained model: give that model with --init-model DIR",
+            args.only.name()
         );
     }
     let device = Device::Cpu;
@@ -257,9 +294,10 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                 let starting = || format!("starting from the model in {}", dir.display());
                 let shipped = load_config(dir).with_context(starting)?.detail;
                 let detail = detail_config(shipped.clone(), args);
-                if detail != shipped && args.only == OnlyArg::Diffusion {
+                if detail != shipped && matches!(args.only, OnlyArg::Diffusion | OnlyArg::Unet) {
                     bail!(
-                        "--detail-width / --detail-blocks make a new detail decoder, which --only diffusion would leave untrained"
+                        "--detail-width / --detail-blocks make a new detail decoder, which --only {} would leave untrained",
+                        args.only.name()
                     );
                 }
                 let t = if detail == shipped {
@@ -275,10 +313,12 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                     Trainer::from_model_with_detail(dir, detail, cfg, &device)
                 }
                 .with_context(starting)?;
-                if t.model_config.category != args.category {
+                if let Some(category) = &args.category
+                    && &t.model_config.category != category
+                {
                     tracing::warn!(
                         model = %t.model_config.category,
-                        data = %args.category,
+                        data = %category,
                         "the initial model was trained on another category"
                     );
                 }
@@ -286,7 +326,8 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                 t
             }
             None => {
-                let mut model = model_config(&args.category, args.width);
+                let category = args.category.as_deref().unwrap_or(DEFAULT_CATEGORY);
+                let mut model = model_config(category, args.width);
                 model.detail = detail_config(model.detail, args);
                 Trainer::new(model, cfg, &device)?
             }
@@ -300,8 +341,9 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         }
         t
     };
+    let category = data_category(args, &trainer.model_config.category)?;
     let representation = trainer.model_config.representation.clone();
-    let dataset = prepare_dataset(args, &representation)?;
+    let dataset = prepare_dataset(args, &category, &representation)?;
     // The model works on normalised values: its config carries the statistics it was trained
     // with, so decoding needs no dataset. A run whose networks start trained (`--init-model`,
     // or a checkpoint) keeps the statistics they were trained with: the dataset's may differ
@@ -428,11 +470,12 @@ fn drop_rows_after(csv_path: &Path, step: u64) -> Result<()> {
 
 fn prepare_dataset(
     args: &TrainArgs,
+    category: &str,
     representation: &RepresentationConfig,
 ) -> Result<BenchDataset> {
     load_dataset(
         &args.data,
-        &args.category,
+        category,
         args.cache.as_deref(),
         representation,
         args.max_shapes,
