@@ -265,7 +265,8 @@ pub fn groups(results: &[ShapeScores], modes: &[String], slatted: f64) -> Vec<Gr
         .map(|(name, members)| Group {
             name: name.to_owned(),
             shapes: members.len(),
-            components: members.iter().map(|r| r.components as f64).sum::<f64>()
+            // A fold from +0.0: an empty group's mean is 0, not the -0.0 of `f64::sum`.
+            components: members.iter().fold(0.0, |sum, r| sum + r.components as f64)
                 / members.len().max(1) as f64,
             modes: summarize(&members, modes),
         })
@@ -324,13 +325,14 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
         } else {
             format!("all {} shapes", g.shapes)
         };
+        if g.shapes == 0 {
+            println!("\n{title}");
+            continue;
+        }
         println!(
             "\n{title}; solid components of the shapes: {:.2} on average",
             g.components
         );
-        if g.shapes == 0 {
-            continue;
-        }
         println!(
             "{:<10} {:>8} {:>10} {:>10} {:>8} {:>10}",
             "decode", "IoU@64", "Chamfer", "s/shape", "comps", "same comps"

@@ -6,9 +6,10 @@
 //!
 //! A run can also start from a trained model folder ([`Trainer::from_model`]) and train only
 //! some of its networks ([`TrainNetworks::Detail`]: the detail decoder alone, the encoder and
-//! U-Net kept as they are; [`TrainNetworks::Diffusion`]: the other way round), e.g. to train
-//! the small detail decoder further on its own, or to move a trained eps-model to v
-//! ([`Trainer::set_prediction`]).
+//! U-Net kept as they are; [`TrainNetworks::Diffusion`]: the other way round;
+//! [`TrainNetworks::Unet`]: the U-Net alone, on codes its kept encoder computes once per
+//! shape), e.g. to train the small detail decoder further on its own, or to move a trained
+//! eps-model to v ([`Trainer::set_prediction`]).
 
 pub mod bench_set;
 pub mod detail_loss;
@@ -77,6 +78,11 @@ pub enum TrainNetworks {
     Detail,
     /// The encoder and U-Net; the detail decoder kept as it is (no detail pass at all).
     Diffusion,
+    /// The U-Net alone; the encoder and the detail decoder kept as they are. The kept encoder's
+    /// code of each training shape is computed the first time the shape is drawn and reused
+    /// after that, so a step has no encoder pass (forward or backward) once the shapes have
+    /// been seen: about a third less work per step than [`Self::Diffusion`].
+    Unet,
 }
 
 impl TrainNetworks {
@@ -87,6 +93,7 @@ impl TrainNetworks {
             Self::All => true,
             Self::Detail => name.starts_with("detail."),
             Self::Diffusion => !name.starts_with("detail."),
+            Self::Unet => name.starts_with("unet."),
         }
     }
 
@@ -94,7 +101,7 @@ impl TrainNetworks {
     pub fn trains_detail(self) -> bool {
         match self {
             Self::All | Self::Detail => true,
-            Self::Diffusion => false,
+            Self::Diffusion | Self::Unet => false,
         }
     }
 }
@@ -198,6 +205,9 @@ pub struct Trainer {
     rng: SeededRng,
     schedule: NoiseSchedule,
     sampler: TimestepSampler,
+    /// The kept encoder's codes by training-set index ([`TrainNetworks::Unet`]), and the
+    /// length of the set they came from (a set of another length empties the cache).
+    codes: (usize, HashMap<usize, Tensor>),
     /// Training wall time before this process (from checkpoints).
     pub elapsed_before_secs: f64,
 }
@@ -261,6 +271,7 @@ impl Trainer {
             rng,
             schedule,
             sampler,
+            codes: (0, HashMap::new()),
             elapsed_before_secs: 0.0,
         })
     }
@@ -389,10 +400,41 @@ impl Trainer {
         let t = self.sampler.sample_batch(b, &mut self.rng);
         let weights = self.sampler.loss_weights(&t);
         let noise = randn_like(&batch.coarse, &mut self.rng).map_err(cerr)?;
+        let codes = if self.config.networks == TrainNetworks::Unet {
+            Some(self.kept_codes(data.len(), &indices, &batch.coarse)?)
+        } else {
+            None
+        };
         let stats = self
-            .step_on(&batch, &t, &weights, &noise, surface.as_ref())
+            .step_on(&batch, codes, &t, &weights, &noise, surface.as_ref())
             .map_err(cerr)?;
         Ok(stats)
+    }
+
+    /// The kept encoder's codes `[b, z_dim]` of the shapes `indices` of a training set of
+    /// `len` shapes (`coarse`: their batch), from the cache where it has them; the others are
+    /// encoded in one pass and cached. No graph reaches back into the encoder.
+    fn kept_codes(&mut self, len: usize, indices: &[usize], coarse: &Tensor) -> Result<Tensor> {
+        if self.codes.0 != len {
+            self.codes = (len, HashMap::new());
+        }
+        // The rows to encode: each shape not cached yet, once (a batch may draw one twice).
+        let mut seen = std::collections::HashSet::new();
+        let missing: Vec<usize> = (0..indices.len())
+            .filter(|&row| !self.codes.1.contains_key(&indices[row]) && seen.insert(indices[row]))
+            .collect();
+        if !missing.is_empty() {
+            let rows: Vec<u32> = missing.iter().map(|&r| r as u32).collect();
+            let rows = Tensor::from_vec(rows, missing.len(), &self.device).map_err(cerr)?;
+            let x0 = coarse.index_select(&rows, 0).map_err(cerr)?;
+            let z = self.model.encoder.forward(&x0).map_err(cerr)?.detach();
+            for (k, &row) in missing.iter().enumerate() {
+                let code = z.get(k).map_err(cerr)?;
+                self.codes.1.entry(indices[row]).or_insert(code);
+            }
+        }
+        let rows: Vec<Tensor> = indices.iter().map(|i| self.codes.1[i].clone()).collect();
+        Tensor::stack(&rows, 0).map_err(cerr)
     }
 
     /// The `surface` loss for the model's representation and band statistics, when the run
@@ -407,9 +449,12 @@ impl Trainer {
         SurfaceLoss::new(&self.model_config.representation, norm, &self.device).map(Some)
     }
 
+    /// A step of the diffusion loss (and the detail decoder's, when trained) on `batch`, with
+    /// `codes` as z where given (the kept encoder's), else the encoder's output on the batch.
     fn step_on(
         &mut self,
         batch: &TrainBatch,
+        codes: Option<Tensor>,
         t: &[usize],
         weights: &[f32],
         noise: &Tensor,
@@ -417,7 +462,10 @@ impl Trainer {
     ) -> candle_core::Result<StepStats> {
         let b = t.len();
         let x0 = &batch.coarse;
-        let z = self.model.encoder.forward(x0)?;
+        let z = match codes {
+            Some(z) => z,
+            None => self.model.encoder.forward(x0)?,
+        };
         let x_t = self.schedule.q_sample(x0, t, noise)?;
         let t_f: Vec<f32> = t.iter().map(|&v| v as f32).collect();
         let t_tensor = Tensor::from_vec(t_f, b, &self.device)?;

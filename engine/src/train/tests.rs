@@ -483,3 +483,80 @@ fn an_eps_model_moves_to_v_with_its_detail_decoder_kept() {
     let b = resumed.train_step(&data).expect("step");
     assert_eq!(a.loss_eps, b.loss_eps);
 }
+
+#[test]
+fn a_unet_only_run_trains_on_its_kept_encoders_codes() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    let (base_dir, before) = trained_folder(&data, &dev);
+    let cfg = |networks| TrainConfig {
+        networks,
+        batch_size: 3,
+        timesteps: TimestepSampling::Uniform,
+        ..train_config()
+    };
+    let mut unet =
+        Trainer::from_model(base_dir.path(), cfg(TrainNetworks::Unet), &dev).expect("from model");
+    assert!(
+        unet.opt
+            .params()
+            .iter()
+            .all(|(k, _)| k.starts_with("unet."))
+    );
+    let mut both = Trainer::from_model(base_dir.path(), cfg(TrainNetworks::Diffusion), &dev)
+        .expect("from model");
+    // Same weights, batch, timesteps and noise: the first step's loss is the same, the cached
+    // code being the encoder's own.
+    let close = |a: f32, b: f32| (a - b).abs() <= 1e-5 * b.abs().max(1.0);
+    let (a, b) = (
+        unet.train_step(&data).expect("step"),
+        both.train_step(&data).expect("step"),
+    );
+    assert!(close(a.loss_eps, b.loss_eps), "{a:?} vs {b:?}");
+    assert_eq!(a.loss_detail, 0.0, "the detail decoder is not trained");
+    let mut losses = vec![a.loss_eps];
+    for _ in 0..59 {
+        losses.push(unet.train_step(&data).expect("step").loss_eps);
+    }
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    assert!(
+        mean(&losses[50..]) < 0.9 * mean(&losses[..10]),
+        "{} -> {}",
+        mean(&losses[..10]),
+        mean(&losses[50..])
+    );
+    // Every shape was drawn and encoded once; the cache holds the kept encoder's codes.
+    assert_eq!(unet.codes.1.len(), data.len());
+    for (&i, code) in &unet.codes.1 {
+        let fresh = unet
+            .model
+            .encoder
+            .forward(&data.items[i].unsqueeze(0).expect("batch of one"))
+            .and_then(|z| z.squeeze(0))
+            .and_then(|z| (z - code)?.abs()?.max_all()?.to_scalar::<f32>())
+            .expect("fresh code");
+        assert!(fresh < 1e-5, "shape {i}: cached code off by {fresh}");
+    }
+    // The export keeps the encoder and the decoder bit for bit and changes the U-Net.
+    let out = tempfile::tempdir().expect("tempdir");
+    unet.export(out.path(), DType::F32, true).expect("export");
+    let mut unet_changed = false;
+    for (k, v) in folder_tensors(out.path()) {
+        if k.starts_with("unet.") {
+            unet_changed |= v != before[&k];
+        } else {
+            assert_eq!(v, before[&k], "{k} changed");
+        }
+    }
+    assert!(unet_changed, "the U-Net did not train");
+    // A checkpoint resumes as a U-Net-only run, its cache built again from the kept encoder.
+    let ck = tempfile::tempdir().expect("tempdir");
+    unet.save_checkpoint(ck.path(), 1.0).expect("checkpoint");
+    let mut resumed = Trainer::resume(ck.path(), &dev).expect("resume");
+    assert_eq!(resumed.config.networks, TrainNetworks::Unet);
+    let (a, b) = (
+        unet.train_step(&data).expect("step"),
+        resumed.train_step(&data).expect("step"),
+    );
+    assert!(close(a.loss_eps, b.loss_eps), "{a:?} vs {b:?}");
+}
