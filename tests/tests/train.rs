@@ -346,8 +346,8 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
 /// fine-tuned to v; the export says v, keeps the detail decoder bit for bit and the model's
 /// coarse statistics, and changes the U-Net. `--only diffusion` without a model is refused.
 /// The eps-model is a copy of the shipped chair model whose config declares eps-prediction
-/// (both shipped models are v-models now; the networks are the same either way, and the run
-/// reads the objective from the config).
+/// (the shipped models are, or may become, v-models; the networks are the same either way, and
+/// the run reads the objective from the config).
 #[test]
 #[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn fine_tune_an_eps_model_to_v_prediction() {
@@ -409,6 +409,38 @@ fn fine_tune_an_eps_model_to_v_prediction() {
     let cols = last_loss_row(&out);
     assert!(cols[1].parse::<f32>().expect("v loss") > 0.0, "{cols:?}");
     assert_eq!(cols[2], "0", "no detail loss: {cols:?}");
+}
+
+/// `--only unet` from the shipped chair model, `--category` left out: the run trains on
+/// chairs (the initial model's category), changes the U-Net alone and keeps the encoder and
+/// the detail decoder bit for bit. Without `--init-model` it is refused.
+#[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
+fn train_the_unet_alone_on_the_kept_encoders_codes() {
+    let Some(data) = shared_data("train_the_unet_alone_on_the_kept_encoders_codes") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/chair");
+    let out = tmp.path().join("unet-run");
+    let run = |extra: &[&str]| short_run(&data, tmp.path(), &out, &["--only", "unet"], extra);
+    let err = run(&[]).expect_err("--only unet needs a model");
+    assert!(format!("{err:#}").contains("--init-model"), "{err:#}");
+    run(&["--init-model", &shipped.display().to_string()]).expect("U-Net-only run");
+    let (before, after) = (weight_values(&shipped), weight_values(&out.join("model")));
+    assert_eq!(before.len(), after.len(), "every tensor is exported");
+    let mut unet_changed = false;
+    for (name, v) in &before {
+        let same = v == &after[name];
+        if name.starts_with("unet.") {
+            unet_changed |= !same;
+        } else {
+            assert!(same, "{name} changed in a U-Net-only run");
+        }
+    }
+    assert!(unet_changed, "the U-Net did not train");
+    let config = cns_edit_engine::model::weights::load_config(&out.join("model")).expect("config");
+    assert_eq!(config.category, "chair", "the initial model's category");
 }
 
 /// Copies the model folder `from` (its config and weights) to `to`, with the config's

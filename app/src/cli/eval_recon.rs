@@ -268,7 +268,12 @@ pub fn groups(results: &[ShapeScores], modes: &[String], slatted: f64) -> Vec<Gr
             // A fold from +0.0: an empty group's mean is 0, not the -0.0 of `f64::sum`.
             components: members.iter().fold(0.0, |sum, r| sum + r.components as f64)
                 / members.len().max(1) as f64,
-            modes: summarize(&members, modes),
+            // An empty group has no means (a mean over nothing would read as 0).
+            modes: if members.is_empty() {
+                Vec::new()
+            } else {
+                summarize(&members, modes)
+            },
         })
         .collect()
 }
@@ -422,8 +427,14 @@ mod tests {
         let s = summarize(&results.iter().collect::<Vec<_>>(), &only_detail);
         assert_eq!(s.len(), 1);
         assert_eq!(s[0].mode, "detail");
-        // An empty slatted group still reports no means beyond its (zero) size.
+        // An empty slatted group reports no means beyond its (zero) size.
         let g = groups(&results, &only_detail, 0.5);
         assert_eq!(g[1].shapes, 0);
+        assert!(g[1].modes.is_empty(), "{:?}", g[1].modes);
+        assert!(
+            g[1].components == 0.0 && g[1].components.is_sign_positive(),
+            "{}",
+            g[1].components
+        );
     }
 }

@@ -256,7 +256,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     }
     if matches!(args.only, OnlyArg::Diffusion | OnlyArg::Unet) && args.init_model.is_none() {
         bail!(
-            "--only {} keeps the detail decoder of a trained model: give that model with --init-model DIR",
+            "--only {} keeps networks of a trained model (the detail decoder; with unet the encoder too): give that model with --init-model DIR",
             args.only.name()
         );
     }
@@ -342,6 +342,9 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         t
     };
     let category = data_category(args, &trainer.model_config.category)?;
+    // A fresh run makes a model of the category it trains on (an initial model of another
+    // category is fine-tuned into one of this), so a resume or an export finds its data.
+    trainer.model_config.category.clone_from(&category);
     let representation = trainer.model_config.representation.clone();
     let dataset = prepare_dataset(args, &category, &representation)?;
     // The model works on normalised values: its config carries the statistics it was trained

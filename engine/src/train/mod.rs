@@ -206,7 +206,9 @@ pub struct Trainer {
     schedule: NoiseSchedule,
     sampler: TimestepSampler,
     /// The kept encoder's codes by training-set index ([`TrainNetworks::Unet`]), and the
-    /// length of the set they came from (a set of another length empties the cache).
+    /// length of the set they came from (a set of another length empties the cache). A
+    /// U-Net-only run therefore needs one fixed training set whose `batch` is deterministic:
+    /// the same index, the same shape (see [`Trainer::train_step`]).
     codes: (usize, HashMap<usize, Tensor>),
     /// Training wall time before this process (from checkpoints).
     pub elapsed_before_secs: f64,
@@ -381,7 +383,9 @@ impl Trainer {
             .sum()
     }
 
-    /// One optimisation step on a batch drawn from `data`.
+    /// One optimisation step on a batch drawn from `data`. A [`TrainNetworks::Unet`] run
+    /// caches each shape's code by its index in `data`: give it the same training set at
+    /// every step (a set of another length starts the cache again).
     pub fn train_step(&mut self, data: &dyn TrainingSet) -> Result<StepStats> {
         if data.is_empty() {
             return Err(Error::Invalid("training set is empty".into()));
@@ -413,25 +417,21 @@ impl Trainer {
 
     /// The kept encoder's codes `[b, z_dim]` of the shapes `indices` of a training set of
     /// `len` shapes (`coarse`: their batch), from the cache where it has them; the others are
-    /// encoded in one pass and cached. No graph reaches back into the encoder.
+    /// encoded and cached, each alone (a batch of one), so a code does not depend on which
+    /// shapes shared its first batch and a resumed run gets the same codes bit for bit. No
+    /// graph reaches back into the encoder.
     fn kept_codes(&mut self, len: usize, indices: &[usize], coarse: &Tensor) -> Result<Tensor> {
         if self.codes.0 != len {
             self.codes = (len, HashMap::new());
         }
-        // The rows to encode: each shape not cached yet, once (a batch may draw one twice).
-        let mut seen = std::collections::HashSet::new();
-        let missing: Vec<usize> = (0..indices.len())
-            .filter(|&row| !self.codes.1.contains_key(&indices[row]) && seen.insert(indices[row]))
-            .collect();
-        if !missing.is_empty() {
-            let rows: Vec<u32> = missing.iter().map(|&r| r as u32).collect();
-            let rows = Tensor::from_vec(rows, missing.len(), &self.device).map_err(cerr)?;
-            let x0 = coarse.index_select(&rows, 0).map_err(cerr)?;
-            let z = self.model.encoder.forward(&x0).map_err(cerr)?.detach();
-            for (k, &row) in missing.iter().enumerate() {
-                let code = z.get(k).map_err(cerr)?;
-                self.codes.1.entry(indices[row]).or_insert(code);
+        for (row, &i) in indices.iter().enumerate() {
+            if self.codes.1.contains_key(&i) {
+                continue;
             }
+            let x0 = coarse.narrow(0, row, 1).map_err(cerr)?;
+            let z = self.model.encoder.forward(&x0).map_err(cerr)?;
+            let z = z.detach().squeeze(0).map_err(cerr)?;
+            self.codes.1.insert(i, z);
         }
         let rows: Vec<Tensor> = indices.iter().map(|i| self.codes.1[i].clone()).collect();
         Tensor::stack(&rows, 0).map_err(cerr)

@@ -535,7 +535,7 @@ fn a_unet_only_run_trains_on_its_kept_encoders_codes() {
             .and_then(|z| z.squeeze(0))
             .and_then(|z| (z - code)?.abs()?.max_all()?.to_scalar::<f32>())
             .expect("fresh code");
-        assert!(fresh < 1e-5, "shape {i}: cached code off by {fresh}");
+        assert_eq!(fresh, 0.0, "shape {i}: cached code off by {fresh}");
     }
     // The export keeps the encoder and the decoder bit for bit and changes the U-Net.
     let out = tempfile::tempdir().expect("tempdir");
@@ -549,14 +549,17 @@ fn a_unet_only_run_trains_on_its_kept_encoders_codes() {
         }
     }
     assert!(unet_changed, "the U-Net did not train");
-    // A checkpoint resumes as a U-Net-only run, its cache built again from the kept encoder.
+    // A checkpoint resumes exactly as a U-Net-only run, its cache built again from the kept
+    // encoder.
     let ck = tempfile::tempdir().expect("tempdir");
     unet.save_checkpoint(ck.path(), 1.0).expect("checkpoint");
     let mut resumed = Trainer::resume(ck.path(), &dev).expect("resume");
     assert_eq!(resumed.config.networks, TrainNetworks::Unet);
-    let (a, b) = (
-        unet.train_step(&data).expect("step"),
-        resumed.train_step(&data).expect("step"),
-    );
-    assert!(close(a.loss_eps, b.loss_eps), "{a:?} vs {b:?}");
+    for _ in 0..3 {
+        let (a, b) = (
+            unet.train_step(&data).expect("step"),
+            resumed.train_step(&data).expect("step"),
+        );
+        assert_eq!(a.loss_eps, b.loss_eps);
+    }
 }
