@@ -453,6 +453,9 @@ unsafe fn planar_weight_tile<const TB: usize, const OB: usize>(
 /// accumulators still cover the FMA latency. `cargo bench --bench nn -- --filter U-Net`,
 /// interleaved builds on the 2-core AMD EPYC machine: forward at batch 1, 16 -> 16 at 16^3,
 /// 94-113 -> 117-126 GFLOP/s, 48 -> 16 114-124 -> 128-131, 32 -> 32 at 8^3 56-91 -> 90-95.
+/// Three vectors by four (12 accumulators, 3 loads and a broadcast: all 16 ymm registers) ran
+/// the forward at about half the rate (same bench, session 20: 16 -> 16 at 16^3, batch 1,
+/// 72-79 -> 41-42 GFLOP/s).
 pub(super) const PLANAR_TILE: (usize, usize) = (2, 4);
 
 /// Taps and output-gradient channels `(tb, ob)` of the planar weight-gradient tiles compiled:
