@@ -267,6 +267,20 @@ fn short_run(
     cns_edit_app::cli::run_args(all)
 }
 
+/// The names of the tensors whose values differ between the model folders `from` and `to`
+/// (asserting that `to` has every tensor of `from`, and no other).
+fn changed_tensors(from: &std::path::Path, to: &std::path::Path) -> Vec<String> {
+    let (before, after) = (weight_values(from), weight_values(to));
+    assert_eq!(before.len(), after.len(), "every tensor is exported");
+    let mut changed: Vec<String> = before
+        .iter()
+        .filter(|(name, v)| after.get(*name) != Some(*v))
+        .map(|(name, _)| name.clone())
+        .collect();
+    changed.sort();
+    changed
+}
+
 /// Every tensor of a model folder's weights, as f32 values by name.
 fn weight_values(dir: &std::path::Path) -> std::collections::HashMap<String, Vec<f32>> {
     cns_edit_engine::candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu)
@@ -314,18 +328,15 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
         "1",
     ])
     .expect("detail run");
-    let (before, after) = (weight_values(&shipped), weight_values(&out.join("model")));
-    assert_eq!(before.len(), after.len(), "every tensor is exported");
-    let mut detail_changed = false;
-    for (name, v) in &before {
-        let same = v == &after[name];
-        if name.starts_with("detail.") {
-            detail_changed |= !same;
-        } else {
-            assert!(same, "{name} changed in a detail-only run");
-        }
-    }
-    assert!(detail_changed, "the detail decoder did not train");
+    let changed = changed_tensors(&shipped, &out.join("model"));
+    assert!(
+        changed.iter().all(|n| n.starts_with("detail.")),
+        "changed in a detail-only run: {changed:?}"
+    );
+    assert!(
+        changed.iter().any(|n| n.starts_with("detail.")),
+        "the detail decoder did not train"
+    );
     // The frozen networks keep the statistics they were trained with.
     let config = |dir: &std::path::Path| {
         cns_edit_engine::model::weights::load_config(dir).expect("model config")
@@ -381,18 +392,15 @@ fn fine_tune_an_eps_model_to_v_prediction() {
         "1",
     ])
     .expect("v run");
-    let (before, after) = (weight_values(&shipped), weight_values(&out.join("model")));
-    assert_eq!(before.len(), after.len(), "every tensor is exported");
-    let mut unet_changed = false;
-    for (name, v) in &before {
-        let same = v == &after[name];
-        if name.starts_with("detail.") {
-            assert!(same, "{name} changed in a diffusion-only run");
-        } else if name.starts_with("unet.") {
-            unet_changed |= !same;
-        }
-    }
-    assert!(unet_changed, "the U-Net did not train");
+    let changed = changed_tensors(&shipped, &out.join("model"));
+    assert!(
+        !changed.iter().any(|n| n.starts_with("detail.")),
+        "changed in a diffusion-only run: {changed:?}"
+    );
+    assert!(
+        changed.iter().any(|n| n.starts_with("unet.")),
+        "the U-Net did not train"
+    );
     let config = |dir: &std::path::Path| {
         cns_edit_engine::model::weights::load_config(dir).expect("model config")
     };
@@ -427,18 +435,15 @@ fn train_the_unet_alone_on_the_kept_encoders_codes() {
     let err = run(&[]).expect_err("--only unet needs a model");
     assert!(format!("{err:#}").contains("--init-model"), "{err:#}");
     run(&["--init-model", &shipped.display().to_string()]).expect("U-Net-only run");
-    let (before, after) = (weight_values(&shipped), weight_values(&out.join("model")));
-    assert_eq!(before.len(), after.len(), "every tensor is exported");
-    let mut unet_changed = false;
-    for (name, v) in &before {
-        let same = v == &after[name];
-        if name.starts_with("unet.") {
-            unet_changed |= !same;
-        } else {
-            assert!(same, "{name} changed in a U-Net-only run");
-        }
-    }
-    assert!(unet_changed, "the U-Net did not train");
+    let changed = changed_tensors(&shipped, &out.join("model"));
+    assert!(
+        changed.iter().all(|n| n.starts_with("unet.")),
+        "changed in a U-Net-only run: {changed:?}"
+    );
+    assert!(
+        changed.iter().any(|n| n.starts_with("unet.")),
+        "the U-Net did not train"
+    );
     let config = cns_edit_engine::model::weights::load_config(&out.join("model")).expect("config");
     assert_eq!(config.category, "chair", "the initial model's category");
 }

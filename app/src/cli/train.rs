@@ -167,14 +167,11 @@ pub enum OnlyArg {
 }
 
 impl OnlyArg {
-    /// The flag's value, as typed.
-    fn name(self) -> &'static str {
-        match self {
-            Self::All => "all",
-            Self::Detail => "detail",
-            Self::Diffusion => "diffusion",
-            Self::Unet => "unet",
-        }
+    /// The flag's value, as typed (clap's name for it).
+    fn name(self) -> String {
+        clap::ValueEnum::to_possible_value(&self)
+            .map(|v| v.get_name().to_owned())
+            .unwrap_or_default()
     }
 }
 

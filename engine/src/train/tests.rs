@@ -399,6 +399,22 @@ fn the_surface_loss_trains_the_detail_decoder() {
     assert_eq!(old.detail_loss, DetailLoss::Bands);
 }
 
+/// Takes 59 more steps of `t` after one whose diffusion loss was `first`, and asserts that the
+/// mean loss of the last 10 of the 60 is below 0.9 of the first 10's.
+fn assert_diffusion_loss_falls(t: &mut Trainer, data: &Toy, first: f32) {
+    let mut losses = vec![first];
+    for _ in 0..59 {
+        losses.push(t.train_step(data).expect("step").loss_eps);
+    }
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    assert!(
+        mean(&losses[50..]) < 0.9 * mean(&losses[..10]),
+        "{} -> {}",
+        mean(&losses[..10]),
+        mean(&losses[50..])
+    );
+}
+
 #[test]
 fn an_eps_model_moves_to_v_with_its_detail_decoder_kept() {
     let data = Toy::new();
@@ -453,17 +469,7 @@ fn an_eps_model_moves_to_v_with_its_detail_decoder_kept() {
         t.set_prediction(Prediction::Epsilon).is_err(),
         "the objective changed midway"
     );
-    let mut losses = vec![first_v.loss_eps];
-    for _ in 0..59 {
-        losses.push(t.train_step(&data).expect("step").loss_eps);
-    }
-    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
-    assert!(
-        mean(&losses[50..]) < 0.9 * mean(&losses[..10]),
-        "{} -> {}",
-        mean(&losses[..10]),
-        mean(&losses[50..])
-    );
+    assert_diffusion_loss_falls(&mut t, &data, first_v.loss_eps);
     // The export says v, keeps the decoder bit for bit, and loads as a v-model.
     let out = tempfile::tempdir().expect("tempdir");
     t.export(out.path(), DType::F32, true).expect("export");
@@ -514,17 +520,7 @@ fn a_unet_only_run_trains_on_its_kept_encoders_codes() {
     );
     assert!(close(a.loss_eps, b.loss_eps), "{a:?} vs {b:?}");
     assert_eq!(a.loss_detail, 0.0, "the detail decoder is not trained");
-    let mut losses = vec![a.loss_eps];
-    for _ in 0..59 {
-        losses.push(unet.train_step(&data).expect("step").loss_eps);
-    }
-    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
-    assert!(
-        mean(&losses[50..]) < 0.9 * mean(&losses[..10]),
-        "{} -> {}",
-        mean(&losses[..10]),
-        mean(&losses[50..])
-    );
+    assert_diffusion_loss_falls(&mut unet, &data, a.loss_eps);
     // Every shape was drawn and encoded once; the cache holds the kept encoder's codes.
     assert_eq!(unet.codes.1.len(), data.len());
     for (&i, code) in &unet.codes.1 {
