@@ -82,9 +82,10 @@ pub struct TrainArgs {
     /// the checkpoint.
     #[arg(long, value_enum, default_value_t = OnlyArg::All, conflicts_with = "resume")]
     pub only: OnlyArg,
-    /// Width of the detail decoder. With `--init-model`, a width or block count other than
-    /// the model's replaces its decoder by a freshly initialised one (train it with
-    /// `--only detail`).
+    /// Width of the detail decoder. With `--init-model`, more blocks at the model's width grow
+    /// its decoder (its weights kept, the added blocks starting as the identity, so the run
+    /// starts from the model's output); any other width or block count replaces it by a
+    /// freshly initialised one. Train either with `--only detail`.
     #[arg(long, conflicts_with = "resume")]
     pub detail_width: Option<usize>,
     /// Residual blocks of the detail decoder (see `--detail-width`).
@@ -299,6 +300,12 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                 }
                 let t = if detail == shipped {
                     Trainer::from_model(dir, cfg, &device)
+                } else if detail.grows(&shipped) {
+                    println!(
+                        "the model's detail decoder grown from {} to {} res blocks (the added ones start as the identity)",
+                        shipped.num_res_blocks, detail.num_res_blocks
+                    );
+                    Trainer::from_model_with_detail(dir, detail, cfg, &device)
                 } else {
                     println!(
                         "a new detail decoder: width {}, {} res blocks (the model's: {}, {})",

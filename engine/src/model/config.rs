@@ -195,6 +195,18 @@ pub struct DetailConfig {
     pub groups: usize,
 }
 
+impl DetailConfig {
+    /// True when this decoder is `base` with more residual blocks (the same width, groups and
+    /// channels): a decoder that can start as `base` exactly, its added blocks the identity.
+    pub fn grows(&self, base: &DetailConfig) -> bool {
+        self.num_res_blocks > base.num_res_blocks
+            && DetailConfig {
+                num_res_blocks: base.num_res_blocks,
+                ..self.clone()
+            } == *base
+    }
+}
+
 impl Default for DetailConfig {
     fn default() -> Self {
         Self {

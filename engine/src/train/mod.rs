@@ -106,6 +106,15 @@ impl TrainNetworks {
     }
 }
 
+/// True when the tensor `name` belongs to a detail-decoder residual block at index `kept` or
+/// later (one that a grown decoder adds to a model's `kept` blocks).
+fn added_block(name: &str, kept: usize) -> bool {
+    name.strip_prefix("detail.blocks.")
+        .and_then(|rest| rest.split('.').next())
+        .and_then(|i| i.parse::<usize>().ok())
+        .is_some_and(|i| i >= kept)
+}
+
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
@@ -287,9 +296,12 @@ impl Trainer {
         Self::from_model_weights(dir, model_config, config, device, |_| true)
     }
 
-    /// Like [`Self::from_model`], but with a new, freshly initialised detail decoder of
-    /// architecture `detail` in place of the model's (e.g. a wider one, trained with
-    /// [`TrainNetworks::Detail`]); the encoder and U-Net start at the folder's weights.
+    /// Like [`Self::from_model`], but with a detail decoder of architecture `detail` in place
+    /// of the model's (trained with [`TrainNetworks::Detail`]); the encoder and U-Net start at
+    /// the folder's weights. A decoder that [grows](DetailConfig::grows) the model's (the
+    /// same width, more residual blocks) keeps the model's tensors, and the blocks past them
+    /// start as the identity (their last convolution is zero), so it starts with the model's
+    /// output exactly; any other architecture (e.g. a wider one) starts freshly initialised.
     pub fn from_model_with_detail(
         dir: &Path,
         detail: DetailConfig,
@@ -297,9 +309,11 @@ impl Trainer {
         device: &Device,
     ) -> Result<Self> {
         let mut model_config = weights::load_config(dir)?;
+        let grows = detail.grows(&model_config.detail);
+        let kept_blocks = model_config.detail.num_res_blocks;
         model_config.detail = detail;
         Self::from_model_weights(dir, model_config, config, device, |name| {
-            !TrainNetworks::Detail.trains(name)
+            !TrainNetworks::Detail.trains(name) || (grows && !added_block(name, kept_blocks))
         })
     }
 

@@ -371,6 +371,74 @@ fn a_wider_detail_decoder_starts_fresh_beside_the_loaded_networks() {
 }
 
 #[test]
+fn a_deeper_detail_decoder_grows_from_the_models() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    let (base_dir, before) = trained_folder(&data, &dev);
+    let base = weights::load_config(base_dir.path())
+        .expect("config")
+        .detail;
+    let deeper = DetailConfig {
+        num_res_blocks: base.num_res_blocks + 2,
+        ..base.clone()
+    };
+    assert!(deeper.grows(&base) && !base.grows(&base) && !base.grows(&deeper));
+    let wider = DetailConfig {
+        model_channels: base.model_channels * 2,
+        ..deeper.clone()
+    };
+    assert!(!wider.grows(&base), "another width starts fresh");
+    let cfg = TrainConfig {
+        networks: TrainNetworks::Detail,
+        ..train_config()
+    };
+    let mut grown =
+        Trainer::from_model_with_detail(base_dir.path(), deeper.clone(), cfg.clone(), &dev)
+            .expect("grown");
+    let out = tempfile::tempdir().expect("tempdir");
+    grown.export(out.path(), DType::F32, true).expect("export");
+    let after = folder_tensors(out.path());
+    // Every tensor of the model is kept; the decoder has two blocks more.
+    for (k, v) in &before {
+        assert_eq!(v, &after[k], "{k} not kept");
+    }
+    let added: Vec<_> = after.keys().filter(|k| !before.contains_key(*k)).collect();
+    assert!(!added.is_empty());
+    for k in &added {
+        assert!(
+            k.starts_with(&format!("detail.blocks.{}.", base.num_res_blocks))
+                || k.starts_with(&format!("detail.blocks.{}.", base.num_res_blocks + 1)),
+            "{k}"
+        );
+    }
+    // The grown decoder starts with the model's output exactly.
+    let decoder = |dir: &Path, cfg: &DetailConfig| {
+        let tensors =
+            candle_core::safetensors::load(dir.join(weights::WEIGHTS_FILE), &dev).expect("load");
+        let vb = VarBuilder::from_tensors(tensors, DType::F32, &dev);
+        crate::model::DetailDecoder::new(vb.pp("detail"), cfg).expect("decoder")
+    };
+    let x = Tensor::randn(0f32, 1.0, (2, base.in_channels, 6, 6, 6), &dev).expect("x");
+    let values = |d: crate::model::DetailDecoder| {
+        d.forward(&x)
+            .and_then(|t| t.flatten_all())
+            .and_then(|t| t.to_vec1::<f32>())
+            .expect("forward")
+    };
+    assert_eq!(
+        values(decoder(out.path(), &deeper)),
+        values(decoder(base_dir.path(), &base))
+    );
+    // So does its loss, and then it trains.
+    let mut plain = Trainer::from_model(base_dir.path(), cfg, &dev).expect("from model");
+    let a = plain.train_step(&data).expect("step");
+    let b = grown.train_step(&data).expect("step");
+    assert_eq!(a.loss_detail, b.loss_detail);
+    assert_detail_loss_halves(&mut grown, &data, |s| assert_eq!(s.loss_eps, 0.0));
+    assert_eq!(grown.model_config.detail, deeper);
+}
+
+#[test]
 fn the_surface_loss_trains_the_detail_decoder() {
     let data = Toy::new();
     let dev = Device::Cpu;
