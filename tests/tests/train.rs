@@ -307,6 +307,7 @@ fn last_loss_row(out: &std::path::Path) -> Vec<String> {
 /// `--init-model` + `--only detail`: a run that starts from the shipped model and trains its
 /// detail decoder alone; the exported model keeps the encoder and U-Net bit for bit (f16, as
 /// shipped) and changes the decoder. `--only detail` without a model to start from is refused.
+/// `--detail-blocks 4` grows the shipped decoder (2 blocks) by two blocks.
 #[test]
 #[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn fine_tune_the_detail_decoder_of_the_shipped_model() {
@@ -351,6 +352,37 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
         cols[2].parse::<f32>().expect("detail loss") > 0.0,
         "{cols:?}"
     );
+    // `--detail-blocks` above the model's grows its decoder: every tensor of the model is
+    // there (the encoder and U-Net bit for bit), and the added blocks are new tensors.
+    let grown = tmp.path().join("grown-run");
+    short_run(
+        &data,
+        tmp.path(),
+        &grown,
+        &["--only", "detail"],
+        &[
+            "--init-model",
+            &shipped.display().to_string(),
+            "--detail-blocks",
+            "4",
+        ],
+    )
+    .expect("grown detail run");
+    let (before, after) = (weight_values(&shipped), weight_values(&grown.join("model")));
+    for (name, v) in &before {
+        let now = after.get(name).unwrap_or_else(|| panic!("{name} dropped"));
+        assert!(name.starts_with("detail.") || now == v, "{name} changed");
+    }
+    let mut added: Vec<&String> = after.keys().filter(|n| !before.contains_key(*n)).collect();
+    added.sort();
+    assert!(!added.is_empty());
+    assert!(
+        added
+            .iter()
+            .all(|n| n.starts_with("detail.blocks.2.") || n.starts_with("detail.blocks.3.")),
+        "{added:?}"
+    );
+    assert_eq!(config(&grown.join("model")).detail.num_res_blocks, 4);
 }
 
 /// `--init-model` + `--only diffusion --prediction v --timesteps uniform`: an eps-model
