@@ -9,6 +9,14 @@
 //! Call it once, first thing in `main` (the CLI, the editor, the benchmarks); elsewhere
 //! (another libc, tests) it changes nothing. `CNS_MALLOC=default` leaves glibc's defaults, for
 //! side-by-side runs.
+//!
+//! 32 MiB is as high as glibc lets the threshold go, and training makes larger tensors: the
+//! detail decoder's activations at batch 16 are 32^3 cells x 16 channels x 16 shapes = 33.5 MiB,
+//! so a detail-decoder run spent 30% of its samples in the kernel (page faults, zeroing, TLB
+//! shootdowns). [`tune_for_training`] turns `mmap` off altogether for a training process: a
+//! grown decoder's step at batch 16 went from 6.6 / 5.9 s to 4.3 / 4.3 s on one thread (the
+//! same losses), its peak resident memory from 1.4 to 2.2 GiB (freed blocks stay in the heap).
+//! The editor keeps `mmap` for large blocks: it lives long and its tensors are smaller.
 
 /// Tunes glibc's `malloc` for large, short-lived tensors (see the module docs). Returns whether
 /// the settings took; a no-op that returns `false` where the C library is not glibc.
@@ -18,6 +26,12 @@ pub fn tune() -> bool {
         return false;
     }
     imp::tune()
+}
+
+/// [`tune`], and then no `mmap` at all for a training process (see the module docs): every
+/// block comes from the heap and is reused there. Returns whether the settings took.
+pub fn tune_for_training() -> bool {
+    tune() && imp::no_mmap()
 }
 
 /// Hands the heap's free memory back to the system (`malloc_trim`), e.g. after a training run
@@ -46,6 +60,15 @@ mod imp {
     }
 
     #[allow(unsafe_code)]
+    pub fn no_mmap() -> bool {
+        // SAFETY: as in `tune`; with no mmap, glibc serves large blocks from the heap (a
+        // thread's arena falls back to the main one for blocks its heaps cannot hold).
+        let ok = unsafe { libc::mallopt(libc::M_MMAP_MAX, 0) } == 1;
+        tracing::debug!(ok, "malloc: no mmap for training");
+        ok
+    }
+
+    #[allow(unsafe_code)]
     pub fn release() -> bool {
         // SAFETY: malloc_trim only returns free pages of glibc's heaps to the system.
         unsafe { libc::malloc_trim(0) == 1 }
@@ -55,6 +78,10 @@ mod imp {
 #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
 mod imp {
     pub fn tune() -> bool {
+        false
+    }
+
+    pub fn no_mmap() -> bool {
         false
     }
 
@@ -76,5 +103,23 @@ mod tests {
         // Large blocks still allocate, fill and free as before.
         let v = vec![1.0f32; 8 << 20];
         assert_eq!(v.iter().sum::<f32>(), (8 << 20) as f32);
+    }
+
+    #[test]
+    fn a_training_process_allocates_past_the_mmap_threshold_from_the_heap() {
+        let took = super::tune_for_training();
+        let default = std::env::var_os("CNS_MALLOC").is_some_and(|v| v == "default");
+        assert_eq!(
+            took,
+            !default && cfg!(all(target_os = "linux", target_env = "gnu"))
+        );
+        // Blocks over the 32 MiB threshold, from this thread and from another (whose arena's
+        // heaps are 64 MiB at most, so the largest falls back to the main arena).
+        for len in [10usize << 20, 40 << 20] {
+            let v = vec![2u8; len];
+            assert_eq!(v.iter().map(|&b| b as usize).sum::<usize>(), 2 * len);
+            let h = std::thread::spawn(move || vec![3u8; len].iter().filter(|&&b| b == 3).count());
+            assert_eq!(h.join().expect("thread"), len);
+        }
     }
 }

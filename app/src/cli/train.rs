@@ -231,6 +231,8 @@ fn data_category(args: &TrainArgs, model_category: &str) -> Result<String> {
 
 /// Runs `cns-edit train`.
 pub fn train(args: &TrainArgs) -> Result<()> {
+    // The detail decoder's activations at batch 16 are over glibc's largest mmap threshold.
+    cns_edit_engine::allocator::tune_for_training();
     if let Some(category) = &args.category
         && !CATEGORIES.contains(&category.as_str())
     {
