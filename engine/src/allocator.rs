@@ -10,13 +10,16 @@
 //! (another libc, tests) it changes nothing. `CNS_MALLOC=default` leaves glibc's defaults, for
 //! side-by-side runs.
 //!
-//! 32 MiB is as high as glibc lets the threshold go, and training makes larger tensors: the
-//! detail decoder's activations at batch 16 are 32^3 cells x 16 channels x 16 shapes = 33.5 MiB,
-//! so a detail-decoder run spent 30% of its samples in the kernel (page faults, zeroing, TLB
-//! shootdowns). [`tune_for_training`] turns `mmap` off altogether for a training process: a
-//! grown decoder's step at batch 16 went from 6.6 / 5.9 s to 4.3 / 4.3 s on one thread (the
-//! same losses), its peak resident memory from 1.4 to 2.2 GiB (freed blocks stay in the heap).
-//! The editor keeps `mmap` for large blocks: it lives long and its tensors are smaller.
+//! 32 MiB is as high as glibc lets the threshold go, and training makes tensors that large: the
+//! detail decoder's activations at batch 16 are 32^3 cells x 16 channels x 16 shapes x 4 bytes =
+//! 32 MiB, which with malloc's header is just over the threshold, so a detail-decoder run spent
+//! 30% of its samples in the kernel (page faults, zeroing, TLB shootdowns).
+//! [`tune_for_training`] turns `mmap` off for a training process (the `train` command calls it;
+//! so do the tests that run that command in their own process): a grown decoder's step at batch
+//! 16 on one thread went from 6.6 / 5.9 / 6.5 s to 4.3 / 4.3 / 4.6 s in three interleaved pairs
+//! (the same losses), its peak resident memory from 1.4 to 2.2 GiB (freed blocks stay in the
+//! heap). A thread's arena still maps a block larger than its 64 MiB heaps, whatever the
+//! setting. The editor keeps `mmap` for large blocks: it lives long and its tensors are smaller.
 
 /// Tunes glibc's `malloc` for large, short-lived tensors (see the module docs). Returns whether
 /// the settings took; a no-op that returns `false` where the C library is not glibc.
@@ -61,8 +64,7 @@ mod imp {
 
     #[allow(unsafe_code)]
     pub fn no_mmap() -> bool {
-        // SAFETY: as in `tune`; with no mmap, glibc serves large blocks from the heap (a
-        // thread's arena falls back to the main one for blocks its heaps cannot hold).
+        // SAFETY: as in `tune`; with no mmap, glibc serves large blocks from its heaps.
         let ok = unsafe { libc::mallopt(libc::M_MMAP_MAX, 0) } == 1;
         tracing::debug!(ok, "malloc: no mmap for training");
         ok
@@ -114,12 +116,23 @@ mod tests {
             !default && cfg!(all(target_os = "linux", target_env = "gnu"))
         );
         // Blocks over the 32 MiB threshold, from this thread and from another (whose arena's
-        // heaps are 64 MiB at most, so the largest falls back to the main arena).
+        // heaps hold up to 64 MiB).
         for len in [10usize << 20, 40 << 20] {
             let v = vec![2u8; len];
             assert_eq!(v.iter().map(|&b| b as usize).sum::<usize>(), 2 * len);
             let h = std::thread::spawn(move || vec![3u8; len].iter().filter(|&&b| b == 3).count());
             assert_eq!(h.join().expect("thread"), len);
+        }
+        // And none of them is a mapping of its own.
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        if took {
+            #[allow(unsafe_code)]
+            // SAFETY: mallinfo2 only reads the allocator's statistics.
+            let mapped = || unsafe { libc::mallinfo2() }.hblks;
+            let before = mapped();
+            let v = vec![4u8; 40 << 20];
+            assert_eq!(mapped(), before, "a 40 MiB block was mmapped");
+            drop(v);
         }
     }
 }

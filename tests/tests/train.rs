@@ -307,7 +307,7 @@ fn last_loss_row(out: &std::path::Path) -> Vec<String> {
 /// `--init-model` + `--only detail`: a run that starts from the shipped model and trains its
 /// detail decoder alone; the exported model keeps the encoder and U-Net bit for bit (f16, as
 /// shipped) and changes the decoder. `--only detail` without a model to start from is refused.
-/// `--detail-blocks 4` grows the shipped decoder (2 blocks) by two blocks.
+/// `--detail-blocks N + 2` grows the shipped decoder (N blocks) by two blocks.
 #[test]
 #[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
 fn fine_tune_the_detail_decoder_of_the_shipped_model() {
@@ -353,7 +353,9 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
         "{cols:?}"
     );
     // `--detail-blocks` above the model's grows its decoder: every tensor of the model is
-    // there (the encoder and U-Net bit for bit), and the added blocks are new tensors.
+    // there (the encoder and U-Net bit for bit, the decoder's near its trained values after two
+    // small steps, where a fresh decoder's would be unrelated), and the added blocks are new.
+    let n = config(&shipped).detail.num_res_blocks;
     let grown = tmp.path().join("grown-run");
     short_run(
         &data,
@@ -364,25 +366,44 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
             "--init-model",
             &shipped.display().to_string(),
             "--detail-blocks",
-            "4",
+            &(n + 2).to_string(),
+            "--lr",
+            "1e-5",
+            "--warmup",
+            "1",
         ],
     )
     .expect("grown detail run");
     let (before, after) = (weight_values(&shipped), weight_values(&grown.join("model")));
+    let norm = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
     for (name, v) in &before {
         let now = after.get(name).unwrap_or_else(|| panic!("{name} dropped"));
-        assert!(name.starts_with("detail.") || now == v, "{name} changed");
+        if name.starts_with("detail.") {
+            let moved: Vec<f32> = now.iter().zip(v).map(|(a, b)| a - b).collect();
+            assert!(
+                norm(&moved) <= 0.05 * norm(v).max(1e-3),
+                "{name} moved {} from {}",
+                norm(&moved),
+                norm(v)
+            );
+        } else {
+            assert_eq!(now, v, "{name} changed");
+        }
     }
-    let mut added: Vec<&String> = after.keys().filter(|n| !before.contains_key(*n)).collect();
+    let mut added: Vec<&String> = after.keys().filter(|k| !before.contains_key(*k)).collect();
     added.sort();
     assert!(!added.is_empty());
+    let new_blocks = [
+        format!("detail.blocks.{n}."),
+        format!("detail.blocks.{}.", n + 1),
+    ];
     assert!(
         added
             .iter()
-            .all(|n| n.starts_with("detail.blocks.2.") || n.starts_with("detail.blocks.3.")),
+            .all(|k| new_blocks.iter().any(|p| k.starts_with(p.as_str()))),
         "{added:?}"
     );
-    assert_eq!(config(&grown.join("model")).detail.num_res_blocks, 4);
+    assert_eq!(config(&grown.join("model")).detail.num_res_blocks, n + 2);
 }
 
 /// `--init-model` + `--only diffusion --prediction v --timesteps uniform`: an eps-model

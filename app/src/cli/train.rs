@@ -296,7 +296,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                 let detail = detail_config(shipped.clone(), args);
                 if detail != shipped && matches!(args.only, OnlyArg::Diffusion | OnlyArg::Unet) {
                     bail!(
-                        "--detail-width / --detail-blocks make a new detail decoder, which --only {} would leave untrained",
+                        "--detail-width / --detail-blocks change the detail decoder, which --only {} would leave untrained",
                         args.only.name()
                     );
                 }

@@ -429,8 +429,10 @@ fn a_deeper_detail_decoder_grows_from_the_models() {
         values(decoder(out.path(), &deeper)),
         values(decoder(base_dir.path(), &base))
     );
-    // So does its loss, and then it trains.
+    // So does its loss on the same batch (the grown trainer's initialisation drew more random
+    // numbers, so its draws are set to the plain one's), and then it trains.
     let mut plain = Trainer::from_model(base_dir.path(), cfg, &dev).expect("from model");
+    grown.rng = plain.rng.clone();
     let a = plain.train_step(&data).expect("step");
     let b = grown.train_step(&data).expect("step");
     assert_eq!(a.loss_detail, b.loss_detail);
