@@ -281,6 +281,19 @@ fn changed_tensors(from: &std::path::Path, to: &std::path::Path) -> Vec<String> 
     changed
 }
 
+/// Asserts that the tensors `changed` (see [`changed_tensors`]) of `what` are all, and
+/// include some, of the networks named by `prefix`.
+fn assert_trained_only(changed: &[String], prefix: &str, what: &str) {
+    assert!(
+        changed.iter().all(|n| n.starts_with(prefix)),
+        "changed in {what}: {changed:?}"
+    );
+    assert!(
+        changed.iter().any(|n| n.starts_with(prefix)),
+        "{prefix}* did not train in {what}"
+    );
+}
+
 /// Every tensor of a model folder's weights, as f32 values by name.
 fn weight_values(dir: &std::path::Path) -> std::collections::HashMap<String, Vec<f32>> {
     cns_edit_engine::candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu)
@@ -330,14 +343,7 @@ fn fine_tune_the_detail_decoder_of_the_shipped_model() {
     ])
     .expect("detail run");
     let changed = changed_tensors(&shipped, &out.join("model"));
-    assert!(
-        changed.iter().all(|n| n.starts_with("detail.")),
-        "changed in a detail-only run: {changed:?}"
-    );
-    assert!(
-        changed.iter().any(|n| n.starts_with("detail.")),
-        "the detail decoder did not train"
-    );
+    assert_trained_only(&changed, "detail.", "a detail-only run");
     // The frozen networks keep the statistics they were trained with.
     let config = |dir: &std::path::Path| {
         cns_edit_engine::model::weights::load_config(dir).expect("model config")
@@ -489,14 +495,7 @@ fn train_the_unet_alone_on_the_kept_encoders_codes() {
     assert!(format!("{err:#}").contains("--init-model"), "{err:#}");
     run(&["--init-model", &shipped.display().to_string()]).expect("U-Net-only run");
     let changed = changed_tensors(&shipped, &out.join("model"));
-    assert!(
-        changed.iter().all(|n| n.starts_with("unet.")),
-        "changed in a U-Net-only run: {changed:?}"
-    );
-    assert!(
-        changed.iter().any(|n| n.starts_with("unet.")),
-        "the U-Net did not train"
-    );
+    assert_trained_only(&changed, "unet.", "a U-Net-only run");
     let config = cns_edit_engine::model::weights::load_config(&out.join("model")).expect("config");
     assert_eq!(config.category, "chair", "the initial model's category");
 }

@@ -302,20 +302,21 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                 }
                 let t = if detail == shipped {
                     Trainer::from_model(dir, cfg, &device)
-                } else if detail.grows(&shipped) {
-                    println!(
-                        "the model's detail decoder grown from {} to {} res blocks (the added ones start as the identity)",
-                        shipped.num_res_blocks, detail.num_res_blocks
-                    );
-                    Trainer::from_model_with_detail(dir, detail, cfg, &device)
                 } else {
-                    println!(
-                        "a new detail decoder: width {}, {} res blocks (the model's: {}, {})",
-                        detail.model_channels,
-                        detail.num_res_blocks,
-                        shipped.model_channels,
-                        shipped.num_res_blocks
-                    );
+                    if detail.grows(&shipped) {
+                        println!(
+                            "the model's detail decoder grown from {} to {} res blocks (the added ones start as the identity)",
+                            shipped.num_res_blocks, detail.num_res_blocks
+                        );
+                    } else {
+                        println!(
+                            "a new detail decoder: width {}, {} res blocks (the model's: {}, {})",
+                            detail.model_channels,
+                            detail.num_res_blocks,
+                            shipped.model_channels,
+                            shipped.num_res_blocks
+                        );
+                    }
                     Trainer::from_model_with_detail(dir, detail, cfg, &device)
                 }
                 .with_context(starting)?;
