@@ -78,6 +78,34 @@ fn train_then_resume() {
     assert_eq!(model.config.unet.in_channels, 8);
 }
 
+/// A second trainer on a folder a running one holds is refused before it touches anything
+/// (it would interleave the loss log and overwrite the checkpoints); once the holder is
+/// gone the folder is free again.
+#[test]
+fn a_second_trainer_on_a_running_folder_is_refused() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("run");
+    std::fs::create_dir_all(&out).expect("run folder");
+    let missing_data = tmp.path().join("no-data");
+    let cache = tmp.path().join("cache");
+    let holder =
+        std::fs::File::create(out.join(cns_edit_app::cli::train::RUN_LOCK)).expect("lock file");
+    holder.lock().expect("the running trainer's lock");
+    let err = train(&missing_data, &out, &cache, 2, false).expect_err("refused");
+    let message = format!("{err:#}");
+    assert!(message.contains("in use"), "{message}");
+    assert!(message.contains(&out.display().to_string()), "{message}");
+    assert!(
+        !out.join("losses.csv").exists(),
+        "the refused run wrote its log"
+    );
+    drop(holder);
+    // Free again: the same command now gets as far as the (missing) data.
+    let err = train(&missing_data, &out, &cache, 2, false).expect_err("no data");
+    let message = format!("{err:#}");
+    assert!(!message.contains("in use"), "{message}");
+}
+
 /// The tools around a trained model, end to end on a tiny run: `export-model` writes the
 /// weights and a code prior (and refuses to replace a model folder without `--force`), and
 /// `sample` draws meshes and a PNG grid from it.

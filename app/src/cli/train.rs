@@ -238,17 +238,6 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     {
         bail!("unknown category {category:?}: choose one of {CATEGORIES:?}");
     }
-    let checkpoint_dir = args.out.join(CHECKPOINT_DIR);
-    let has_checkpoint = checkpoint_dir.join(CHECKPOINT_STATE).is_file();
-    if has_checkpoint && !args.resume {
-        bail!(
-            "{} already holds a training run: pass --resume to continue it, or choose another --out",
-            args.out.display()
-        );
-    }
-    if args.resume && !has_checkpoint {
-        bail!("--resume: no checkpoint in {}", checkpoint_dir.display());
-    }
     if args.only == OnlyArg::Detail && args.init_model.is_none() {
         bail!(
             "--only detail trains the detail decoder of a trained model: give that model with --init-model DIR"
@@ -259,6 +248,23 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             "--only {} keeps networks of a trained model (the detail decoder; with unet the encoder too): give that model with --init-model DIR",
             args.only.name()
         );
+    }
+    if args.resume && !args.out.is_dir() {
+        bail!("--resume: no training run in {}", args.out.display());
+    }
+    // Held until the run ends: a second trainer on the same folder would interleave its
+    // losses and overwrite this one's checkpoints.
+    let _lock = lock_run_folder(&args.out)?;
+    let checkpoint_dir = args.out.join(CHECKPOINT_DIR);
+    let has_checkpoint = checkpoint_dir.join(CHECKPOINT_STATE).is_file();
+    if has_checkpoint && !args.resume {
+        bail!(
+            "{} already holds a training run: pass --resume to continue it, or choose another --out",
+            args.out.display()
+        );
+    }
+    if args.resume && !has_checkpoint {
+        bail!("--resume: no checkpoint in {}", checkpoint_dir.display());
     }
     let device = Device::Cpu;
     let mut trainer = if args.resume {
@@ -452,6 +458,34 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         model_dir.display()
     );
     Ok(())
+}
+
+/// The lock file a running `cns-edit train` holds in its `--out` folder.
+pub const RUN_LOCK: &str = ".train.lock";
+
+/// Creates the run folder `out` and takes the exclusive lock of its [`RUN_LOCK`] file (an
+/// advisory lock the system drops when the process ends, however it ends); fails when
+/// another trainer holds it.
+fn lock_run_folder(out: &Path) -> Result<std::fs::File> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let path = out.join(RUN_LOCK);
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => bail!(
+            "{} is in use: another `cns-edit train` is running there (it holds {}); wait for it or stop it, or choose another --out",
+            out.display(),
+            path.display()
+        ),
+        Err(std::fs::TryLockError::Error(e)) => {
+            Err(e).with_context(|| format!("locking {}", path.display()))
+        }
+    }
 }
 
 /// Drops the rows of the loss log after `step`: steps a stopped run made after its last
