@@ -4,7 +4,9 @@
 //! of the split, so that 1-NNA's 0.5 means "indistinguishable"); both sides are meshed at the
 //! model's resolution and compared by the Chamfer distance (surface samples to the other's
 //! exact surface):
-//! MMD, coverage and 1-NNA ([`cns_edit_engine::measure::samples`]).
+//! MMD, coverage and 1-NNA ([`cns_edit_engine::measure::samples`]). Beside them, what the
+//! Chamfer distance hardly sees: how many pieces the samples' solids fall into, against the
+//! validation shapes' ([`Parts`]).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -12,6 +14,9 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use cns_edit_engine::data::representation;
+use cns_edit_engine::geometry::Volume;
+use cns_edit_engine::geometry::components::components;
+use cns_edit_engine::measure::SURFACE_TOLERANCE;
 use cns_edit_engine::measure::samples::{SampleQuality, sample_quality};
 use cns_edit_engine::measure::surface::SampledSurface;
 use cns_edit_engine::model::prior::{LatentPrior, PRIOR_FILE};
@@ -20,6 +25,31 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::cli::dataset::{Validation, ValidationArgs};
 use crate::cli::render::{render_grid, save_png};
 use crate::cli::sample::sample_volumes;
+
+/// How a set of shapes falls into pieces: means over the shapes with a solid.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Parts {
+    /// Solid components (6-connected) per shape.
+    pub components: f64,
+    /// Share of each shape's solid in its largest component.
+    pub largest_share: f64,
+}
+
+impl Parts {
+    /// The means over `volumes` (those without a solid are left out); zeros when none has one.
+    pub fn of(volumes: &[Volume]) -> Self {
+        let parts: Vec<_> = volumes
+            .iter()
+            .map(|v| components(v, -SURFACE_TOLERANCE))
+            .filter_map(|c| c.largest_share().map(|share| (c.count(), share)))
+            .collect();
+        let n = parts.len().max(1) as f64;
+        Self {
+            components: parts.iter().map(|p| p.0 as f64).sum::<f64>() / n,
+            largest_share: parts.iter().map(|p| p.1).sum::<f64>() / n,
+        }
+    }
+}
 
 /// Arguments of `cns-edit eval-samples`.
 #[derive(Debug, Args)]
@@ -36,6 +66,9 @@ pub struct EvalSamplesArgs {
     /// DDIM steps from pure noise.
     #[arg(long, default_value_t = 25)]
     pub steps: usize,
+    /// DDIM noise scale: 0 the deterministic chain, 1 the DDPM posterior's noise each step.
+    #[arg(long, default_value_t = 0.0)]
+    pub eta: f64,
     /// Surface samples per shape for the Chamfer distance.
     #[arg(long, default_value_t = 2048)]
     pub points: usize,
@@ -54,6 +87,9 @@ pub struct EvalSamplesArgs {
 pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
     if args.count == 0 || args.steps == 0 || args.points == 0 {
         bail!("--count, --steps and --points must be at least 1");
+    }
+    if !(0.0..=1.0).contains(&args.eta) {
+        bail!("--eta must be between 0 and 1, not {}", args.eta);
     }
     for path in [&args.grid, &args.json].into_iter().flatten() {
         if path.exists() && !args.force {
@@ -91,9 +127,15 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
         .progress_chars("=> "),
     );
     let started = Instant::now();
-    let volumes = sample_volumes(&model, &prior, args.count, args.seed, args.steps, |_| {
-        bar.inc(1)
-    })?;
+    let volumes = sample_volumes(
+        &model,
+        &prior,
+        args.count,
+        args.seed,
+        args.steps,
+        args.eta,
+        |_| bar.inc(1),
+    )?;
     let sample_secs = started.elapsed().as_secs_f64() / args.count as f64;
     let samples: Vec<SampledSurface> = volumes
         .iter()
@@ -101,6 +143,7 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
         .map(|(i, v)| SampledSurface::of_volume(v, args.points, i as u64))
         .collect();
     let mut references = Vec::with_capacity(count);
+    let mut truths = Vec::with_capacity(count);
     for i in 0..count {
         let truth = representation::decode(split.coarse(i), Some(split.fine(i)), rep)?;
         references.push(SampledSurface::of_volume(
@@ -108,13 +151,23 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
             args.points,
             1_000_000 + i as u64,
         ));
+        truths.push(truth);
         bar.inc(1);
     }
+    let sample_parts = Parts::of(&volumes);
+    let reference_parts = Parts::of(&truths);
     bar.set_message("distances");
     let quality = sample_quality(&samples, &references)
         .context("neither the samples nor the validation shapes have a surface")?;
     bar.finish_and_clear();
     print_quality(&quality, &dir, args, sample_secs);
+    println!(
+        "pieces: samples {:.2} solid components, {:.1}% of the solid in the largest; validation shapes {:.2}, {:.1}%",
+        sample_parts.components,
+        100.0 * sample_parts.largest_share,
+        reference_parts.components,
+        100.0 * reference_parts.largest_share
+    );
     if let Some(path) = &args.grid {
         save_png(&render_grid(&volumes, None, 256), path, args.force)?;
         println!("sample grid: {}", path.display());
@@ -128,10 +181,13 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
             "references": quality.references,
             "seed": args.seed,
             "ddim_steps": args.steps,
+            "eta": args.eta,
             "points": args.points,
             "mmd": quality.mmd,
             "cov": quality.cov,
             "nna": quality.nna,
+            "sample_parts": sample_parts,
+            "reference_parts": reference_parts,
             "secs_per_sample": sample_secs,
         }))?;
         cns_edit_engine::geometry::atomic::write_atomic(path, args.force, |w| {
@@ -144,11 +200,12 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
 
 fn print_quality(q: &SampleQuality, dir: &std::path::Path, args: &EvalSamplesArgs, secs: f64) {
     println!(
-        "{} samples of {} ({} DDIM steps from pure noise, seed {}) against {} validation shapes, \
+        "{} samples of {} ({} DDIM steps from pure noise, eta {}, seed {}) against {} validation shapes, \
          Chamfer of {} surface points:",
         args.count,
         dir.display(),
         args.steps,
+        args.eta,
         args.seed,
         q.references,
         args.points
@@ -161,4 +218,27 @@ fn print_quality(q: &SampleQuality, dir: &std::path::Path, args: &EvalSamplesArg
         "{:>10.5} {:>10.3} {:>10.3} {:>12} {:>10.2}",
         q.mmd, q.cov, q.nna, q.samples, secs
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parts_average_the_shapes_with_a_solid() {
+        let n = 12;
+        let boxes = |two: bool| {
+            Volume::from_fn(n, move |i, j, k| {
+                let a = (2..5).contains(&i) && (2..5).contains(&j) && (2..5).contains(&k);
+                let b = two && (8..11).contains(&i) && (2..5).contains(&j) && (2..5).contains(&k);
+                if a || b { -1.0 } else { 1.0 }
+            })
+        };
+        let empty = Volume::from_fn(n, |_, _, _| 1.0);
+        let parts = Parts::of(&[boxes(true), boxes(false), empty.clone()]);
+        assert_eq!(parts.components, 1.5);
+        assert_eq!(parts.largest_share, 0.75);
+        let none = Parts::of(&[empty]);
+        assert_eq!((none.components, none.largest_share), (0.0, 0.0));
+    }
 }

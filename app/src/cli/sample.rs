@@ -31,6 +31,9 @@ pub struct SampleArgs {
     /// DDIM steps from pure noise.
     #[arg(long, default_value_t = 25)]
     pub steps: usize,
+    /// DDIM noise scale: 0 the deterministic chain, 1 the DDPM posterior's noise each step.
+    #[arg(long, default_value_t = 0.0)]
+    pub eta: f64,
     /// Output folder: `sample_NNN.glb` and `grid.png`.
     #[arg(long)]
     pub out: PathBuf,
@@ -46,6 +49,7 @@ pub fn sample_volumes(
     count: usize,
     seed: u64,
     steps: usize,
+    eta: f64,
     mut on_shape: impl FnMut(usize),
 ) -> Result<Vec<Volume>> {
     let device = Device::Cpu;
@@ -55,7 +59,7 @@ pub fn sample_volumes(
     for (chunk, start) in (0..count).step_by(8).enumerate() {
         let n = (count - start).min(8);
         let zc: Tensor = z.narrow(0, start, n)?;
-        let x0 = model.generate(&zc, seed.wrapping_add(1 + chunk as u64), steps)?;
+        let x0 = model.generate_with_eta(&zc, seed.wrapping_add(1 + chunk as u64), steps, eta)?;
         for i in 0..n {
             volumes.push(model.decode(&x0.narrow(0, i, 1)?)?);
             on_shape(start + i);
@@ -68,6 +72,9 @@ pub fn sample_volumes(
 pub fn sample(args: &SampleArgs) -> Result<()> {
     if args.count == 0 || args.steps == 0 {
         bail!("--count and --steps must be at least 1");
+    }
+    if !(0.0..=1.0).contains(&args.eta) {
+        bail!("--eta must be between 0 and 1, not {}", args.eta);
     }
     let (dir, model) = crate::assets::load_model(args.model.as_deref(), "bench")?;
     let prior = LatentPrior::load(&dir).with_context(|| {
@@ -85,9 +92,15 @@ pub fn sample(args: &SampleArgs) -> Result<()> {
             .progress_chars("=> "),
     );
     let started = Instant::now();
-    let volumes = sample_volumes(&model, &prior, args.count, args.seed, args.steps, |_| {
-        bar.inc(1)
-    })?;
+    let volumes = sample_volumes(
+        &model,
+        &prior,
+        args.count,
+        args.seed,
+        args.steps,
+        args.eta,
+        |_| bar.inc(1),
+    )?;
     bar.finish_and_clear();
     let secs = started.elapsed().as_secs_f64();
     for (i, v) in volumes.iter().enumerate() {

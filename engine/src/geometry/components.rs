@@ -21,6 +21,13 @@ impl Components {
     pub fn count_at_least(&self, min_cells: usize) -> usize {
         self.sizes.iter().filter(|&&s| s >= min_cells).count()
     }
+
+    /// The share of the solid in its largest component (1 for one piece; small for a shape
+    /// in many pieces of like size); `None` without solid.
+    pub fn largest_share(&self) -> Option<f64> {
+        let total: usize = self.sizes.iter().sum();
+        (total > 0).then(|| self.sizes[0] as f64 / total as f64)
+    }
 }
 
 /// The 6-connected components of the cells of `volume` below `iso`.
@@ -97,6 +104,15 @@ mod tests {
         let c = components(&v, 0.0);
         assert_eq!(c.count(), 2);
         assert_eq!(c.sizes, vec![64, 64]);
+        assert_eq!(c.largest_share(), Some(0.5));
+        assert_eq!(Components { sizes: vec![] }.largest_share(), None);
+        assert_eq!(
+            Components {
+                sizes: vec![30, 10]
+            }
+            .largest_share(),
+            Some(0.75)
+        );
         // A diagonal contact does not join (6-connectivity) ...
         v.set(6, 6, 6, -1.0);
         assert_eq!(count_components(&v, 0.0), 3);

@@ -169,12 +169,40 @@ impl ShapeModel {
     /// A new coarse volume for code `z` (`[b, z_dim]`): seeded pure noise at the last
     /// timestep, denoised in `steps` DDIM steps.
     pub fn generate(&self, z: &Tensor, seed: u64, steps: usize) -> Result<Tensor> {
+        self.generate_with_eta(z, seed, steps, 0.0)
+    }
+
+    /// [`Self::generate`] with the DDIM noise scale `eta` in [0, 1]: 0 is the deterministic
+    /// chain, 1 adds the DDPM posterior's noise at every step (drawn from the same seed), which
+    /// lets the chain correct its own early errors.
+    pub fn generate_with_eta(
+        &self,
+        z: &Tensor,
+        seed: u64,
+        steps: usize,
+        eta: f64,
+    ) -> Result<Tensor> {
+        if !(0.0..=1.0).contains(&eta) {
+            return Err(Error::Invalid(format!(
+                "the sampler's eta must be between 0 and 1, not {eta}"
+            )));
+        }
         let [c, s, _, _] = self.coarse_shape();
         let b = z.dim(0).map_err(cerr)?;
         let mut rng = SeededRng::new(seed);
         let x_t = randn(&mut rng, (b, c, s, s, s), z.dtype(), z.device()).map_err(cerr)?;
         let t_start = self.config.schedule.num_train_timesteps - 1;
-        self.denoise(&x_t, t_start, z, steps)
+        let schedule = self.schedule()?;
+        schedule
+            .ddim_sample(
+                |x, t| self.eps(x, t, z),
+                &x_t,
+                t_start,
+                steps,
+                eta,
+                &mut rng,
+            )
+            .map_err(cerr)
     }
 
     /// `x0` forward-noised to timestep `t` with a seeded noise, then denoised in `steps` DDIM
@@ -313,6 +341,30 @@ mod tests {
         };
         assert_eq!(diff(&a, &b), 0.0);
         assert!(diff(&a, &c) > 0.0, "another seed gives another sample");
+    }
+
+    #[test]
+    fn stochastic_generation_is_seeded_and_differs_from_the_deterministic_chain() {
+        let model = tiny_model();
+        let z = Tensor::ones((1, model.config.unet.z_dim), DType::F32, &Device::Cpu).unwrap();
+        let max_diff = |x: &Tensor, y: &Tensor| {
+            let d = (x - y).unwrap().abs().unwrap().max_all().unwrap();
+            d.to_scalar::<f32>().unwrap()
+        };
+        let deterministic = model.generate(&z, 7, 3).unwrap();
+        let zero_eta = model.generate_with_eta(&z, 7, 3, 0.0).unwrap();
+        assert_eq!(max_diff(&deterministic, &zero_eta), 0.0);
+        let a = model.generate_with_eta(&z, 7, 3, 1.0).unwrap();
+        let b = model.generate_with_eta(&z, 7, 3, 1.0).unwrap();
+        assert_eq!(max_diff(&a, &b), 0.0, "the same seed, the same sample");
+        assert!(
+            max_diff(&a, &deterministic) > 1e-3,
+            "eta 1 adds noise along the chain"
+        );
+        for bad in [-0.1, 1.5, f64::NAN] {
+            let err = model.generate_with_eta(&z, 7, 3, bad).unwrap_err();
+            assert!(err.to_string().contains("eta"), "{err}");
+        }
     }
 
     #[test]
