@@ -1,6 +1,7 @@
 //! Where the chain from pure noise loses the shape: for the first validation shapes, with
-//! each shape's own code z, the one-step clean estimate and the DDIM decode from several
-//! noise levels t (the shape noised to t first), and DDIM from pure noise with several
+//! each shape's own code z, the one-step clean estimate (and, on the approximation channel,
+//! the same with the mean code instead) and the DDIM decode from several noise levels t (the
+//! shape noised to t first), and DDIM from pure noise with several
 //! sampler settings (steps, eta, the clean estimate clamped to the data's range).
 //! `cargo run --release -p cns-edit --example sampler_probe -- assets/models/bench 24 ../shared/data`
 use anyhow::Result;
@@ -56,7 +57,15 @@ fn main() -> Result<()> {
     let lo = per_channel.min(1)?.reshape((1, c, 1, 1, 1))?;
     let hi = per_channel.max(1)?.reshape((1, c, 1, 1, 1))?;
 
+    // The mean of the probed shapes' codes: what the U-Net gives when the code says nothing
+    // about this shape in particular.
+    let codes: Vec<Tensor> = x0s
+        .iter()
+        .map(|x0| model.encode(x0))
+        .collect::<Result<_, _>>()?;
+    let mean_code = Tensor::cat(&codes, 0)?.mean_keepdim(0)?;
     let levels = [last_t, 900, 800, 700, 600, 400, 200];
+    let mut mean_code_mse = vec![0.0; levels.len()];
     let mut one_step: Vec<Tally> = levels.iter().map(|_| Tally::default()).collect();
     let mut from_level: Vec<Tally> = levels.iter().map(|_| Tally::default()).collect();
     let variants = [(25usize, 0.0f64), (25, 1.0), (100, 1.0), (100, 0.5)];
@@ -67,7 +76,7 @@ fn main() -> Result<()> {
         let rep = &model.config.representation;
         let truth = representation::decode(split.coarse(i), Some(split.fine(i)), rep)?;
         truth_components += count_components(&truth, -SURFACE_TOLERANCE) as f64;
-        let z = model.encode(x0)?;
+        let z = codes[i].clone();
         let noise = randn_like(x0, &mut SeededRng::new(i as u64))?;
         for (k, &t) in levels.iter().enumerate() {
             let x_t = schedule.q_sample(x0, &[t], &noise)?;
@@ -78,6 +87,10 @@ fn main() -> Result<()> {
             one_step[k].mse += f64::from(err.mean_all()?.to_scalar::<f32>()?);
             one_step[k].mse_first +=
                 f64::from(err.narrow(1, 0, 1)?.mean_all()?.to_scalar::<f32>()?);
+            let eps = model.eps(&x_t, t, &mean_code)?;
+            let x0_mean = schedule.x0_from_eps(&x_t, &[t], &eps)?;
+            let err = (&x0_mean - x0)?.sqr()?.narrow(1, 0, 1)?.mean_all()?;
+            mean_code_mse[k] += f64::from(err.to_scalar::<f32>()?);
             // As many steps per unit of t as the sampler's 25 from pure noise.
             let steps = (25 * t).div_ceil(last_t).max(1);
             from_level[k].add(&truth, &model.decode(&model.denoise(&x_t, t, &z, steps)?)?);
@@ -117,15 +130,16 @@ fn main() -> Result<()> {
         truth_components / n
     );
     println!(
-        "{:>5} {:>14} {:>14} {:>8}",
-        "t", "one-step IoU", "DDIM IoU", "comps"
+        "{:>5} {:>14} {:>10} {:>10} {:>16} {:>14} {:>8}",
+        "t", "one-step IoU", "MSE", "MSE ch 0", "ch 0, mean code", "DDIM IoU", "comps"
     );
     for (k, t) in levels.iter().enumerate() {
         println!(
-            "{t:>5} {:>14.4} {:>10.4} {:>10.4} {:>14.4} {:>8.2}",
+            "{t:>5} {:>14.4} {:>10.4} {:>10.4} {:>16.4} {:>14.4} {:>8.2}",
             one_step[k].iou / n,
             one_step[k].mse / n,
             one_step[k].mse_first / n,
+            mean_code_mse[k] / n,
             from_level[k].iou / n,
             from_level[k].components / n
         );
