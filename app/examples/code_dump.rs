@@ -1,5 +1,6 @@
 //! Writes the encoder's codes and the normalised coarse volumes of both splits as raw
-//! little-endian f32 (`train_z.f32`, `train_x0.f32`, `valid_z.f32`, `valid_x0.f32`), for
+//! little-endian f32 (`train_z.f32`, `train_x0.f32`, `valid_z.f32`, `valid_x0.f32`, their
+//! sizes in `meta.json`), for
 //! `tools/probe/code_information.py` (how much of the shape a code carries). Made from the
 //! research-licensed data: write them outside the repository.
 //! `cargo run --release -p cns-edit --example code_dump -- assets/models/bench /tmp/codes ../shared/data`
@@ -28,6 +29,15 @@ fn main() -> Result<()> {
     }
     .load()?;
     let model = &v.model;
+    let [channels, size, _, _] = model.coarse_shape();
+    let meta = serde_json::json!({
+        "z_dim": model.config.unet.z_dim,
+        "channels": channels,
+        "size": size,
+        "train": v.dataset.train().ids().len(),
+        "valid": v.dataset.validation().ids().len(),
+    });
+    std::fs::write(out.join("meta.json"), meta.to_string())?;
     for (name, split) in [
         ("train", v.dataset.train()),
         ("valid", v.dataset.validation()),

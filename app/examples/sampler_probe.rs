@@ -130,12 +130,12 @@ fn main() -> Result<()> {
         truth_components / n
     );
     println!(
-        "{:>5} {:>14} {:>10} {:>10} {:>16} {:>14} {:>8}",
-        "t", "one-step IoU", "MSE", "MSE ch 0", "ch 0, mean code", "DDIM IoU", "comps"
+        "{:>5} {:>14} {:>10} {:>10} {:>16} {:>14} {:>11}",
+        "t", "one-step IoU", "MSE", "MSE ch 0", "ch 0, mean code", "DDIM IoU", "DDIM comps"
     );
     for (k, t) in levels.iter().enumerate() {
         println!(
-            "{t:>5} {:>14.4} {:>10.4} {:>10.4} {:>16.4} {:>14.4} {:>8.2}",
+            "{t:>5} {:>14.4} {:>10.4} {:>10.4} {:>16.4} {:>14.4} {:>11.2}",
             one_step[k].iou / n,
             one_step[k].mse / n,
             one_step[k].mse_first / n,

@@ -95,15 +95,25 @@ fn a_second_trainer_on_a_running_folder_is_refused() {
     let message = format!("{err:#}");
     assert!(message.contains("in use"), "{message}");
     assert!(message.contains(&out.display().to_string()), "{message}");
-    assert!(
-        !out.join("losses.csv").exists(),
-        "the refused run wrote its log"
+    let held: Vec<_> = std::fs::read_dir(&out)
+        .expect("run folder")
+        .map(|e| e.expect("entry").file_name())
+        .collect();
+    assert_eq!(
+        held,
+        vec![cns_edit_app::cli::train::RUN_LOCK],
+        "the refused run wrote"
     );
     drop(holder);
     // Free again: the same command now gets as far as the (missing) data.
     let err = train(&missing_data, &out, &cache, 2, false).expect_err("no data");
     let message = format!("{err:#}");
-    assert!(!message.contains("in use"), "{message}");
+    assert!(message.contains("has no bench data"), "{message}");
+    // A resume names a run that is not there, and creates nothing.
+    let elsewhere = tmp.path().join("never-ran");
+    let err = train(&missing_data, &elsewhere, &cache, 2, true).expect_err("nothing to resume");
+    assert!(format!("{err:#}").contains("no training run"), "{err:#}");
+    assert!(!elsewhere.exists());
 }
 
 /// The tools around a trained model, end to end on a tiny run: `export-model` writes the

@@ -3,14 +3,15 @@ coarse volume x0 (fitted on the training split, judged on the validation split),
 mean shape, the nearest training code's shape, and PCA of x0 itself with as many components.
 
 Input: the folder `cargo run --release -p cns-edit --example code_dump -- MODEL DIR` wrote.
-Usage: python3 tools/probe/code_information.py DIR [CHANNELS (default 8)]
+Usage: python3 tools/probe/code_information.py DIR
 """
+import json
 import sys
 
 import numpy as np
 
 
-def load(folder, split, z_dim=256):
+def load(folder, split, z_dim):
     z = np.fromfile(f"{folder}/{split}_z.f32", dtype=np.float32).reshape(-1, z_dim)
     x = np.fromfile(f"{folder}/{split}_x0.f32", dtype=np.float32).reshape(len(z), -1)
     return z, x
@@ -18,9 +19,12 @@ def load(folder, split, z_dim=256):
 
 def main():
     folder = sys.argv[1]
-    z, x = load(folder, "train")
-    zv, xv = load(folder, "valid")
-    channels = int(sys.argv[2]) if len(sys.argv) > 2 else 8
+    meta = json.load(open(f"{folder}/meta.json"))
+    z, x = load(folder, "train", meta["z_dim"])
+    zv, xv = load(folder, "valid", meta["z_dim"])
+    channels = meta["channels"]
+    assert (len(z), len(zv)) == (meta["train"], meta["valid"]), meta
+    assert x.shape[1] == channels * meta["size"] ** 3, meta
     report(z, x, zv, xv, "all channels")
     # The first channel is the approximation band: the gross shape, without the finer bands.
     n0 = x.shape[1] // channels
@@ -42,7 +46,7 @@ def report(z, x, zv, xv, what):
     _, _, vt = np.linalg.svd(x - mu_x, full_matrices=False)
     for k in [16, 64, z.shape[1]]:
         p = vt[:k]
-        print(f"  PCA of x0, {k:>3} components          {mse(xv, (xv - mu_x) @ p.T @ p + mu_x):.4f}")
+        print(f"  PCA of x0, {len(p):>3} components          {mse(xv, (xv - mu_x) @ p.T @ p + mu_x):.4f}")
 
 
 if __name__ == "__main__":

@@ -29,6 +29,8 @@ use crate::cli::sample::sample_volumes;
 /// How a set of shapes falls into pieces: means over the shapes with a solid.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Parts {
+    /// Shapes with a solid (the means are over these).
+    pub shapes: usize,
     /// Solid components (6-connected) per shape.
     pub components: f64,
     /// Share of each shape's solid in its largest component.
@@ -45,6 +47,7 @@ impl Parts {
             .collect();
         let n = parts.len().max(1) as f64;
         Self {
+            shapes: parts.len(),
             components: parts.iter().map(|p| p.0 as f64).sum::<f64>() / n,
             largest_share: parts.iter().map(|p| p.1).sum::<f64>() / n,
         }
@@ -162,9 +165,12 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
     bar.finish_and_clear();
     print_quality(&quality, &dir, args, sample_secs);
     println!(
-        "pieces: samples {:.2} solid components, {:.1}% of the solid in the largest; validation shapes {:.2}, {:.1}%",
+        "pieces: samples {:.2} solid components, {:.1}% of the solid in the largest ({} of {} with a solid); \
+         validation shapes {:.2}, {:.1}%",
         sample_parts.components,
         100.0 * sample_parts.largest_share,
+        sample_parts.shapes,
+        volumes.len(),
         reference_parts.components,
         100.0 * reference_parts.largest_share
     );
@@ -236,9 +242,13 @@ mod tests {
         };
         let empty = Volume::from_fn(n, |_, _, _| 1.0);
         let parts = Parts::of(&[boxes(true), boxes(false), empty.clone()]);
+        assert_eq!(parts.shapes, 2);
         assert_eq!(parts.components, 1.5);
         assert_eq!(parts.largest_share, 0.75);
         let none = Parts::of(&[empty]);
-        assert_eq!((none.components, none.largest_share), (0.0, 0.0));
+        assert_eq!(
+            (none.shapes, none.components, none.largest_share),
+            (0, 0.0, 0.0)
+        );
     }
 }

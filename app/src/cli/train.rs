@@ -465,7 +465,8 @@ pub const RUN_LOCK: &str = ".train.lock";
 
 /// Creates the run folder `out` and takes the exclusive lock of its [`RUN_LOCK`] file (an
 /// advisory lock the system drops when the process ends, however it ends); fails when
-/// another trainer holds it.
+/// another trainer holds it. A run that fails after this (bad data, a model it cannot start
+/// from) leaves the folder with only the lock file in it.
 fn lock_run_folder(out: &Path) -> Result<std::fs::File> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let path = out.join(RUN_LOCK);

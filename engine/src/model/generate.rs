@@ -351,9 +351,20 @@ mod tests {
             let d = (x - y).unwrap().abs().unwrap().max_all().unwrap();
             d.to_scalar::<f32>().unwrap()
         };
-        let deterministic = model.generate(&z, 7, 3).unwrap();
+        // At eta 0 the chain is the deterministic DDIM from the seed's noise (what `generate`
+        // was before it took an eta).
+        let [c, s, _, _] = model.coarse_shape();
+        let noise = randn(
+            &mut SeededRng::new(7),
+            (1, c, s, s, s),
+            DType::F32,
+            &Device::Cpu,
+        );
+        let last_t = model.config.schedule.num_train_timesteps - 1;
+        let deterministic = model.denoise(&noise.unwrap(), last_t, &z, 3).unwrap();
         let zero_eta = model.generate_with_eta(&z, 7, 3, 0.0).unwrap();
         assert_eq!(max_diff(&deterministic, &zero_eta), 0.0);
+        assert_eq!(max_diff(&model.generate(&z, 7, 3).unwrap(), &zero_eta), 0.0);
         let a = model.generate_with_eta(&z, 7, 3, 1.0).unwrap();
         let b = model.generate_with_eta(&z, 7, 3, 1.0).unwrap();
         assert_eq!(max_diff(&a, &b), 0.0, "the same seed, the same sample");
