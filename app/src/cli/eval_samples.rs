@@ -24,7 +24,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::dataset::{Validation, ValidationArgs};
 use crate::cli::render::{render_grid, save_png};
-use crate::cli::sample::sample_volumes;
+use crate::cli::sample::{SamplerArgs, sample_volumes};
 
 /// How a set of shapes falls into pieces: means over the shapes with a solid.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -63,15 +63,9 @@ pub struct EvalSamplesArgs {
     /// Samples drawn, and validation shapes compared against (at most the split's size).
     #[arg(long, default_value_t = 64)]
     pub count: usize,
-    /// Seed of the codes and the noise.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// DDIM steps from pure noise.
-    #[arg(long, default_value_t = 25)]
-    pub steps: usize,
-    /// DDIM noise scale: 0 the deterministic chain, 1 the DDPM posterior's noise each step.
-    #[arg(long, default_value_t = 0.0)]
-    pub eta: f64,
+    /// The sampler's seed, steps and noise.
+    #[command(flatten)]
+    pub sampler: SamplerArgs,
     /// Surface samples per shape for the Chamfer distance.
     #[arg(long, default_value_t = 2048)]
     pub points: usize,
@@ -88,12 +82,10 @@ pub struct EvalSamplesArgs {
 
 /// Runs `cns-edit eval-samples`.
 pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
-    if args.count == 0 || args.steps == 0 || args.points == 0 {
-        bail!("--count, --steps and --points must be at least 1");
+    if args.count == 0 || args.points == 0 {
+        bail!("--count and --points must be at least 1");
     }
-    if !(0.0..=1.0).contains(&args.eta) {
-        bail!("--eta must be between 0 and 1, not {}", args.eta);
-    }
+    args.sampler.check()?;
     for path in [&args.grid, &args.json].into_iter().flatten() {
         if path.exists() && !args.force {
             bail!("{} exists: pass --force to replace it", path.display());
@@ -130,15 +122,7 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
         .progress_chars("=> "),
     );
     let started = Instant::now();
-    let volumes = sample_volumes(
-        &model,
-        &prior,
-        args.count,
-        args.seed,
-        args.steps,
-        args.eta,
-        |_| bar.inc(1),
-    )?;
+    let volumes = sample_volumes(&model, &prior, args.count, &args.sampler, |_| bar.inc(1))?;
     let sample_secs = started.elapsed().as_secs_f64() / args.count as f64;
     let samples: Vec<SampledSurface> = volumes
         .iter()
@@ -185,9 +169,9 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
             "samples": quality.samples,
             "drawn": args.count,
             "references": quality.references,
-            "seed": args.seed,
-            "ddim_steps": args.steps,
-            "eta": args.eta,
+            "seed": args.sampler.seed,
+            "ddim_steps": args.sampler.steps,
+            "eta": args.sampler.eta,
             "points": args.points,
             "mmd": quality.mmd,
             "cov": quality.cov,
@@ -210,9 +194,9 @@ fn print_quality(q: &SampleQuality, dir: &std::path::Path, args: &EvalSamplesArg
          Chamfer of {} surface points:",
         args.count,
         dir.display(),
-        args.steps,
-        args.eta,
-        args.seed,
+        args.sampler.steps,
+        args.sampler.eta,
+        args.sampler.seed,
         q.references,
         args.points
     );

@@ -25,6 +25,20 @@ pub struct SampleArgs {
     /// How many shapes.
     #[arg(long, default_value_t = 16)]
     pub count: usize,
+    /// The sampler's seed, steps and noise.
+    #[command(flatten)]
+    pub sampler: SamplerArgs,
+    /// Output folder: `sample_NNN.glb` and `grid.png`.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace files that exist.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// How samples are drawn from the prior: shared by `sample` and `eval-samples`.
+#[derive(Debug, Args)]
+pub struct SamplerArgs {
     /// Seed of the codes and the noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -34,12 +48,19 @@ pub struct SampleArgs {
     /// DDIM noise scale: 0 the deterministic chain, 1 the DDPM posterior's noise each step.
     #[arg(long, default_value_t = 0.0)]
     pub eta: f64,
-    /// Output folder: `sample_NNN.glb` and `grid.png`.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Replace files that exist.
-    #[arg(long)]
-    pub force: bool,
+}
+
+impl SamplerArgs {
+    /// Refuses settings the sampler cannot run with, naming the flag.
+    pub fn check(&self) -> Result<()> {
+        if self.steps == 0 {
+            bail!("--steps must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&self.eta) {
+            bail!("--eta must be between 0 and 1, not {}", self.eta);
+        }
+        Ok(())
+    }
 }
 
 /// Draws `count` shapes from the prior of `model` (coarse volumes, then the TSDFs).
@@ -47,11 +68,10 @@ pub fn sample_volumes(
     model: &ShapeModel,
     prior: &LatentPrior,
     count: usize,
-    seed: u64,
-    steps: usize,
-    eta: f64,
+    sampler: &SamplerArgs,
     mut on_shape: impl FnMut(usize),
 ) -> Result<Vec<Volume>> {
+    let SamplerArgs { seed, steps, eta } = *sampler;
     let device = Device::Cpu;
     let mut rng = SeededRng::new(seed);
     let z = prior.sample(count, &mut rng, &device)?;
@@ -70,12 +90,10 @@ pub fn sample_volumes(
 
 /// Runs `cns-edit sample`.
 pub fn sample(args: &SampleArgs) -> Result<()> {
-    if args.count == 0 || args.steps == 0 {
-        bail!("--count and --steps must be at least 1");
+    if args.count == 0 {
+        bail!("--count must be at least 1");
     }
-    if !(0.0..=1.0).contains(&args.eta) {
-        bail!("--eta must be between 0 and 1, not {}", args.eta);
-    }
+    args.sampler.check()?;
     let (dir, model) = crate::assets::load_model(args.model.as_deref(), "bench")?;
     let prior = LatentPrior::load(&dir).with_context(|| {
         format!(
@@ -92,15 +110,7 @@ pub fn sample(args: &SampleArgs) -> Result<()> {
             .progress_chars("=> "),
     );
     let started = Instant::now();
-    let volumes = sample_volumes(
-        &model,
-        &prior,
-        args.count,
-        args.seed,
-        args.steps,
-        args.eta,
-        |_| bar.inc(1),
-    )?;
+    let volumes = sample_volumes(&model, &prior, args.count, &args.sampler, |_| bar.inc(1))?;
     bar.finish_and_clear();
     let secs = started.elapsed().as_secs_f64();
     for (i, v) in volumes.iter().enumerate() {
