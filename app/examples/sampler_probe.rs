@@ -2,7 +2,9 @@
 //! each shape's own code z, the one-step clean estimate (and, on the approximation channel,
 //! the same with the mean code instead) and the DDIM decode from several noise levels t (the
 //! shape noised to t first), and DDIM from pure noise with several
-//! sampler settings (steps, eta, the clean estimate clamped to the data's range).
+//! sampler settings (steps, eta, the clean estimate clamped to the data's range); for a model
+//! with a sketch, the sketch itself (its error and decode) and the chain from it noised to
+//! several start timesteps.
 //! `cargo run --release -p cns-edit --example sampler_probe -- assets/models/bench 24 ../shared/data`
 use anyhow::Result;
 use cns_edit_app::cli::dataset::ValidationArgs;
@@ -71,6 +73,8 @@ fn main() -> Result<()> {
     let variants = [(25usize, 0.0f64), (25, 1.0), (100, 1.0), (100, 0.5)];
     let mut sampled: Vec<Tally> = variants.iter().map(|_| Tally::default()).collect();
     let mut clamped = Tally::default();
+    let sketch_starts = [0usize, 200, 300, 400, 500, 600, 800];
+    let mut from_sketch: Vec<Tally> = sketch_starts.iter().map(|_| Tally::default()).collect();
     let mut truth_components = 0.0;
     for (i, x0) in x0s.iter().enumerate() {
         let rep = &model.config.representation;
@@ -122,6 +126,17 @@ fn main() -> Result<()> {
                 .sample;
         }
         clamped.add(&truth, &model.decode(&x)?);
+        if let Some(sketch) = &model.sketch {
+            use cns_edit_engine::candle_core::Module;
+            let err = (sketch.forward(&z)? - x0)?.sqr()?;
+            from_sketch[0].mse += f64::from(err.mean_all()?.to_scalar::<f32>()?);
+            from_sketch[0].mse_first +=
+                f64::from(err.narrow(1, 0, 1)?.mean_all()?.to_scalar::<f32>()?);
+            for (k, &t) in sketch_starts.iter().enumerate() {
+                let out = model.generate_from(&z, 0, 25, 0.0, Some(t))?;
+                from_sketch[k].add(&truth, &model.decode(&out)?);
+            }
+        }
     }
     let n = v.count as f64;
     println!(
@@ -156,5 +171,19 @@ fn main() -> Result<()> {
         clamped.iou / n,
         clamped.components / n
     );
+    if model.sketch.is_some() {
+        println!(
+            "sketch: MSE {:.4}, MSE ch 0 {:.4}",
+            from_sketch[0].mse / n,
+            from_sketch[0].mse_first / n
+        );
+        for (k, t) in sketch_starts.iter().enumerate() {
+            println!(
+                "from the sketch at t = {t}, 25 steps: IoU {:.4}, comps {:.2}",
+                from_sketch[k].iou / n,
+                from_sketch[k].components / n
+            );
+        }
+    }
     Ok(())
 }

@@ -11,6 +11,7 @@
 //! - `eps`: `unet.forward(x, t, z)`,
 //! - `features`: `unet.features(x, t, z, feature_block).features`,
 //! - `detail_in`: `[1, detail.in, 2n, 2n, 2n]` LCG values, `detail_out`: `detail(detail_in)`,
+//! - `sketch`: `sketch(z)`, when the model has a sketch,
 //!
 //! and `OUT_DIR/summary.json` (shapes, feature block, mean absolute values).
 
@@ -71,7 +72,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     )?;
     let detail_out = model.detail.forward(&detail_in)?;
 
-    let tensors: HashMap<String, Tensor> = [
+    let sketch = match &model.sketch {
+        Some(sketch) => Some(sketch.forward(&z)?),
+        None => None,
+    };
+    let mut tensors: HashMap<String, Tensor> = [
         ("x", &x),
         ("t", &t),
         ("z", &z),
@@ -83,6 +88,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     .into_iter()
     .map(|(k, v)| (k.to_string(), v.clone()))
     .collect();
+    if let Some(sketch) = sketch {
+        tensors.insert("sketch".into(), sketch);
+    }
     let out = PathBuf::from(out_dir);
     std::fs::create_dir_all(&out)?;
     cns_edit_engine::candle_core::safetensors::save(&tensors, out.join("forward.safetensors"))?;

@@ -554,3 +554,65 @@ fn copy_as_eps_model(from: &std::path::Path, to: &std::path::Path) {
     )
     .expect("write config.json");
 }
+
+/// `--only sketch` from the shipped bench model: the exported model keeps every shipped tensor
+/// bit for bit and adds the sketch (its config says so); the sampler then starts from the
+/// sketch by default, `--start-t` and `--from-noise` choose the start, and a `--start-t` the
+/// shipped model (no sketch) cannot use is refused. Without `--init-model` the run is refused.
+#[test]
+#[cfg_attr(not(shared_data), ignore = "needs ../shared/data")]
+fn train_a_sketch_beside_the_shipped_model_and_sample_from_it() {
+    let Some(data) = shared_data("train_a_sketch_beside_the_shipped_model_and_sample_from_it")
+    else {
+        return;
+    };
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let shipped = shipped_bench();
+    let out = tmp.path().join("sketch-run");
+    let run = |extra: &[&str]| short_run(&data, tmp.path(), &out, &["--only", "sketch"], extra);
+    let err = run(&[]).expect_err("--only sketch needs a model");
+    assert!(format!("{err:#}").contains("--init-model"), "{err:#}");
+    run(&["--init-model", &shipped.display().to_string()]).expect("sketch-only run");
+    let model_dir = out.join("model");
+    let (before, after) = (weight_values(&shipped), weight_values(&model_dir));
+    for (name, values) in &before {
+        assert_eq!(after.get(name), Some(values), "{name} changed");
+    }
+    let added: Vec<&String> = after.keys().filter(|k| !before.contains_key(*k)).collect();
+    assert!(
+        !added.is_empty() && added.iter().all(|k| k.starts_with("sketch.")),
+        "{added:?}"
+    );
+    let config = cns_edit_engine::model::weights::load_config(&model_dir).expect("config");
+    let sketch = config.sketch.expect("the config has the sketch");
+    let cols = last_loss_row(&out);
+    assert!(
+        cols[1].parse::<f32>().expect("sketch loss") > 0.0,
+        "{cols:?}"
+    );
+
+    use cns_edit_app::cli::sample::{ChainStartArgs, SamplerArgs, sample_volumes};
+    let sample = |model: &std::path::Path, start_t: Option<usize>, from_noise: bool| {
+        let model = ShapeModel::load(model, &Device::Cpu).expect("model loads");
+        let prior = cns_edit_engine::model::prior::LatentPrior::load(&model_dir).expect("prior");
+        let sampler = SamplerArgs {
+            seed: 0,
+            steps: 2,
+            eta: 0.0,
+            start: ChainStartArgs {
+                start_t,
+                from_noise,
+            },
+        };
+        sample_volumes(&model, &prior, 1, &sampler, |_| ()).map(|volumes| volumes[0].data.clone())
+    };
+    let by_default = sample(&model_dir, None, false).expect("sample");
+    let at_start = sample(&model_dir, Some(sketch.start_t), false).expect("sample");
+    assert_eq!(by_default, at_start, "the default start");
+    let noise = sample(&model_dir, None, true).expect("sample");
+    assert_ne!(by_default, noise, "from pure noise");
+    let err = sample(&model_dir, Some(1000), false).expect_err("past the schedule");
+    assert!(format!("{err:#}").contains("1000"), "{err:#}");
+    let err = sample(&shipped, Some(300), false).expect_err("no sketch");
+    assert!(format!("{err:#}").contains("no sketch"), "{err:#}");
+}

@@ -305,8 +305,46 @@ class DetailDecoder(nn.Module):
         return self.conv_out(F.silu(self.norm(h)))
 
 
+class SketchLevel(nn.Module):
+    """One sketch level: ``res`` and, except on the last level, ``up`` (after the upsampling)."""
+
+    def __init__(self, ch, next_ch, groups):
+        super().__init__()
+        self.res = ResBlock(ch, ch, groups)
+        self.up = conv3d(ch, next_ch, 3) if next_ch is not None else None
+
+    def forward(self, x):
+        h = self.res(x)
+        if self.up is None:
+            return h
+        return self.up(F.interpolate(h, scale_factor=2, mode="nearest"))
+
+
+class Sketch(nn.Module):
+    """engine/src/model/sketch.rs ``Sketch``: z -> an estimate of the coarse volume."""
+
+    def __init__(self, cfg, size):
+        super().__init__()
+        widths = [m * cfg["model_channels"] for m in cfg["channel_mult"]]
+        self.base = size >> (len(widths) - 1)
+        self.project = nn.Linear(cfg["z_dim"], widths[0] * self.base ** 3)
+        self.levels = nn.ModuleList([
+            SketchLevel(w, widths[i + 1] if i + 1 < len(widths) else None, cfg["groups"])
+            for i, w in enumerate(widths)])
+        self.norm = group_norm(widths[-1], cfg["groups"])
+        self.conv_out = conv3d(widths[-1], cfg["out_channels"], 3)
+
+    def forward(self, z):
+        s = self.base
+        h = self.project(z).reshape(z.shape[0], -1, s, s, s)
+        for level in self.levels:
+            h = level(h)
+        return self.conv_out(F.silu(self.norm(h)))
+
+
 class ShapeModel(nn.Module):
-    """The three networks under the prefixes ``unet``, ``encoder``, ``detail``."""
+    """The networks under the prefixes ``unet``, ``encoder``, ``detail`` and, when the config
+    has one, ``sketch``."""
 
     def __init__(self, cfg):
         super().__init__()
@@ -314,6 +352,9 @@ class ShapeModel(nn.Module):
         self.unet = UNet(cfg["unet"])
         self.encoder = Encoder(cfg["encoder"])
         self.detail = DetailDecoder(cfg["detail"])
+        rep = cfg["representation"]
+        self.sketch = (Sketch(cfg["sketch"], rep["resolution"] >> rep["levels"])
+                       if cfg.get("sketch") else None)
 
 
 def load_safetensors_state(path, prefix=""):

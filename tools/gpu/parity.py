@@ -55,7 +55,8 @@ def reference_on_cpu(model_dir, cfg):
         z = net.encoder(x)
         return {"x": x, "t": t, "z": z, "eps": net.unet(x, t, z),
                 "features": net.unet.features(x, t, z, j)[0], "detail_in": din,
-                "detail_out": net.detail(din)}
+                "detail_out": net.detail(din),
+                **({"sketch": net.sketch(z)} if net.sketch is not None else {})}
 
 
 def main():
@@ -98,6 +99,9 @@ def main():
         results.append(compare("features+finish vs forward", eps2, eps.cpu(), 1e-6))
         results.append(compare("detail out", net.detail(d["detail_in"].to(dev)),
                                d["detail_out"], args.tol))
+        if net.sketch is not None and "sketch" in d:
+            results.append(compare("sketch (rust z)", net.sketch(z_rust), d["sketch"],
+                                   args.tol))
         if args.vs_cpu and dev.startswith("cuda"):
             with torch.autocast("cuda", dtype=torch.bfloat16):
                 zb = net.encoder(x)

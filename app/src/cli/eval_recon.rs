@@ -8,7 +8,9 @@
 //! - `renoise`: the coarse volume noised to t = 200 with a fixed seed and denoised with z;
 //! - `invert`: the coarse volume DDIM-inverted to t = 200 with z and denoised again (the edit
 //!   engine's default x_t: what an edit that changes nothing returns);
-//! - `generate`: pure noise denoised with z (the code alone: the latent space's test).
+//! - `generate`: the chain a new shape takes, denoised with z (the code alone: the latent
+//!   space's test): from the model's sketch of z noised to its start timestep when it has
+//!   one (`--start-t`, `--from-noise` choose), else from pure noise.
 //!
 //! Each decode's solid components are counted against the truth's, and the benches with thin
 //! parts (`--slatted`: at least that share of the solid is thinner than two cells,
@@ -33,6 +35,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use crate::cli::dataset::{Validation, ValidationArgs};
+use crate::cli::sample::ChainStartArgs;
 
 /// Arguments of `cns-edit eval-recon`.
 #[derive(Debug, Args)]
@@ -46,6 +49,9 @@ pub struct EvalReconArgs {
     /// DDIM steps of the `renoise` and `generate` decodes.
     #[arg(long, default_value_t = 10)]
     pub steps: usize,
+    /// Where the `generate` decode's chain starts.
+    #[command(flatten)]
+    pub start: ChainStartArgs,
     /// Timestep of the `renoise` and `invert` decodes.
     #[arg(long, default_value_t = 200)]
     pub t: usize,
@@ -153,6 +159,7 @@ pub fn evaluate(
         ..RefineConfig::default()
     };
     let wants = |mode: &str| args.modes.iter().any(|m| m == mode);
+    let sketch_t = args.start.sketch_t(model)?;
     let samples = args.chamfer_samples;
     let mut out = Vec::with_capacity(indices.len());
     for &i in indices {
@@ -208,7 +215,7 @@ pub fn evaluate(
 
             if wants("generate") {
                 let started = Instant::now();
-                let generated = model.generate(&z, 0, args.steps)?;
+                let generated = model.generate_from(&z, 0, args.steps, 0.0, sketch_t)?;
                 let generated = model.decode(&generated)?;
                 let secs = code_secs + started.elapsed().as_secs_f64();
                 scores.push(score("generate", &truth, &generated, samples, secs));
@@ -312,13 +319,17 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
     bar.finish_and_clear();
     let groups = groups(&results, &args.modes, args.slatted);
     println!(
-        "{} validation shapes ({}, never trained on), model {}, refine {} steps, {} DDIM steps, t = {}",
+        "{} validation shapes ({}, never trained on), model {}, refine {} steps, {} DDIM steps, t = {}, generate from {}",
         count,
         model.config.category,
         dir.display(),
         args.refine_steps,
         args.steps,
-        args.t
+        args.t,
+        match args.start.sketch_t(&model)? {
+            Some(t) => format!("the sketch at t = {t}"),
+            None => "pure noise".to_owned(),
+        }
     );
     for g in &groups {
         let title = if g.name == "slatted" {
@@ -356,6 +367,7 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
             "refine_steps": args.refine_steps,
             "ddim_steps": args.steps,
             "t": args.t,
+            "generate_sketch_t": args.start.sketch_t(&model)?,
             "modes": args.modes,
             "slatted": args.slatted,
             "groups": groups,

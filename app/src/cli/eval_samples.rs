@@ -1,5 +1,6 @@
 //! `cns-edit eval-samples`: how well a model's samples ([`crate::cli::sample`]: codes from
-//! the prior, coarse volumes denoised from pure noise, details decoded) match real shapes it
+//! the prior, coarse volumes denoised from the model's sketch or from pure noise, details
+//! decoded) match real shapes it
 //! never trained on. As many validation shapes as samples are the reference set (the first
 //! of the split, so that 1-NNA's 0.5 means "indistinguishable"); both sides are meshed at the
 //! model's resolution and compared by the Chamfer distance (surface samples to the other's
@@ -147,7 +148,13 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
     let quality = sample_quality(&samples, &references)
         .context("neither the samples nor the validation shapes have a surface")?;
     bar.finish_and_clear();
-    print_quality(&quality, &dir, args, sample_secs);
+    print_quality(
+        &quality,
+        &dir,
+        args,
+        args.sampler.start.sketch_t(&model)?,
+        sample_secs,
+    );
     println!(
         "pieces: samples {:.2} solid components, {:.1}% of the solid in the largest ({} of {} with a solid); \
          validation shapes {:.2}, {:.1}%",
@@ -172,6 +179,7 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
             "seed": args.sampler.seed,
             "ddim_steps": args.sampler.steps,
             "eta": args.sampler.eta,
+            "sketch_t": args.sampler.start.sketch_t(&model)?,
             "points": args.points,
             "mmd": quality.mmd,
             "cov": quality.cov,
@@ -188,9 +196,19 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
     Ok(())
 }
 
-fn print_quality(q: &SampleQuality, dir: &std::path::Path, args: &EvalSamplesArgs, secs: f64) {
+fn print_quality(
+    q: &SampleQuality,
+    dir: &std::path::Path,
+    args: &EvalSamplesArgs,
+    sketch_t: Option<usize>,
+    secs: f64,
+) {
+    let start = match sketch_t {
+        Some(t) => format!("the sketch at t = {t}"),
+        None => "pure noise".to_owned(),
+    };
     println!(
-        "{} samples of {} ({} DDIM steps from pure noise, eta {}, seed {}) against {} validation shapes, \
+        "{} samples of {} ({} DDIM steps from {start}, eta {}, seed {}) against {} validation shapes, \
          Chamfer of {} surface points:",
         args.count,
         dir.display(),

@@ -1,6 +1,7 @@
 //! `cns-edit sample`: new shapes from a model's prior: codes drawn from the fitted Gaussian
-//! over training codes, coarse volumes denoised from seeded noise with them, details added by
-//! the detail decoder. Writes one mesh per shape and a PNG grid of them all.
+//! over training codes, coarse volumes denoised with them (from the model's sketch of the code
+//! noised to a middle timestep when it has one, else from seeded noise), details added by the
+//! detail decoder. Writes one mesh per shape and a PNG grid of them all.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -42,12 +43,50 @@ pub struct SamplerArgs {
     /// Seed of the codes and the noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// DDIM steps from pure noise.
+    /// DDIM steps from where the chain starts.
     #[arg(long, default_value_t = 25)]
     pub steps: usize,
     /// DDIM noise scale: 0 the deterministic chain, 1 the DDPM posterior's noise each step.
     #[arg(long, default_value_t = 0.0)]
     pub eta: f64,
+    /// Where the chain starts.
+    #[command(flatten)]
+    pub start: ChainStartArgs,
+}
+
+/// Where a chain from a code starts: shared by the sampler and `eval-recon`'s `generate`.
+#[derive(Clone, Copy, Debug, Args)]
+pub struct ChainStartArgs {
+    /// Start from the model's sketch of the code noised to this timestep (default: the
+    /// model's `sketch.start_t`; 0 takes the sketch itself). Needs a model with a sketch.
+    #[arg(long, conflicts_with = "from_noise")]
+    pub start_t: Option<usize>,
+    /// Start from pure noise at the last timestep even when the model has a sketch.
+    #[arg(long)]
+    pub from_noise: bool,
+}
+
+impl ChainStartArgs {
+    /// The sketch timestep the chain starts at for `model` (`None`: pure noise), refusing a
+    /// `--start-t` that the model cannot use.
+    pub fn sketch_t(&self, model: &ShapeModel) -> Result<Option<usize>> {
+        if self.from_noise {
+            return Ok(None);
+        }
+        let last = model.config.schedule.num_train_timesteps - 1;
+        match (self.start_t, &model.config.sketch) {
+            (Some(_), None) => {
+                bail!(
+                    "--start-t: this model has no sketch to start from (see `train --only sketch`)"
+                )
+            }
+            (Some(t), Some(_)) if t > last => {
+                bail!("--start-t {t} is past the schedule's last timestep {last}")
+            }
+            (Some(t), Some(_)) => Ok(Some(t)),
+            (None, sketch) => Ok(sketch.as_ref().map(|s| s.start_t)),
+        }
+    }
 }
 
 impl SamplerArgs {
@@ -71,7 +110,13 @@ pub fn sample_volumes(
     sampler: &SamplerArgs,
     mut on_shape: impl FnMut(usize),
 ) -> Result<Vec<Volume>> {
-    let SamplerArgs { seed, steps, eta } = *sampler;
+    let SamplerArgs {
+        seed,
+        steps,
+        eta,
+        start,
+    } = *sampler;
+    let sketch_t = start.sketch_t(model)?;
     let device = Device::Cpu;
     let mut rng = SeededRng::new(seed);
     let z = prior.sample(count, &mut rng, &device)?;
@@ -79,7 +124,8 @@ pub fn sample_volumes(
     for (chunk, start) in (0..count).step_by(8).enumerate() {
         let n = (count - start).min(8);
         let zc: Tensor = z.narrow(0, start, n)?;
-        let x0 = model.generate_with_eta(&zc, seed.wrapping_add(1 + chunk as u64), steps, eta)?;
+        let chunk_seed = seed.wrapping_add(1 + chunk as u64);
+        let x0 = model.generate_from(&zc, chunk_seed, steps, eta, sketch_t)?;
         for i in 0..n {
             volumes.push(model.decode(&x0.narrow(0, i, 1)?)?);
             on_shape(start + i);

@@ -3,7 +3,8 @@
 //! exactly with `--resume`, and exports the EMA weights as a model folder. `--init-model`
 //! starts from a trained model folder, `--only detail` trains its detail decoder alone and
 //! `--only diffusion` its encoder and U-Net alone, `--only unet` the U-Net alone (on the kept
-//! encoder's codes, computed once per shape); `--prediction v` moves an eps-model to v.
+//! encoder's codes, computed once per shape), `--only sketch` the sampler's sketch on those
+//! codes; `--prediction v` moves an eps-model to v.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -14,8 +15,8 @@ use clap::Args;
 use cns_edit_engine::candle_core::Device;
 use cns_edit_engine::data::BenchDataset;
 use cns_edit_engine::diffusion::{Prediction, TimestepSampling};
-use cns_edit_engine::model::DetailConfig;
 use cns_edit_engine::model::weights::{ModelConfig, RepresentationConfig, load_config};
+use cns_edit_engine::model::{DetailConfig, SketchConfig};
 use cns_edit_engine::train::bench_set::SplitTrainingSet;
 use cns_edit_engine::train::detail_loss::DetailLoss;
 use cns_edit_engine::train::{CHECKPOINT_STATE, TrainConfig, TrainNetworks, Trainer};
@@ -77,9 +78,10 @@ pub struct TrainArgs {
     pub init_model: Option<PathBuf>,
     /// Which networks to train: `all`, `detail` (the detail decoder alone, the encoder and
     /// U-Net kept; needs `--init-model`), `diffusion` (the encoder and U-Net, the detail
-    /// decoder kept; needs `--init-model`) or `unet` (the U-Net alone on the kept encoder's
-    /// codes, each computed once: no encoder pass per step; needs `--init-model`). Stored in
-    /// the checkpoint.
+    /// decoder kept; needs `--init-model`), `unet` (the U-Net alone on the kept encoder's
+    /// codes, each computed once: no encoder pass per step; needs `--init-model`) or `sketch`
+    /// (the sampler's sketch of the coarse volume from those codes, the model's own or a new
+    /// one; the rest kept; needs `--init-model`). Stored in the checkpoint.
     #[arg(long, value_enum, default_value_t = OnlyArg::All, conflicts_with = "resume")]
     pub only: OnlyArg,
     /// Width of the detail decoder. With `--init-model`, more blocks at the model's width grow
@@ -165,6 +167,8 @@ pub enum OnlyArg {
     Diffusion,
     /// The U-Net alone.
     Unet,
+    /// The sampler's sketch alone.
+    Sketch,
 }
 
 impl OnlyArg {
@@ -183,6 +187,7 @@ impl From<OnlyArg> for TrainNetworks {
             OnlyArg::Detail => Self::Detail,
             OnlyArg::Diffusion => Self::Diffusion,
             OnlyArg::Unet => Self::Unet,
+            OnlyArg::Sketch => Self::Sketch,
         }
     }
 }
@@ -243,9 +248,13 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             "--only detail trains the detail decoder of a trained model: give that model with --init-model DIR"
         );
     }
-    if matches!(args.only, OnlyArg::Diffusion | OnlyArg::Unet) && args.init_model.is_none() {
+    if matches!(
+        args.only,
+        OnlyArg::Diffusion | OnlyArg::Unet | OnlyArg::Sketch
+    ) && args.init_model.is_none()
+    {
         bail!(
-            "--only {} keeps networks of a trained model (the detail decoder; with unet the encoder too): give that model with --init-model DIR",
+            "--only {} keeps networks of a trained model (the detail decoder; with unet or sketch the encoder too): give that model with --init-model DIR",
             args.only.name()
         );
     }
@@ -300,13 +309,31 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                 let starting = || format!("starting from the model in {}", dir.display());
                 let shipped = load_config(dir).with_context(starting)?.detail;
                 let detail = detail_config(shipped.clone(), args);
-                if detail != shipped && matches!(args.only, OnlyArg::Diffusion | OnlyArg::Unet) {
+                if detail != shipped
+                    && matches!(
+                        args.only,
+                        OnlyArg::Diffusion | OnlyArg::Unet | OnlyArg::Sketch
+                    )
+                {
                     bail!(
                         "--detail-width / --detail-blocks change the detail decoder, which --only {} would leave untrained",
                         args.only.name()
                     );
                 }
-                let t = if detail == shipped {
+                let t = if args.only == OnlyArg::Sketch {
+                    let model = load_config(dir).with_context(starting)?;
+                    let sketch = model.sketch.clone().unwrap_or_else(|| SketchConfig {
+                        z_dim: model.unet.z_dim,
+                        out_channels: model.unet.in_channels,
+                        ..SketchConfig::default()
+                    });
+                    if model.sketch.is_some() {
+                        println!("training the model's sketch further");
+                    } else {
+                        println!("a new sketch beside the model's networks");
+                    }
+                    Trainer::from_model_with_sketch(dir, sketch, cfg, &device)
+                } else if detail == shipped {
                     Trainer::from_model(dir, cfg, &device)
                 } else {
                     if detail.grows(&shipped) {

@@ -219,6 +219,105 @@ impl Default for DetailConfig {
     }
 }
 
+/// The sketch: a shape's code z -> an estimate of its coarse volume, where the sampler starts
+/// (the estimate noised to [`Self::start_t`], then DDIM from there) instead of at pure noise,
+/// which the U-Net alone turns into a shape's gross layout poorly.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SketchConfig {
+    /// Dimension of z.
+    pub z_dim: usize,
+    /// Channels of the sketched volume (the coarse volume's).
+    pub out_channels: usize,
+    /// Channels at the first level; level `l` has `model_channels * channel_mult[l]`.
+    pub model_channels: usize,
+    /// Channel multiplier per level, coarsest first; each level after the first doubles the
+    /// size, and the last is the coarse volume's, so the first is that size over
+    /// `2^(levels - 1)`.
+    pub channel_mult: Vec<usize>,
+    /// GroupNorm groups.
+    pub groups: usize,
+    /// The timestep the sampler starts at from the sketch (0: the sketch itself is the
+    /// sample; the last timestep: pure noise, as without a sketch).
+    pub start_t: usize,
+}
+
+impl Default for SketchConfig {
+    /// Three levels (4^3, 8^3, 16^3 for the 16^3 coarse volume) of widths 64, 32, 16, one
+    /// residual block each; the start timestep is the one the validation split chose (see
+    /// the models' `TRAINING.md`).
+    fn default() -> Self {
+        Self {
+            z_dim: 256,
+            out_channels: 8,
+            model_channels: 16,
+            channel_mult: vec![4, 2, 1],
+            groups: 8,
+            start_t: 400,
+        }
+    }
+}
+
+impl SketchConfig {
+    /// Checks the settings against the coarse volume (`channels` of `size`^3) and the
+    /// schedule's `timesteps`.
+    pub fn validate(&self, channels: usize, size: usize, timesteps: usize) -> crate::Result<()> {
+        let bad = |msg: String| Err(crate::Error::Invalid(msg));
+        if self.channel_mult.is_empty() || self.model_channels == 0 || self.z_dim == 0 {
+            return bad("the sketch needs channels, z and at least one level".into());
+        }
+        if self.out_channels != channels {
+            return bad(format!(
+                "the sketch makes {} channels, the coarse volume has {channels}",
+                self.out_channels
+            ));
+        }
+        let up = 1usize << (self.channel_mult.len() - 1).min(16);
+        if !size.is_multiple_of(up) || size / up == 0 {
+            return bad(format!(
+                "{} levels do not halve the coarse size {size} evenly",
+                self.channel_mult.len()
+            ));
+        }
+        if self.groups == 0
+            || self
+                .channel_mult
+                .iter()
+                .any(|m| *m == 0 || !(m * self.model_channels).is_multiple_of(self.groups))
+        {
+            return bad(format!(
+                "GroupNorm groups {} must divide every width",
+                self.groups
+            ));
+        }
+        if self.start_t >= timesteps {
+            return bad(format!(
+                "start_t {} is past the schedule's last timestep {}",
+                self.start_t,
+                timesteps - 1
+            ));
+        }
+        Ok(())
+    }
+
+    /// The size of the first (coarsest) level for a coarse volume of `size`^3.
+    pub fn base_size(&self, size: usize) -> usize {
+        size >> (self.channel_mult.len() - 1)
+    }
+
+    /// A tiny sketch (width 4, two levels) for tests of the mechanics.
+    pub fn tiny(out_channels: usize, z_dim: usize) -> Self {
+        Self {
+            z_dim,
+            out_channels,
+            model_channels: 4,
+            channel_mult: vec![2, 1],
+            groups: 4,
+            start_t: 400,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,7 +2,7 @@
 //! partially noised `x_t`, conditioned on a code z; and the z refinement of DESIGN §3 (Adam on
 //! z against the diffusion loss of one input shape).
 
-use candle_core::{Tensor, Var};
+use candle_core::{Module, Tensor, Var};
 
 use super::weights::ShapeModel;
 use crate::diffusion::{NoiseSchedule, SeededRng, randn, randn_like};
@@ -166,8 +166,9 @@ impl ShapeModel {
             .map_err(cerr)
     }
 
-    /// A new coarse volume for code `z` (`[b, z_dim]`): seeded pure noise at the last
-    /// timestep, denoised in `steps` DDIM steps.
+    /// A new coarse volume for code `z` (`[b, z_dim]`), denoised in `steps` DDIM steps from
+    /// where the model starts its chain: its sketch of z noised to the sketch's `start_t`
+    /// when it has one, else seeded pure noise at the last timestep.
     pub fn generate(&self, z: &Tensor, seed: u64, steps: usize) -> Result<Tensor> {
         self.generate_with_eta(z, seed, steps, 0.0)
     }
@@ -182,17 +183,57 @@ impl ShapeModel {
         steps: usize,
         eta: f64,
     ) -> Result<Tensor> {
+        let start = self.config.sketch.as_ref().map(|s| s.start_t);
+        self.generate_from(z, seed, steps, eta, start)
+    }
+
+    /// [`Self::generate_with_eta`] from a chosen start: `sketch_t = Some(t)` noises the
+    /// sketch of z to timestep t (0: the sketch itself is the result), which needs a model
+    /// with a sketch; `None` starts from seeded pure noise at the last timestep, as a model
+    /// without one does.
+    pub fn generate_from(
+        &self,
+        z: &Tensor,
+        seed: u64,
+        steps: usize,
+        eta: f64,
+        sketch_t: Option<usize>,
+    ) -> Result<Tensor> {
         if !(0.0..=1.0).contains(&eta) {
             return Err(Error::Invalid(format!(
                 "the sampler's eta must be between 0 and 1, not {eta}"
             )));
         }
+        let last_t = self.config.schedule.num_train_timesteps - 1;
         let [c, s, _, _] = self.coarse_shape();
         let b = z.dim(0).map_err(cerr)?;
         let mut rng = SeededRng::new(seed);
-        let x_t = randn(&mut rng, (b, c, s, s, s), z.dtype(), z.device()).map_err(cerr)?;
-        let t_start = self.config.schedule.num_train_timesteps - 1;
         let schedule = self.schedule()?;
+        let (x_t, t_start) = match sketch_t {
+            None => {
+                let noise = randn(&mut rng, (b, c, s, s, s), z.dtype(), z.device());
+                (noise.map_err(cerr)?, last_t)
+            }
+            Some(t) => {
+                let Some(sketch) = &self.sketch else {
+                    return Err(Error::Invalid(
+                        "this model has no sketch to start the sampler from".into(),
+                    ));
+                };
+                if t > last_t {
+                    return Err(Error::Invalid(format!(
+                        "the sampler cannot start at timestep {t}: the schedule's last is {last_t}"
+                    )));
+                }
+                let x0 = sketch.forward(z).map_err(cerr)?;
+                if t == 0 {
+                    return Ok(x0);
+                }
+                let noise = randn_like(&x0, &mut rng).map_err(cerr)?;
+                let x_t = schedule.q_sample(&x0, &vec![t; b], &noise).map_err(cerr)?;
+                (x_t, t)
+            }
+        };
         schedule
             .ddim_sample(
                 |x, t| self.eps(x, t, z),
@@ -376,6 +417,55 @@ mod tests {
             let err = model.generate_with_eta(&z, 7, 3, bad).unwrap_err();
             assert!(err.to_string().contains("eta"), "{err}");
         }
+    }
+
+    #[test]
+    fn a_model_with_a_sketch_starts_its_chain_there() {
+        let plain = tiny_model();
+        let z = Tensor::ones((2, plain.config.unet.z_dim), DType::F32, &Device::Cpu).unwrap();
+        let err = plain.generate_from(&z, 7, 3, 0.0, Some(400)).unwrap_err();
+        assert!(err.to_string().contains("no sketch"), "{err}");
+        // The same tiny model with a random sketch beside it.
+        let mut config = plain.config.clone();
+        let sketch = crate::model::SketchConfig::tiny(8, config.unet.z_dim);
+        config.sketch = Some(sketch.clone());
+        config.validate().unwrap();
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let sketched = ShapeModel::from_var_builder(vb, config).unwrap();
+        let mut rng = SeededRng::new(5);
+        for var in varmap.all_vars() {
+            let r = randn_like(var.as_tensor(), &mut rng).unwrap();
+            var.set(&(r * 0.2).unwrap()).unwrap();
+        }
+        let model = ShapeModel {
+            sketch: sketched.sketch.clone(),
+            config: sketched.config.clone(),
+            ..plain.clone()
+        };
+        let max_diff = |x: &Tensor, y: &Tensor| {
+            let d = (x - y).unwrap().abs().unwrap().max_all().unwrap();
+            d.to_scalar::<f32>().unwrap()
+        };
+        let by_default = model.generate(&z, 7, 3).unwrap();
+        let at_start = model
+            .generate_from(&z, 7, 3, 0.0, Some(sketch.start_t))
+            .unwrap();
+        assert_eq!(max_diff(&by_default, &at_start), 0.0);
+        let from_noise = model.generate_from(&z, 7, 3, 0.0, None).unwrap();
+        assert_eq!(
+            max_diff(&from_noise, &plain.generate(&z, 7, 3).unwrap()),
+            0.0,
+            "from noise, the sketch plays no part"
+        );
+        assert!(max_diff(&by_default, &from_noise) > 1e-3);
+        // At t = 0 the sketch is the result; a start past the schedule is refused.
+        let sketch_out = model.sketch.as_ref().unwrap().forward(&z).unwrap();
+        let at_zero = model.generate_from(&z, 7, 3, 0.0, Some(0)).unwrap();
+        assert_eq!(max_diff(&sketch_out, &at_zero), 0.0);
+        assert!(max_diff(&sketch_out, &by_default) > 1e-3);
+        let err = model.generate_from(&z, 7, 3, 0.0, Some(1000)).unwrap_err();
+        assert!(err.to_string().contains("1000"), "{err}");
     }
 
     #[test]

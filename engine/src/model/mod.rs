@@ -11,6 +11,7 @@
 //! - [`flops`]: FLOP counts of one pass, for the benchmarks;
 //! - [`generate`]: DDIM decoding from noise or from x_t with z, and the z refinement;
 //! - [`prior`]: a Gaussian over codes for sampling new shapes;
+//! - [`sketch`]: z -> an estimate of the coarse volume, where the sampler starts;
 //! - [`weights`]: the model folder (JSON config + safetensors) and [`ShapeModel`].
 
 pub mod attention;
@@ -23,11 +24,13 @@ pub mod flops;
 pub mod generate;
 pub mod prior;
 pub mod resblock;
+pub mod sketch;
 pub mod unet;
 pub mod weights;
 
-pub use config::{DetailConfig, EncoderConfig, UNetConfig};
+pub use config::{DetailConfig, EncoderConfig, SketchConfig, UNetConfig};
 pub use detail::DetailDecoder;
 pub use encoder::Encoder;
+pub use sketch::Sketch;
 pub use unet::{FeatureCut, UNet};
 pub use weights::{ModelConfig, ShapeModel};

@@ -12,8 +12,8 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
-use super::config::{DetailConfig, EncoderConfig, UNetConfig};
-use super::{DetailDecoder, Encoder, UNet};
+use super::config::{DetailConfig, EncoderConfig, SketchConfig, UNetConfig};
+use super::{DetailDecoder, Encoder, Sketch, UNet};
 use crate::data::representation::Normalization;
 use crate::diffusion::ScheduleConfig;
 use crate::{Error, Result};
@@ -106,6 +106,22 @@ impl ModelConfig {
         self.schedule
             .validate()
             .map_err(|e| Error::Invalid(format!("field `schedule`: {e}")))?;
+        if let Some(sketch) = &self.sketch {
+            let size = rep.resolution >> rep.levels;
+            sketch
+                .validate(
+                    self.unet.in_channels,
+                    size,
+                    self.schedule.num_train_timesteps,
+                )
+                .map_err(|e| Error::Invalid(format!("field `sketch`: {e}")))?;
+            if sketch.z_dim != self.unet.z_dim {
+                return bad(format!(
+                    "field `sketch.z_dim`: {} but the U-Net's is {}",
+                    sketch.z_dim, self.unet.z_dim
+                ));
+            }
+        }
         let norms = self.coarse_norm.iter().map(|n| ("coarse_norm", n));
         for (field, norm) in norms.chain(self.fine_norm.iter().map(|n| ("fine_norm", n))) {
             if norm.mean.len() != norm.std.len()
@@ -158,6 +174,10 @@ pub struct ModelConfig {
     pub detail: DetailConfig,
     /// The noise schedule.
     pub schedule: ScheduleConfig,
+    /// The sketch that starts the sampler (`None`: it starts from pure noise). Left out of
+    /// the JSON when absent, so a model without one keeps its identity.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sketch: Option<SketchConfig>,
     /// Per-channel statistics of the diffused coarse volume on the training data (the model
     /// works on normalised values); `None` until a dataset sets them.
     #[serde(default)]
@@ -180,6 +200,7 @@ impl Default for ModelConfig {
             encoder: EncoderConfig::default(),
             detail: DetailConfig::default(),
             schedule: ScheduleConfig::default(),
+            sketch: None,
             coarse_norm: None,
             fine_norm: Vec::new(),
             training: serde_json::Value::Null,
@@ -210,7 +231,7 @@ impl ModelConfig {
     }
 }
 
-/// The three networks of a model, built from one set of tensors.
+/// The networks of a model, built from one set of tensors.
 #[derive(Clone, Debug)]
 pub struct ShapeModel {
     /// The configuration they were built with.
@@ -221,6 +242,8 @@ pub struct ShapeModel {
     pub encoder: Encoder,
     /// The detail decoder (tensor prefix `detail`).
     pub detail: DetailDecoder,
+    /// The sketch, when the config has one (tensor prefix `sketch`).
+    pub sketch: Option<Sketch>,
 }
 
 fn candle_err(path: &Path, e: candle_core::Error) -> Error {
@@ -233,11 +256,23 @@ impl ShapeModel {
         let unet = UNet::new(vb.pp("unet"), &config.unet)?;
         let encoder = Encoder::new(vb.pp("encoder"), &config.encoder)?;
         let detail = DetailDecoder::new(vb.pp("detail"), &config.detail)?;
+        let sketch = match &config.sketch {
+            Some(cfg) => {
+                let rep = &config.representation;
+                Some(Sketch::new(
+                    vb.pp("sketch"),
+                    cfg,
+                    rep.resolution >> rep.levels,
+                )?)
+            }
+            None => None,
+        };
         Ok(Self {
             config,
             unet,
             encoder,
             detail,
+            sketch,
         })
     }
 
@@ -374,6 +409,39 @@ mod tests {
                 .to_string();
             assert!(e.starts_with("models/x/config.json: "), "{e}");
             assert!(e.contains(expected), "{part}: {e}");
+        }
+    }
+
+    /// A model without a sketch writes no `sketch` field (its identity, which latents record,
+    /// is what it was before sketches existed); one with a sketch round-trips, and a sketch
+    /// that does not fit the model is refused naming the field.
+    #[test]
+    fn the_sketch_is_optional_and_checked() {
+        let path = Path::new("models/x/config.json");
+        let plain = serde_json::to_value(ModelConfig::default()).expect("json");
+        assert!(plain.get("sketch").is_none(), "{plain}");
+        let with = ModelConfig {
+            sketch: Some(SketchConfig::default()),
+            ..ModelConfig::default()
+        };
+        let json = serde_json::to_string(&with).expect("json");
+        assert_eq!(parse_config(path, json.as_bytes()).expect("parses"), with);
+        assert_ne!(with.identity(), ModelConfig::default().identity());
+        for (change, expected) in [
+            (serde_json::json!({"z_dim": 12}), "field `sketch.z_dim`"),
+            (serde_json::json!({"out_channels": 1}), "field `sketch`"),
+            (serde_json::json!({"start_t": 5000}), "start_t"),
+            (serde_json::json!({"starts": 5}), "did you mean"),
+        ] {
+            let mut bad = serde_json::to_value(&with).expect("json");
+            for (k, v) in change.as_object().expect("object") {
+                bad["sketch"][k] = v.clone();
+            }
+            let e = parse_config(path, bad.to_string().as_bytes())
+                .expect_err(expected)
+                .to_string();
+            assert!(e.starts_with("models/x/config.json: "), "{e}");
+            assert!(e.contains(expected), "{e}");
         }
     }
 

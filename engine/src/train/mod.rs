@@ -8,7 +8,8 @@
 //! some of its networks ([`TrainNetworks::Detail`]: the detail decoder alone, the encoder and
 //! U-Net kept as they are; [`TrainNetworks::Diffusion`]: the other way round;
 //! [`TrainNetworks::Unet`]: the U-Net alone, on codes its kept encoder computes once per
-//! shape), e.g. to train the small detail decoder further on its own, or to move a trained
+//! shape; [`TrainNetworks::Sketch`]: the sampler's sketch of the coarse volume from those
+//! codes), e.g. to train the small detail decoder further on its own, or to move a trained
 //! eps-model to v ([`Trainer::set_prediction`]).
 
 pub mod bench_set;
@@ -26,7 +27,7 @@ use crate::diffusion::{
     NoiseSchedule, Prediction, RandomSource, SeededRng, TimestepSampler, TimestepSampling,
     randn_like,
 };
-use crate::model::config::DetailConfig;
+use crate::model::config::{DetailConfig, SketchConfig};
 use crate::model::weights::{self, ModelConfig, ShapeModel};
 use crate::nn::optim::{AdamW, AdamWConfig};
 use crate::{Error, Result};
@@ -83,6 +84,10 @@ pub enum TrainNetworks {
     /// after that, so a step has no encoder pass (forward or backward) once the shapes have
     /// been seen: about a third less work per step than [`Self::Diffusion`].
     Unet,
+    /// The sketch alone (tensor prefix `sketch.`): the mean squared error of its estimate of
+    /// each shape's normalised coarse volume from the kept encoder's code (cached as for
+    /// [`Self::Unet`]); no U-Net or detail pass at all.
+    Sketch,
 }
 
 impl TrainNetworks {
@@ -94,6 +99,7 @@ impl TrainNetworks {
             Self::Detail => name.starts_with("detail."),
             Self::Diffusion => !name.starts_with("detail."),
             Self::Unet => name.starts_with("unet."),
+            Self::Sketch => name.starts_with("sketch."),
         }
     }
 
@@ -101,7 +107,7 @@ impl TrainNetworks {
     pub fn trains_detail(self) -> bool {
         match self {
             Self::All | Self::Detail => true,
-            Self::Diffusion | Self::Unet => false,
+            Self::Diffusion | Self::Unet | Self::Sketch => false,
         }
     }
 }
@@ -317,6 +323,29 @@ impl Trainer {
         })
     }
 
+    /// Like [`Self::from_model`], with the sketch `sketch` (trained with
+    /// [`TrainNetworks::Sketch`]): the model's own when it has one of this architecture (its
+    /// weights kept, to train it further), else a fresh one beside the loaded networks.
+    pub fn from_model_with_sketch(
+        dir: &Path,
+        sketch: SketchConfig,
+        config: TrainConfig,
+        device: &Device,
+    ) -> Result<Self> {
+        let mut model_config = weights::load_config(dir)?;
+        let keeps = model_config.sketch.as_ref().is_some_and(|s| {
+            SketchConfig {
+                start_t: sketch.start_t,
+                ..s.clone()
+            } == sketch
+        });
+        model_config.sketch = Some(sketch);
+        model_config.validate()?;
+        Self::from_model_weights(dir, model_config, config, device, |name| {
+            keeps || !TrainNetworks::Sketch.trains(name)
+        })
+    }
+
     /// A fresh run of `model_config` whose weights named as `load` says come from the model
     /// folder `dir` (the rest keep their random initialisation).
     fn from_model_weights(
@@ -414,6 +443,10 @@ impl Trainer {
             return self
                 .detail_step_on(&batch, surface.as_ref())
                 .map_err(cerr)?;
+        }
+        if self.config.networks == TrainNetworks::Sketch {
+            let codes = self.kept_codes(data.len(), &indices, &batch.coarse)?;
+            return self.sketch_step_on(&batch, &codes).map_err(cerr)?;
         }
         let t = self.sampler.sample_batch(b, &mut self.rng);
         let weights = self.sampler.loss_weights(&t);
@@ -535,6 +568,32 @@ impl Trainer {
             step,
             loss_eps: 0.0,
             loss_detail: loss.to_scalar::<f32>()?,
+            grad_norm,
+            lr,
+        }))
+    }
+
+    /// A step of the sketch alone ([`TrainNetworks::Sketch`]) on the kept encoder's `codes`
+    /// of `batch`; its mean squared error is reported as `loss_eps`. The outer `Result` is
+    /// candle's, the inner one says the model has no sketch.
+    fn sketch_step_on(
+        &mut self,
+        batch: &TrainBatch,
+        codes: &Tensor,
+    ) -> candle_core::Result<Result<StepStats>> {
+        let Some(sketch) = &self.model.sketch else {
+            return Ok(Err(Error::Invalid(
+                "training the sketch needs a model with one".into(),
+            )));
+        };
+        let loss = (sketch.forward(codes)? - &batch.coarse)?
+            .sqr()?
+            .mean_all()?;
+        let (step, grad_norm, lr) = self.optimise(&loss)?;
+        Ok(Ok(StepStats {
+            step,
+            loss_eps: loss.to_scalar::<f32>()?,
+            loss_detail: 0.0,
             grad_norm,
             lr,
         }))

@@ -629,3 +629,82 @@ fn a_unet_only_run_trains_on_its_kept_encoders_codes() {
         assert_eq!(a.loss_eps, b.loss_eps);
     }
 }
+
+#[test]
+fn a_sketch_only_run_learns_the_coarse_volumes_from_the_kept_codes() {
+    let data = Toy::new();
+    let dev = Device::Cpu;
+    // The toy volumes are 8^3: a representation whose coarse level is 8^3.
+    let mut model = tiny_model();
+    model.representation.resolution = 32;
+    let mut base = Trainer::new(model, train_config(), &dev).expect("trainer");
+    for _ in 0..3 {
+        base.train_step(&data).expect("step");
+    }
+    let base_dir = tempfile::tempdir().expect("tempdir");
+    base.export_weights(base_dir.path(), DType::F32, true, WeightSource::Live)
+        .expect("export");
+    let before = folder_tensors(base_dir.path());
+    let cfg = TrainConfig {
+        networks: TrainNetworks::Sketch,
+        batch_size: 4,
+        adamw: AdamWConfig {
+            lr: 1e-2,
+            ..AdamWConfig::default()
+        },
+        ..train_config()
+    };
+    // A model without a sketch has none to train.
+    let err = Trainer::from_model(base_dir.path(), cfg.clone(), &dev)
+        .err()
+        .expect("no sketch weights");
+    assert!(err.to_string().contains("Sketch"), "{err}");
+    let sketch = SketchConfig::tiny(2, 4);
+    let mut t = Trainer::from_model_with_sketch(base_dir.path(), sketch.clone(), cfg, &dev)
+        .expect("from model");
+    assert!(t.opt.params().iter().all(|(k, _)| k.starts_with("sketch.")));
+    let mut losses = Vec::new();
+    for _ in 0..60 {
+        let s = t.train_step(&data).expect("step");
+        assert_eq!(s.loss_detail, 0.0);
+        losses.push(s.loss_eps);
+    }
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    assert!(
+        mean(&losses[50..]) < 0.5 * mean(&losses[..10]),
+        "{} -> {}",
+        mean(&losses[..10]),
+        mean(&losses[50..])
+    );
+    // The sketch's error is the MSE of its estimate from the kept encoder's code.
+    let model = t.model();
+    let x0 = data.items[1].unsqueeze(0).expect("batch of one");
+    let z = model.encoder.forward(&x0).expect("code");
+    let estimate = model.sketch.as_ref().expect("sketch").forward(&z);
+    let err = (estimate.expect("estimate") - &x0)
+        .and_then(|d| d.sqr()?.mean_all()?.to_scalar::<f32>())
+        .expect("error");
+    assert!(err < mean(&losses[..10]), "{err}");
+    // The export adds the sketch and keeps every other tensor bit for bit; it loads, and the
+    // model's sampler then starts from the sketch.
+    let out = tempfile::tempdir().expect("tempdir");
+    t.export(out.path(), DType::F32, true).expect("export");
+    let after = folder_tensors(out.path());
+    for (k, v) in &before {
+        assert_eq!(&after[k], v, "{k} changed");
+    }
+    assert!(after.keys().any(|k| k.starts_with("sketch.")));
+    let loaded = ShapeModel::load(out.path(), &dev).expect("loads");
+    assert_eq!(loaded.config.sketch, Some(sketch.clone()));
+    // Trained further from its own folder, the sketch keeps its weights.
+    let cfg = TrainConfig {
+        networks: TrainNetworks::Sketch,
+        ..train_config()
+    };
+    let again = Trainer::from_model_with_sketch(out.path(), sketch, cfg, &dev).expect("again");
+    let exported = tempfile::tempdir().expect("tempdir");
+    again
+        .export(exported.path(), DType::F32, true)
+        .expect("export");
+    assert_eq!(folder_tensors(exported.path()), after);
+}
