@@ -99,7 +99,10 @@ def main():
         results.append(compare("features+finish vs forward", eps2, eps.cpu(), 1e-6))
         results.append(compare("detail out", net.detail(d["detail_in"].to(dev)),
                                d["detail_out"], args.tol))
-        if net.sketch is not None and "sketch" in d:
+        if net.sketch is not None:
+            if "sketch" not in d:
+                raise SystemExit("the model has a sketch but the dump has no `sketch` output: "
+                                 "dump it again with this build's dump_forward")
             results.append(compare("sketch (rust z)", net.sketch(z_rust), d["sketch"],
                                    args.tol))
         if args.vs_cpu and dev.startswith("cuda"):

@@ -372,6 +372,12 @@ pub fn train(args: &TrainArgs) -> Result<()> {
                 Trainer::new(model, cfg, &device)?
             }
         };
+        if t.model_config.sketch.is_some() && matches!(args.only, OnlyArg::All | OnlyArg::Diffusion)
+        {
+            tracing::warn!(
+                "the model's sketch is kept as it is while the encoder trains: it was fitted to the old codes, so train it again with --only sketch"
+            );
+        }
         if let Some(p) = args.prediction {
             let before = t.model_config.schedule.prediction;
             t.set_prediction(p.into())?;

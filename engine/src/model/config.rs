@@ -244,8 +244,9 @@ pub struct SketchConfig {
 
 impl Default for SketchConfig {
     /// Three levels (4^3, 8^3, 16^3 for the 16^3 coarse volume) of widths 64, 32, 16, one
-    /// residual block each; the start timestep is the one the validation split chose (see
-    /// the models' `TRAINING.md`).
+    /// residual block each; the chain starts at t = 400, between the starts measured on the
+    /// validation split (the bench model's `TRAINING.md`, session 23; no shipped model has a
+    /// sketch).
     fn default() -> Self {
         Self {
             z_dim: 256,
@@ -260,49 +261,70 @@ impl Default for SketchConfig {
 
 impl SketchConfig {
     /// Checks the settings against the coarse volume (`channels` of `size`^3) and the
-    /// schedule's `timesteps`.
+    /// schedule's `timesteps`; an error names the field (`sketch.channel_mult`, ...).
     pub fn validate(&self, channels: usize, size: usize, timesteps: usize) -> crate::Result<()> {
-        let bad = |msg: String| Err(crate::Error::Invalid(msg));
-        if self.channel_mult.is_empty() || self.model_channels == 0 || self.z_dim == 0 {
-            return bad("the sketch needs channels, z and at least one level".into());
+        let bad = |field: &str, msg: String| {
+            Err(crate::Error::Invalid(format!(
+                "field `sketch.{field}`: {msg}"
+            )))
+        };
+        if self.z_dim == 0 {
+            return bad("z_dim", "must be positive".into());
+        }
+        if self.model_channels == 0 {
+            return bad("model_channels", "must be positive".into());
+        }
+        if self.channel_mult.is_empty() || self.channel_mult.contains(&0) {
+            return bad(
+                "channel_mult",
+                format!("{:?}: needs a level, and no zero", self.channel_mult),
+            );
         }
         if self.out_channels != channels {
-            return bad(format!(
-                "the sketch makes {} channels, the coarse volume has {channels}",
-                self.out_channels
-            ));
+            return bad(
+                "out_channels",
+                format!(
+                    "{}, but the coarse volume has {channels}",
+                    self.out_channels
+                ),
+            );
         }
-        let up = 1usize << (self.channel_mult.len() - 1).min(16);
-        if !size.is_multiple_of(up) || size / up == 0 {
-            return bad(format!(
-                "{} levels do not halve the coarse size {size} evenly",
-                self.channel_mult.len()
-            ));
+        if self.base_size(size).is_none() {
+            return bad(
+                "channel_mult",
+                format!(
+                    "{} levels do not halve the coarse size {size} evenly",
+                    self.channel_mult.len()
+                ),
+            );
         }
         if self.groups == 0
             || self
                 .channel_mult
                 .iter()
-                .any(|m| *m == 0 || !(m * self.model_channels).is_multiple_of(self.groups))
+                .any(|m| !(m * self.model_channels).is_multiple_of(self.groups))
         {
-            return bad(format!(
-                "GroupNorm groups {} must divide every width",
-                self.groups
-            ));
+            return bad("groups", format!("{} must divide every width", self.groups));
         }
         if self.start_t >= timesteps {
-            return bad(format!(
-                "start_t {} is past the schedule's last timestep {}",
-                self.start_t,
-                timesteps - 1
-            ));
+            return bad(
+                "start_t",
+                format!(
+                    "{} is past the schedule's last timestep {}",
+                    self.start_t,
+                    timesteps - 1
+                ),
+            );
         }
         Ok(())
     }
 
-    /// The size of the first (coarsest) level for a coarse volume of `size`^3.
-    pub fn base_size(&self, size: usize) -> usize {
-        size >> (self.channel_mult.len() - 1)
+    /// The size of the first (coarsest) level for a coarse volume of `size`^3: `size` halved
+    /// once per level after the first, `None` unless that is exact and at least 1.
+    pub fn base_size(&self, size: usize) -> Option<usize> {
+        let halvings = u32::try_from(self.channel_mult.len().checked_sub(1)?).ok()?;
+        let base = size.checked_shr(halvings)?;
+        (base >= 1 && base.checked_shl(halvings) == Some(size)).then_some(base)
     }
 
     /// A tiny sketch (width 4, two levels) for tests of the mechanics.

@@ -452,12 +452,20 @@ mod tests {
             .generate_from(&z, 7, 3, 0.0, Some(sketch.start_t))
             .unwrap();
         assert_eq!(max_diff(&by_default, &at_start), 0.0);
-        let from_noise = model.generate_from(&z, 7, 3, 0.0, None).unwrap();
-        assert_eq!(
-            max_diff(&from_noise, &plain.generate(&z, 7, 3).unwrap()),
-            0.0,
-            "from noise, the sketch plays no part"
+        // From noise the sketch plays no part: the deterministic DDIM from the seed's noise,
+        // which is what the model without a sketch generates.
+        let [c, s, _, _] = model.coarse_shape();
+        let noise = randn(
+            &mut SeededRng::new(7),
+            (2, c, s, s, s),
+            DType::F32,
+            &Device::Cpu,
         );
+        let last_t = model.config.schedule.num_train_timesteps - 1;
+        let chain = model.denoise(&noise.unwrap(), last_t, &z, 3).unwrap();
+        let from_noise = model.generate_from(&z, 7, 3, 0.0, None).unwrap();
+        assert_eq!(max_diff(&from_noise, &chain), 0.0);
+        assert_eq!(max_diff(&plain.generate(&z, 7, 3).unwrap(), &chain), 0.0);
         assert!(max_diff(&by_default, &from_noise) > 1e-3);
         // At t = 0 the sketch is the result; a start past the schedule is refused.
         let sketch_out = model.sketch.as_ref().unwrap().forward(&z).unwrap();

@@ -32,7 +32,12 @@ impl Sketch {
             .iter()
             .map(|m| m * cfg.model_channels)
             .collect();
-        let base = cfg.base_size(size);
+        let Some(base) = cfg.base_size(size) else {
+            candle_core::bail!(
+                "a sketch of {} levels does not fit a coarse size of {size}",
+                cfg.channel_mult.len()
+            );
+        };
         let base_channels = widths[0];
         let project = candle_nn::linear(cfg.z_dim, base_channels * base.pow(3), vb.pp("project"))?;
         let mut levels = Vec::new();
@@ -109,17 +114,32 @@ mod tests {
     fn settings_are_checked_against_the_coarse_volume() {
         let cfg = SketchConfig::default();
         let err = |c: &SketchConfig, ch, size| c.validate(ch, size, 1000).unwrap_err().to_string();
-        assert!(err(&cfg, 1, 16).contains("channels"));
-        assert!(err(&cfg, 8, 6).contains("halve"));
+        assert!(err(&cfg, 1, 16).contains("sketch.out_channels"));
+        assert!(err(&cfg, 8, 6).contains("sketch.channel_mult"));
+        assert!(
+            err(&cfg, 8, 2).contains("halve"),
+            "2 halved twice is no size"
+        );
+        assert_eq!(cfg.base_size(16), Some(4));
+        let deep = SketchConfig {
+            channel_mult: vec![1; 80],
+            ..cfg.clone()
+        };
+        assert_eq!(deep.base_size(1 << 20), None, "more halvings than bits");
+        let empty = SketchConfig {
+            channel_mult: Vec::new(),
+            ..cfg.clone()
+        };
+        assert!(err(&empty, 8, 16).contains("sketch.channel_mult"));
         let late = SketchConfig {
             start_t: 1000,
             ..cfg.clone()
         };
-        assert!(err(&late, 8, 16).contains("start_t"));
+        assert!(err(&late, 8, 16).contains("sketch.start_t"));
         let groups = SketchConfig {
             groups: 7,
             ..cfg.clone()
         };
-        assert!(err(&groups, 8, 16).contains("groups"));
+        assert!(err(&groups, 8, 16).contains("sketch.groups"));
     }
 }

@@ -108,13 +108,11 @@ impl ModelConfig {
             .map_err(|e| Error::Invalid(format!("field `schedule`: {e}")))?;
         if let Some(sketch) = &self.sketch {
             let size = rep.resolution >> rep.levels;
-            sketch
-                .validate(
-                    self.unet.in_channels,
-                    size,
-                    self.schedule.num_train_timesteps,
-                )
-                .map_err(|e| Error::Invalid(format!("field `sketch`: {e}")))?;
+            sketch.validate(
+                self.unet.in_channels,
+                size,
+                self.schedule.num_train_timesteps,
+            )?;
             if sketch.z_dim != self.unet.z_dim {
                 return bad(format!(
                     "field `sketch.z_dim`: {} but the U-Net's is {}",
@@ -429,8 +427,18 @@ mod tests {
         assert_ne!(with.identity(), ModelConfig::default().identity());
         for (change, expected) in [
             (serde_json::json!({"z_dim": 12}), "field `sketch.z_dim`"),
-            (serde_json::json!({"out_channels": 1}), "field `sketch`"),
-            (serde_json::json!({"start_t": 5000}), "start_t"),
+            (
+                serde_json::json!({"out_channels": 1}),
+                "field `sketch.out_channels`",
+            ),
+            (
+                serde_json::json!({"channel_mult": [4, 0]}),
+                "field `sketch.channel_mult`",
+            ),
+            (
+                serde_json::json!({"start_t": 5000}),
+                "field `sketch.start_t`",
+            ),
             (serde_json::json!({"starts": 5}), "did you mean"),
         ] {
             let mut bad = serde_json::to_value(&with).expect("json");

@@ -72,12 +72,14 @@ pub struct TrainConfig {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TrainNetworks {
-    /// Encoder and U-Net on the epsilon loss, the detail decoder on its own loss.
+    /// Encoder and U-Net on the epsilon loss, the detail decoder on its own loss (a sketch,
+    /// if the model has one, kept: it would go stale with the encoder, so train it again).
     #[default]
     All,
     /// Only the detail decoder (tensor prefix `detail.`); no diffusion forward pass at all.
     Detail,
-    /// The encoder and U-Net; the detail decoder kept as it is (no detail pass at all).
+    /// The encoder and U-Net; the detail decoder (and a sketch) kept as it is (no detail pass
+    /// at all).
     Diffusion,
     /// The U-Net alone; the encoder and the detail decoder kept as they are. The kept encoder's
     /// code of each training shape is computed the first time the shape is drawn and reused
@@ -95,9 +97,10 @@ impl TrainNetworks {
     /// trained.
     pub fn trains(self, name: &str) -> bool {
         match self {
-            Self::All => true,
+            // The sketch learns from the codes alone: only a sketch run trains it.
+            Self::All => !name.starts_with("sketch."),
             Self::Detail => name.starts_with("detail."),
-            Self::Diffusion => !name.starts_with("detail."),
+            Self::Diffusion => !name.starts_with("detail.") && !name.starts_with("sketch."),
             Self::Unet => name.starts_with("unet."),
             Self::Sketch => name.starts_with("sketch."),
         }
@@ -220,7 +223,8 @@ pub struct Trainer {
     rng: SeededRng,
     schedule: NoiseSchedule,
     sampler: TimestepSampler,
-    /// The kept encoder's codes by training-set index ([`TrainNetworks::Unet`]), and the
+    /// The kept encoder's codes by training-set index ([`TrainNetworks::Unet`],
+    /// [`TrainNetworks::Sketch`]), and the
     /// length of the set they came from (a set of another length empties the cache). A
     /// U-Net-only run therefore needs one fixed training set whose `batch` is deterministic:
     /// the same index, the same shape (see [`Trainer::train_step`]).
@@ -426,8 +430,8 @@ impl Trainer {
             .sum()
     }
 
-    /// One optimisation step on a batch drawn from `data`. A [`TrainNetworks::Unet`] run
-    /// caches each shape's code by its index in `data`: give it the same training set at
+    /// One optimisation step on a batch drawn from `data`. A [`TrainNetworks::Unet`] or
+    /// [`TrainNetworks::Sketch`] run caches each shape's code by its index in `data`: give it the same training set at
     /// every step (a set of another length starts the cache again).
     pub fn train_step(&mut self, data: &dyn TrainingSet) -> Result<StepStats> {
         if data.is_empty() {

@@ -663,6 +663,15 @@ fn a_sketch_only_run_learns_the_coarse_volumes_from_the_kept_codes() {
     let mut t = Trainer::from_model_with_sketch(base_dir.path(), sketch.clone(), cfg, &dev)
         .expect("from model");
     assert!(t.opt.params().iter().all(|(k, _)| k.starts_with("sketch.")));
+    // The other runs keep a sketch: it learns from the codes alone.
+    for networks in [
+        TrainNetworks::All,
+        TrainNetworks::Detail,
+        TrainNetworks::Diffusion,
+        TrainNetworks::Unet,
+    ] {
+        assert!(!networks.trains("sketch.project.weight"), "{networks:?}");
+    }
     let mut losses = Vec::new();
     for _ in 0..60 {
         let s = t.train_step(&data).expect("step");
@@ -685,8 +694,8 @@ fn a_sketch_only_run_learns_the_coarse_volumes_from_the_kept_codes() {
         .and_then(|d| d.sqr()?.mean_all()?.to_scalar::<f32>())
         .expect("error");
     assert!(err < mean(&losses[..10]), "{err}");
-    // The export adds the sketch and keeps every other tensor bit for bit; it loads, and the
-    // model's sampler then starts from the sketch.
+    // The export adds the sketch and keeps every other tensor bit for bit; it loads with the
+    // sketch in its config.
     let out = tempfile::tempdir().expect("tempdir");
     t.export(out.path(), DType::F32, true).expect("export");
     let after = folder_tensors(out.path());
@@ -696,7 +705,7 @@ fn a_sketch_only_run_learns_the_coarse_volumes_from_the_kept_codes() {
     assert!(after.keys().any(|k| k.starts_with("sketch.")));
     let loaded = ShapeModel::load(out.path(), &dev).expect("loads");
     assert_eq!(loaded.config.sketch, Some(sketch.clone()));
-    // Trained further from its own folder, the sketch keeps its weights.
+    // A sketch run started again from that folder loads its sketch (instead of a fresh one).
     let cfg = TrainConfig {
         networks: TrainNetworks::Sketch,
         ..train_config()
