@@ -35,7 +35,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use crate::cli::dataset::{Validation, ValidationArgs};
-use crate::cli::sample::ChainStartArgs;
+use crate::cli::sample::{ChainStartArgs, chain_start_name};
 
 /// Arguments of `cns-edit eval-recon`.
 #[derive(Debug, Args)]
@@ -144,12 +144,14 @@ fn score(mode: &str, truth: &Volume, decoded: &Volume, samples: usize, secs: f64
     }
 }
 
-/// Evaluates `model` on validation records `indices` of the dataset.
+/// Evaluates `model` on validation records `indices` of the dataset; the `generate` decode
+/// starts as `sketch_t` says ([`ChainStartArgs::sketch_t`]).
 pub fn evaluate(
     model: &ShapeModel,
     split: &cns_edit_engine::data::dataset::ShapeSplit,
     indices: &[usize],
     args: &EvalReconArgs,
+    sketch_t: Option<usize>,
     mut on_shape: impl FnMut(),
 ) -> Result<Vec<ShapeScores>> {
     let device = Device::Cpu;
@@ -159,7 +161,6 @@ pub fn evaluate(
         ..RefineConfig::default()
     };
     let wants = |mode: &str| args.modes.iter().any(|m| m == mode);
-    let sketch_t = args.start.sketch_t(model)?;
     let samples = args.chamfer_samples;
     let mut out = Vec::with_capacity(indices.len());
     for &i in indices {
@@ -305,6 +306,7 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
         dataset,
         count,
     } = args.validation.load()?;
+    let sketch_t = args.start.sketch_t(&model)?;
     let split = dataset.validation();
     let indices: Vec<usize> = (0..count).collect();
     let bar = ProgressBar::new(count as u64);
@@ -315,7 +317,7 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
         .unwrap_or_else(|_| ProgressStyle::default_bar())
         .progress_chars("=> "),
     );
-    let results = evaluate(&model, split, &indices, args, || bar.inc(1))?;
+    let results = evaluate(&model, split, &indices, args, sketch_t, || bar.inc(1))?;
     bar.finish_and_clear();
     let groups = groups(&results, &args.modes, args.slatted);
     println!(
@@ -326,10 +328,7 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
         args.refine_steps,
         args.steps,
         args.t,
-        match args.start.sketch_t(&model)? {
-            Some(t) => format!("the sketch at t = {t}"),
-            None => "pure noise".to_owned(),
-        }
+        chain_start_name(sketch_t)
     );
     for g in &groups {
         let title = if g.name == "slatted" {
@@ -367,7 +366,7 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
             "refine_steps": args.refine_steps,
             "ddim_steps": args.steps,
             "t": args.t,
-            "generate_sketch_t": args.start.sketch_t(&model)?,
+            "generate_sketch_t": sketch_t,
             "modes": args.modes,
             "slatted": args.slatted,
             "groups": groups,

@@ -25,7 +25,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::dataset::{Validation, ValidationArgs};
 use crate::cli::render::{render_grid, save_png};
-use crate::cli::sample::{SamplerArgs, sample_volumes};
+use crate::cli::sample::{SamplerArgs, chain_start_name, sample_volumes};
 
 /// How a set of shapes falls into pieces: means over the shapes with a solid.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -104,6 +104,7 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
             dir.display()
         )
     })?;
+    let sketch_t = args.sampler.start.sketch_t(&model)?;
     let count = args.count.min(available);
     if count < args.count {
         tracing::warn!(
@@ -148,13 +149,7 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
     let quality = sample_quality(&samples, &references)
         .context("neither the samples nor the validation shapes have a surface")?;
     bar.finish_and_clear();
-    print_quality(
-        &quality,
-        &dir,
-        args,
-        args.sampler.start.sketch_t(&model)?,
-        sample_secs,
-    );
+    print_quality(&quality, &dir, args, sketch_t, sample_secs);
     println!(
         "pieces: samples {:.2} solid components, {:.1}% of the solid in the largest ({} of {} with a solid); \
          validation shapes {:.2}, {:.1}%",
@@ -179,7 +174,7 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
             "seed": args.sampler.seed,
             "ddim_steps": args.sampler.steps,
             "eta": args.sampler.eta,
-            "sketch_t": args.sampler.start.sketch_t(&model)?,
+            "sketch_t": sketch_t,
             "points": args.points,
             "mmd": quality.mmd,
             "cov": quality.cov,
@@ -203,10 +198,7 @@ fn print_quality(
     sketch_t: Option<usize>,
     secs: f64,
 ) {
-    let start = match sketch_t {
-        Some(t) => format!("the sketch at t = {t}"),
-        None => "pure noise".to_owned(),
-    };
+    let start = chain_start_name(sketch_t);
     println!(
         "{} samples of {} ({} DDIM steps from {start}, eta {}, seed {}) against {} validation shapes, \
          Chamfer of {} surface points:",

@@ -102,6 +102,14 @@ impl SamplerArgs {
     }
 }
 
+/// Where a chain with `sketch_t` ([`ChainStartArgs::sketch_t`]) starts, in words for reports.
+pub fn chain_start_name(sketch_t: Option<usize>) -> String {
+    match sketch_t {
+        Some(t) => format!("the sketch at t = {t}"),
+        None => "pure noise".to_owned(),
+    }
+}
+
 /// Draws `count` shapes from the prior of `model` (coarse volumes, then the TSDFs).
 pub fn sample_volumes(
     model: &ShapeModel,

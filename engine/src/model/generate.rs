@@ -347,18 +347,44 @@ mod tests {
     use super::*;
     use crate::model::ModelConfig;
 
-    /// A tiny model with every weight random (a fresh one zero-initialises its output
+    /// A model of `config` with every weight random (a fresh one zero-initialises its output
     /// convolutions, so nothing would depend on z).
-    fn tiny_model() -> ShapeModel {
+    fn random_model(config: ModelConfig, seed: u64) -> ShapeModel {
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-        let model = ShapeModel::from_var_builder(vb, ModelConfig::tiny(8, 16)).unwrap();
-        let mut rng = SeededRng::new(11);
+        let model = ShapeModel::from_var_builder(vb, config).unwrap();
+        let mut rng = SeededRng::new(seed);
         for var in varmap.all_vars() {
             let r = randn_like(var.as_tensor(), &mut rng).unwrap();
             var.set(&(r * 0.2).unwrap()).unwrap();
         }
         model
+    }
+
+    /// A tiny model with every weight random.
+    fn tiny_model() -> ShapeModel {
+        random_model(ModelConfig::tiny(8, 16), 11)
+    }
+
+    /// The largest absolute difference between two tensors.
+    fn max_diff(x: &Tensor, y: &Tensor) -> f32 {
+        let d = (x - y).unwrap().abs().unwrap().max_all().unwrap();
+        d.to_scalar::<f32>().unwrap()
+    }
+
+    /// The deterministic DDIM in `steps` steps from the seeded pure noise of `seed` at the last
+    /// timestep, with `z` (`[b, z_dim]`): what `generate` was before it took an eta or a sketch.
+    fn noise_chain(model: &ShapeModel, z: &Tensor, seed: u64, steps: usize) -> Tensor {
+        let [c, s, _, _] = model.coarse_shape();
+        let b = z.dim(0).unwrap();
+        let noise = randn(
+            &mut SeededRng::new(seed),
+            (b, c, s, s, s),
+            DType::F32,
+            &Device::Cpu,
+        );
+        let last_t = model.config.schedule.num_train_timesteps - 1;
+        model.denoise(&noise.unwrap(), last_t, z, steps).unwrap()
     }
 
     #[test]
@@ -370,39 +396,17 @@ mod tests {
         let c = model.generate(&z, 8, 3).unwrap();
         let [ch, s, _, _] = model.coarse_shape();
         assert_eq!(a.dims(), &[2, ch, s, s, s]);
-        let diff = |x: &Tensor, y: &Tensor| {
-            (x - y)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .max_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap()
-        };
-        assert_eq!(diff(&a, &b), 0.0);
-        assert!(diff(&a, &c) > 0.0, "another seed gives another sample");
+        assert_eq!(max_diff(&a, &b), 0.0);
+        assert!(max_diff(&a, &c) > 0.0, "another seed gives another sample");
     }
 
     #[test]
     fn stochastic_generation_is_seeded_and_differs_from_the_deterministic_chain() {
         let model = tiny_model();
         let z = Tensor::ones((1, model.config.unet.z_dim), DType::F32, &Device::Cpu).unwrap();
-        let max_diff = |x: &Tensor, y: &Tensor| {
-            let d = (x - y).unwrap().abs().unwrap().max_all().unwrap();
-            d.to_scalar::<f32>().unwrap()
-        };
         // At eta 0 the chain is the deterministic DDIM from the seed's noise (what `generate`
         // was before it took an eta).
-        let [c, s, _, _] = model.coarse_shape();
-        let noise = randn(
-            &mut SeededRng::new(7),
-            (1, c, s, s, s),
-            DType::F32,
-            &Device::Cpu,
-        );
-        let last_t = model.config.schedule.num_train_timesteps - 1;
-        let deterministic = model.denoise(&noise.unwrap(), last_t, &z, 3).unwrap();
+        let deterministic = noise_chain(&model, &z, 7, 3);
         let zero_eta = model.generate_with_eta(&z, 7, 3, 0.0).unwrap();
         assert_eq!(max_diff(&deterministic, &zero_eta), 0.0);
         assert_eq!(max_diff(&model.generate(&z, 7, 3).unwrap(), &zero_eta), 0.0);
@@ -430,22 +434,11 @@ mod tests {
         let sketch = crate::model::SketchConfig::tiny(8, config.unet.z_dim);
         config.sketch = Some(sketch.clone());
         config.validate().unwrap();
-        let varmap = VarMap::new();
-        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-        let sketched = ShapeModel::from_var_builder(vb, config).unwrap();
-        let mut rng = SeededRng::new(5);
-        for var in varmap.all_vars() {
-            let r = randn_like(var.as_tensor(), &mut rng).unwrap();
-            var.set(&(r * 0.2).unwrap()).unwrap();
-        }
+        let sketched = random_model(config, 5);
         let model = ShapeModel {
             sketch: sketched.sketch.clone(),
             config: sketched.config.clone(),
             ..plain.clone()
-        };
-        let max_diff = |x: &Tensor, y: &Tensor| {
-            let d = (x - y).unwrap().abs().unwrap().max_all().unwrap();
-            d.to_scalar::<f32>().unwrap()
         };
         let by_default = model.generate(&z, 7, 3).unwrap();
         let at_start = model
@@ -454,15 +447,7 @@ mod tests {
         assert_eq!(max_diff(&by_default, &at_start), 0.0);
         // From noise the sketch plays no part: the deterministic DDIM from the seed's noise,
         // which is what the model without a sketch generates.
-        let [c, s, _, _] = model.coarse_shape();
-        let noise = randn(
-            &mut SeededRng::new(7),
-            (2, c, s, s, s),
-            DType::F32,
-            &Device::Cpu,
-        );
-        let last_t = model.config.schedule.num_train_timesteps - 1;
-        let chain = model.denoise(&noise.unwrap(), last_t, &z, 3).unwrap();
+        let chain = noise_chain(&model, &z, 7, 3);
         let from_noise = model.generate_from(&z, 7, 3, 0.0, None).unwrap();
         assert_eq!(max_diff(&from_noise, &chain), 0.0);
         assert_eq!(max_diff(&plain.generate(&z, 7, 3).unwrap(), &chain), 0.0);

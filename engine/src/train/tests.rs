@@ -226,7 +226,16 @@ fn folder_tensors(dir: &Path) -> HashMap<String, Vec<f32>> {
 /// A "trained" model folder: a few joint steps on `data`, exported (live weights, f32), with
 /// its tensors.
 fn trained_folder(data: &Toy, dev: &Device) -> (tempfile::TempDir, HashMap<String, Vec<f32>>) {
-    let mut base = Trainer::new(tiny_model(), train_config(), dev).expect("trainer");
+    trained_folder_of(tiny_model(), data, dev)
+}
+
+/// [`trained_folder`] of the model `model`.
+fn trained_folder_of(
+    model: ModelConfig,
+    data: &Toy,
+    dev: &Device,
+) -> (tempfile::TempDir, HashMap<String, Vec<f32>>) {
+    let mut base = Trainer::new(model, train_config(), dev).expect("trainer");
     for _ in 0..3 {
         base.train_step(data).expect("step");
     }
@@ -637,14 +646,7 @@ fn a_sketch_only_run_learns_the_coarse_volumes_from_the_kept_codes() {
     // The toy volumes are 8^3: a representation whose coarse level is 8^3.
     let mut model = tiny_model();
     model.representation.resolution = 32;
-    let mut base = Trainer::new(model, train_config(), &dev).expect("trainer");
-    for _ in 0..3 {
-        base.train_step(&data).expect("step");
-    }
-    let base_dir = tempfile::tempdir().expect("tempdir");
-    base.export_weights(base_dir.path(), DType::F32, true, WeightSource::Live)
-        .expect("export");
-    let before = folder_tensors(base_dir.path());
+    let (base_dir, before) = trained_folder_of(model, &data, &dev);
     let cfg = TrainConfig {
         networks: TrainNetworks::Sketch,
         batch_size: 4,
