@@ -17,6 +17,7 @@ use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 use cns_edit_engine::candle_core::Device;
+use cns_edit_engine::cns::StopReason;
 use cns_edit_engine::edit::backend::{EngineBackend, EngineRequest};
 use cns_edit_engine::edit::composite::{self, CompositeMode};
 use cns_edit_engine::edit::{EditConfig, EditEngine, EditOutcome, ShapeState};
@@ -186,36 +187,59 @@ fn resize_scales_the_region_along_the_axis() {
     );
 }
 
+/// The paper's drag (the `model` path: the whole shape decoded from the optimised latent, the
+/// paper's budget of 300 steps), on the demo bench: the handle's feature is tracked to the
+/// target and the decoded surface follows it. The product's composite path caps the model at
+/// 30 steps, too few for this drag on some trained models (its own test checks that the
+/// composite's surface reaches the target); here the tracking has the budget the method sets.
 #[test]
 fn drag_brings_the_surface_to_the_target() {
-    let Some((engine, shape)) = shared("drag") else {
+    let Some(model) = shipped_model("drag") else {
         return;
     };
-    // The backrest's top-right corner pulled up into empty space: the handle's feature is
-    // tracked to the target and the surface follows it.
+    let truncation = model.config.representation.truncation;
+    let tsdf = demo_tsdf(&model);
+    let mut config = test_config();
+    config.composite.mode = CompositeMode::Model;
+    let engine = EditEngine::new(model, config).expect("engine");
+    let shape = engine
+        .from_volume(&tsdf, &mut |_, _| Ok(()))
+        .expect("encodes the demo bench");
+    // The backrest's top-right corner pulled up into empty space.
     let handle = Vec3::new(0.8, 0.45, 0.28);
     let target = handle + Vec3::new(0.0, 0.25, 0.0);
-    let (edited, outcome) = apply(engine, shape, Operation::Drag { handle, target });
+    let (edited, outcome) = apply(&engine, &shape, Operation::Drag { handle, target });
     let cell = engine.grid().feature_cell_size();
-    let (before, after) = (shape.volume.sample(target), edited.volume.sample(target));
+    let (before, after) = (
+        shape.model_volume.sample(target),
+        edited.model_volume.sample(target),
+    );
     let tracked = outcome.drag_points[0].distance(target);
     eprintln!(
-        "drag: TSDF at the target {before:.3} -> {after:.3}; the handle's feature tracked \
-         {tracked:.3} from the target (F cell {cell:.3})"
+        "drag: decoded TSDF at the target {before:.3} -> {after:.3}; the handle's feature \
+         tracked {tracked:.3} from the target (F cell {cell:.3}), stop {:?}",
+        outcome.stop
     );
-    assert!(before > 0.09, "the target was empty space: {before:.3}");
+    assert!(
+        before >= 0.9 * truncation,
+        "the target was empty space in the reconstruction: {before:.3}"
+    );
+    assert_eq!(outcome.stop, StopReason::Goal, "the drag reached its goal");
     assert!(
         tracked <= cell,
         "tracked point {tracked:.3} from the target, more than one F cell"
     );
     assert!(
-        after < before - 0.25 * cell,
-        "the surface should come closer to the target: TSDF {before:.3} -> {after:.3}"
+        after < before - 0.1 * truncation,
+        "the decoded surface should come closer to the target: TSDF {before:.3} -> {after:.3}"
     );
     // The other end of the backrest stays: the drag is local.
     let far = Vec3::new(-0.6, 0.3, 0.28);
-    let (far_before, far_after) = (shape.volume.sample(far), edited.volume.sample(far));
-    eprintln!("drag: TSDF at the backrest's other end {far_before:.3} -> {far_after:.3}");
+    let (far_before, far_after) = (
+        shape.model_volume.sample(far),
+        edited.model_volume.sample(far),
+    );
+    eprintln!("drag: decoded TSDF at the backrest's other end {far_before:.3} -> {far_after:.3}");
     assert!(
         far_before < 0.0 && far_after < 0.0,
         "the other end of the backrest changed"
