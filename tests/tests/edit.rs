@@ -194,21 +194,19 @@ fn resize_scales_the_region_along_the_axis() {
 /// composite's surface reaches the target); here the tracking has the budget the method sets.
 #[test]
 fn drag_brings_the_surface_to_the_target() {
-    let Some(model) = shipped_model("drag") else {
+    let Some((shared_engine, shape)) = shared("drag") else {
         return;
     };
-    let truncation = model.config.representation.truncation;
-    let tsdf = demo_tsdf(&model);
-    let mut config = test_config();
+    // The shared demo bench, edited by an engine that differs only in its composite mode (the
+    // encoding does not depend on it).
+    let truncation = shared_engine.model().config.representation.truncation;
+    let mut config = shared_engine.config().clone();
     config.composite.mode = CompositeMode::Model;
-    let engine = EditEngine::new(model, config).expect("engine");
-    let shape = engine
-        .from_volume(&tsdf, &mut |_, _| Ok(()))
-        .expect("encodes the demo bench");
+    let engine = EditEngine::new(shared_engine.model().clone(), config).expect("engine");
     // The backrest's top-right corner pulled up into empty space.
     let handle = Vec3::new(0.8, 0.45, 0.28);
     let target = handle + Vec3::new(0.0, 0.25, 0.0);
-    let (edited, outcome) = apply(&engine, &shape, Operation::Drag { handle, target });
+    let (edited, outcome) = apply(&engine, shape, Operation::Drag { handle, target });
     let cell = engine.grid().feature_cell_size();
     let (before, after) = (
         shape.model_volume.sample(target),
