@@ -174,6 +174,8 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
             "seed": args.sampler.seed,
             "ddim_steps": args.sampler.steps,
             "eta": args.sampler.eta,
+            "guidance": args.sampler.guidance,
+            "temperature": args.sampler.temperature,
             "sketch_t": sketch_t,
             "points": args.points,
             "mmd": quality.mmd,
@@ -200,12 +202,14 @@ fn print_quality(
 ) {
     let start = chain_start_name(sketch_t);
     println!(
-        "{} samples of {} ({} DDIM steps from {start}, eta {}, seed {}) against {} validation shapes, \
-         Chamfer of {} surface points:",
+        "{} samples of {} ({} DDIM steps from {start}, eta {}, guidance {}, temperature {}, seed {}) \
+         against {} validation shapes, Chamfer of {} surface points:",
         args.count,
         dir.display(),
         args.sampler.steps,
         args.sampler.eta,
+        args.sampler.guidance,
+        args.sampler.temperature,
         args.sampler.seed,
         q.references,
         args.points

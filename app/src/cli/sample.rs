@@ -12,6 +12,7 @@ use cns_edit_engine::candle_core::{Device, Tensor};
 use cns_edit_engine::diffusion::SeededRng;
 use cns_edit_engine::geometry::{Volume, export, marching_cubes};
 use cns_edit_engine::model::ShapeModel;
+use cns_edit_engine::model::generate::CodeGuidance;
 use cns_edit_engine::model::prior::{LatentPrior, PRIOR_FILE};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -49,6 +50,15 @@ pub struct SamplerArgs {
     /// DDIM noise scale: 0 the deterministic chain, 1 the DDPM posterior's noise each step.
     #[arg(long, default_value_t = 0.0)]
     pub eta: f64,
+    /// Code guidance: each step's noise prediction pushed this many times as far along what
+    /// the sample's code changes against the prior's mean code (1: none; costs a second U-Net
+    /// pass per step).
+    #[arg(long, default_value_t = 1.0)]
+    pub guidance: f64,
+    /// The codes' temperature in (0, 1]: their offsets from the prior's mean scaled by it
+    /// (1: the fitted prior itself).
+    #[arg(long, default_value_t = 1.0)]
+    pub temperature: f64,
     /// Where the chain starts.
     #[command(flatten)]
     pub start: ChainStartArgs,
@@ -98,6 +108,12 @@ impl SamplerArgs {
         if !(0.0..=1.0).contains(&self.eta) {
             bail!("--eta must be between 0 and 1, not {}", self.eta);
         }
+        if !(self.guidance.is_finite() && self.guidance >= 0.0) {
+            bail!("--guidance must be a number >= 0, not {}", self.guidance);
+        }
+        if !(self.temperature > 0.0 && self.temperature <= 1.0) {
+            bail!("--temperature must be in (0, 1], not {}", self.temperature);
+        }
         Ok(())
     }
 }
@@ -122,18 +138,28 @@ pub fn sample_volumes(
         seed,
         steps,
         eta,
+        guidance,
+        temperature,
         start,
     } = *sampler;
     let sketch_t = start.sketch_t(model)?;
     let device = Device::Cpu;
     let mut rng = SeededRng::new(seed);
-    let z = prior.sample(count, &mut rng, &device)?;
+    let z = prior.sample_at(count, &mut rng, &device, temperature)?;
+    let guidance = (guidance != 1.0)
+        .then(|| -> Result<CodeGuidance> {
+            Ok(CodeGuidance {
+                reference: Tensor::from_slice(&prior.mean, (1, prior.dim()), &device)?,
+                scale: guidance,
+            })
+        })
+        .transpose()?;
     let mut volumes = Vec::with_capacity(count);
     for (chunk, start) in (0..count).step_by(8).enumerate() {
         let n = (count - start).min(8);
         let zc: Tensor = z.narrow(0, start, n)?;
         let chunk_seed = seed.wrapping_add(1 + chunk as u64);
-        let x0 = model.generate_from(&zc, chunk_seed, steps, eta, sketch_t)?;
+        let x0 = model.generate_guided(&zc, chunk_seed, steps, eta, sketch_t, guidance.as_ref())?;
         for i in 0..n {
             volumes.push(model.decode(&x0.narrow(0, i, 1)?)?);
             on_shape(start + i);
@@ -184,4 +210,42 @@ pub fn sample(args: &SampleArgs) -> Result<()> {
         grid_path.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sampler(eta: f64, guidance: f64, temperature: f64) -> SamplerArgs {
+        SamplerArgs {
+            seed: 0,
+            steps: 25,
+            eta,
+            guidance,
+            temperature,
+            start: ChainStartArgs {
+                start_t: None,
+                from_noise: false,
+            },
+        }
+    }
+
+    #[test]
+    fn the_sampler_settings_are_checked_by_flag() {
+        sampler(0.0, 1.0, 1.0).check().expect("the defaults");
+        sampler(1.0, 3.0, 0.5).check().expect("in range");
+        for (args, flag) in [
+            (sampler(1.5, 1.0, 1.0), "--eta"),
+            (sampler(0.0, -1.0, 1.0), "--guidance"),
+            (sampler(0.0, f64::NAN, 1.0), "--guidance"),
+            (sampler(0.0, 1.0, 0.0), "--temperature"),
+            (sampler(0.0, 1.0, 1.2), "--temperature"),
+        ] {
+            let err = args.check().expect_err(flag).to_string();
+            assert!(err.contains(flag), "{err}");
+        }
+        let mut none = sampler(0.0, 1.0, 1.0);
+        none.steps = 0;
+        assert!(none.check().unwrap_err().to_string().contains("--steps"));
+    }
 }

@@ -1,6 +1,7 @@
-//! Generating coarse volumes with a shape model: deterministic DDIM from pure noise or from a
-//! partially noised `x_t`, conditioned on a code z; and the z refinement of DESIGN §3 (Adam on
-//! z against the diffusion loss of one input shape).
+//! Generating coarse volumes with a shape model: DDIM from pure noise, from the sketch or from
+//! a partially noised `x_t`, conditioned on a code z, optionally with code guidance
+//! ([`CodeGuidance`]); and the z refinement of DESIGN §3 (Adam on z against the diffusion loss
+//! of one input shape).
 
 use candle_core::{Module, Tensor, Var};
 
@@ -39,6 +40,19 @@ impl Default for RefineConfig {
             seed: 0,
         }
     }
+}
+
+/// Guidance of the sampler by the code: each step's noise prediction is pushed away from the
+/// prediction with a `reference` code (the prior's mean: what any shape shares) along what
+/// the sample's own code changes, `scale` times as far (1: no guidance). The model was not
+/// trained with a null code, so the mean code stands in for classifier-free guidance's
+/// unconditional branch; it costs a second U-Net pass per step (batched).
+#[derive(Clone, Debug)]
+pub struct CodeGuidance {
+    /// The reference code, `[1, z_dim]`.
+    pub reference: Tensor,
+    /// How far along the code's change to go (1: the plain prediction).
+    pub scale: f64,
 }
 
 impl ShapeModel {
@@ -199,6 +213,52 @@ impl ShapeModel {
         eta: f64,
         sketch_t: Option<usize>,
     ) -> Result<Tensor> {
+        self.generate_guided(z, seed, steps, eta, sketch_t, None)
+    }
+
+    /// The noise predicted for `x` with codes `z`, pushed along what the codes change:
+    /// `eps(z_ref) + scale (eps(z) - eps(z_ref))` with the guidance's reference code, both in
+    /// one batched U-Net call (scale 1 is [`Self::eps`] itself).
+    pub fn eps_guided(
+        &self,
+        x: &Tensor,
+        t: usize,
+        z: &Tensor,
+        guidance: &CodeGuidance,
+    ) -> candle_core::Result<Tensor> {
+        let b = x.dim(0)?;
+        let d = z.dim(1)?;
+        let z = z.broadcast_as((b, d))?;
+        let reference = guidance.reference.broadcast_as((b, d))?;
+        let both = self.eps(
+            &Tensor::cat(&[x, x], 0)?,
+            t,
+            &Tensor::cat(&[&z, &reference], 0)?.contiguous()?,
+        )?;
+        let conditional = both.narrow(0, 0, b)?;
+        let unconditional = both.narrow(0, b, b)?;
+        let push = ((conditional - &unconditional)? * guidance.scale)?;
+        unconditional + push
+    }
+
+    /// [`Self::generate_from`] with code guidance (`None`: the plain chain).
+    pub fn generate_guided(
+        &self,
+        z: &Tensor,
+        seed: u64,
+        steps: usize,
+        eta: f64,
+        sketch_t: Option<usize>,
+        guidance: Option<&CodeGuidance>,
+    ) -> Result<Tensor> {
+        if let Some(g) = guidance
+            && !(g.scale.is_finite() && g.scale >= 0.0)
+        {
+            return Err(Error::Invalid(format!(
+                "the sampler's guidance scale must be a number >= 0, not {}",
+                g.scale
+            )));
+        }
         if !(0.0..=1.0).contains(&eta) {
             return Err(Error::Invalid(format!(
                 "the sampler's eta must be between 0 and 1, not {eta}"
@@ -236,7 +296,10 @@ impl ShapeModel {
         };
         schedule
             .ddim_sample(
-                |x, t| self.eps(x, t, z),
+                |x, t| match guidance {
+                    Some(g) if g.scale != 1.0 => self.eps_guided(x, t, z, g),
+                    _ => self.eps(x, t, z),
+                },
                 &x_t,
                 t_start,
                 steps,
@@ -459,6 +522,57 @@ mod tests {
         assert!(max_diff(&sketch_out, &by_default) > 1e-3);
         let err = model.generate_from(&z, 7, 3, 0.0, Some(1000)).unwrap_err();
         assert!(err.to_string().contains("1000"), "{err}");
+    }
+
+    #[test]
+    fn code_guidance_extrapolates_the_codes_change() {
+        let model = tiny_model();
+        let d = model.config.unet.z_dim;
+        let [c, s, _, _] = model.coarse_shape();
+        let x = randn(
+            &mut SeededRng::new(2),
+            (2, c, s, s, s),
+            DType::F32,
+            &Device::Cpu,
+        )
+        .unwrap();
+        let z = randn(&mut SeededRng::new(3), (2, d), DType::F32, &Device::Cpu).unwrap();
+        let reference = Tensor::zeros((1, d), DType::F32, &Device::Cpu).unwrap();
+        let guided = |scale| CodeGuidance {
+            reference: reference.clone(),
+            scale,
+        };
+        let t = 600;
+        let conditional = model.eps(&x, t, &z).unwrap();
+        let unconditional = model.eps(&x, t, &reference).unwrap();
+        // Scale 1 is the plain prediction, 0 the reference code's, 3 three times its change.
+        let at_one = model.eps_guided(&x, t, &z, &guided(1.0)).unwrap();
+        assert!(max_diff(&at_one, &conditional) < 1e-5);
+        let at_zero = model.eps_guided(&x, t, &z, &guided(0.0)).unwrap();
+        assert!(max_diff(&at_zero, &unconditional) < 1e-5);
+        let at_three = model.eps_guided(&x, t, &z, &guided(3.0)).unwrap();
+        let expected = ((&conditional - &unconditional).unwrap() * 3.0)
+            .and_then(|d| d + &unconditional)
+            .unwrap();
+        assert!(max_diff(&at_three, &expected) < 1e-4);
+        assert!(max_diff(&at_three, &conditional) > 1e-3, "the push is felt");
+        // The chain: scale 1 is the plain chain bit for bit, another scale another sample;
+        // a negative or non-finite scale is refused.
+        let plain = model.generate_from(&z, 7, 3, 0.0, None).unwrap();
+        let one = model
+            .generate_guided(&z, 7, 3, 0.0, None, Some(&guided(1.0)))
+            .unwrap();
+        assert_eq!(max_diff(&plain, &one), 0.0);
+        let two = model
+            .generate_guided(&z, 7, 3, 0.0, None, Some(&guided(2.0)))
+            .unwrap();
+        assert!(max_diff(&plain, &two) > 1e-3);
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            let err = model
+                .generate_guided(&z, 7, 3, 0.0, None, Some(&guided(bad)))
+                .unwrap_err();
+            assert!(err.to_string().contains("guidance"), "{err}");
+        }
     }
 
     #[test]

@@ -131,6 +131,24 @@ impl LatentPrior {
         rng: &mut impl RandomSource,
         device: &Device,
     ) -> Result<Tensor> {
+        self.sample_at(count, rng, device, 1.0)
+    }
+
+    /// [`Self::sample`] at a `temperature` in (0, 1]: each code's offset from the mean scaled
+    /// by it (the truncation trick: the codes kept nearer the typical, less varied). The same
+    /// random draws as [`Self::sample`], so a lower temperature pulls the same codes inwards.
+    pub fn sample_at(
+        &self,
+        count: usize,
+        rng: &mut impl RandomSource,
+        device: &Device,
+        temperature: f64,
+    ) -> Result<Tensor> {
+        if !(temperature > 0.0 && temperature <= 1.0) {
+            return Err(Error::Invalid(format!(
+                "the code prior's temperature must be in (0, 1], not {temperature}"
+            )));
+        }
         let d = self.dim();
         let mut out = Vec::with_capacity(count * d);
         for _ in 0..count {
@@ -143,7 +161,7 @@ impl LatentPrior {
             for i in 0..d {
                 let mut v = f64::from(self.mean[i]);
                 for (j, n) in normal.iter().enumerate().take(i + 1) {
-                    v += f64::from(self.scale_tril[i * d + j]) * n;
+                    v += temperature * f64::from(self.scale_tril[i * d + j]) * n;
                 }
                 out.push(v as f32);
             }
@@ -261,6 +279,42 @@ mod tests {
         assert!((v1 - 1.25).abs() < 0.12, "var(z1) = {v1}");
         // The constant dimension keeps only the variance floor (1e-6 of the mean variance).
         assert!(rows.iter().all(|r| (r[2] - 3.0).abs() < 1e-2));
+    }
+
+    #[test]
+    fn a_lower_temperature_pulls_the_same_codes_towards_the_mean() {
+        let mut rng = SeededRng::new(5);
+        let codes: Vec<Vec<f32>> = (0..500)
+            .map(|_| {
+                let (a, b) = rng.standard_normal_pair();
+                vec![a as f32 + 2.0, (a - b) as f32]
+            })
+            .collect();
+        let prior = LatentPrior::fit(&codes, 0.0).unwrap();
+        let draw = |temperature| {
+            prior
+                .sample_at(6, &mut SeededRng::new(8), &Device::Cpu, temperature)
+                .unwrap()
+                .to_vec2::<f32>()
+                .unwrap()
+        };
+        let full = draw(1.0);
+        let plain = prior
+            .sample(6, &mut SeededRng::new(8), &Device::Cpu)
+            .unwrap();
+        assert_eq!(plain.to_vec2::<f32>().unwrap(), full);
+        let half = draw(0.5);
+        for (h, f) in half.iter().zip(&full) {
+            for ((h, f), m) in h.iter().zip(f).zip(&prior.mean) {
+                assert!((h - m - 0.5 * (f - m)).abs() < 1e-5, "{h} {f} {m}");
+            }
+        }
+        for bad in [0.0, -0.5, 1.5, f64::NAN] {
+            let err = prior
+                .sample_at(1, &mut SeededRng::new(8), &Device::Cpu, bad)
+                .unwrap_err();
+            assert!(err.to_string().contains("temperature"), "{err}");
+        }
     }
 
     #[test]
