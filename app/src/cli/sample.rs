@@ -146,20 +146,17 @@ pub fn sample_volumes(
     let device = Device::Cpu;
     let mut rng = SeededRng::new(seed);
     let z = prior.sample_at(count, &mut rng, &device, temperature)?;
-    let guidance = (guidance != 1.0)
-        .then(|| -> Result<CodeGuidance> {
-            Ok(CodeGuidance {
-                reference: Tensor::from_slice(&prior.mean, (1, prior.dim()), &device)?,
-                scale: guidance,
-            })
-        })
-        .transpose()?;
+    // Scale 1 is the plain chain: the engine then makes no second pass.
+    let guidance = CodeGuidance {
+        reference: Tensor::from_slice(&prior.mean, (1, prior.dim()), &device)?,
+        scale: guidance,
+    };
     let mut volumes = Vec::with_capacity(count);
     for (chunk, start) in (0..count).step_by(8).enumerate() {
         let n = (count - start).min(8);
         let zc: Tensor = z.narrow(0, start, n)?;
         let chunk_seed = seed.wrapping_add(1 + chunk as u64);
-        let x0 = model.generate_guided(&zc, chunk_seed, steps, eta, sketch_t, guidance.as_ref())?;
+        let x0 = model.generate_guided(&zc, chunk_seed, steps, eta, sketch_t, Some(&guidance))?;
         for i in 0..n {
             volumes.push(model.decode(&x0.narrow(0, i, 1)?)?);
             on_shape(start + i);
