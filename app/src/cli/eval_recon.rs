@@ -1,13 +1,18 @@
 //! `cns-edit eval-recon`: how well a model reconstructs the validation split (shapes it never
 //! trained on). Each shape is encoded (z from the encoder, optionally refined as in DESIGN §3)
-//! and decoded four ways, each scored against the shape's own 64^3 TSDF by occupancy IoU and
+//! and decoded up to six ways, each scored against the shape's own 64^3 TSDF by occupancy IoU and
 //! Chamfer distance, with the time per shape:
 //!
 //! - `coarse`: the true coarse volume with zero details (the representation's own bound);
 //! - `detail`: the true coarse volume through the detail decoder (the decoder's bound);
-//! - `renoise`: the coarse volume noised to t = 200 with a fixed seed and denoised with z;
-//! - `invert`: the coarse volume DDIM-inverted to t = 200 with z and denoised again (the edit
-//!   engine's default x_t: what an edit that changes nothing returns);
+//! - `fitted`: the coarse volume fitted to the detail decoder (`--fit-steps`,
+//!   [`ShapeModel::fit_coarse`]) through it: what the latent is made to decode to;
+//! - `renoise`: the (fitted) coarse volume noised to t = 200 with a fixed seed and denoised
+//!   with z;
+//! - `invert`: the (fitted) coarse volume DDIM-inverted to t = 200 with z, corrected
+//!   (`--fit-rounds`) and denoised again (the edit engine's default load: what an edit that
+//!   changes nothing returns; `--fit-steps 0 --fit-rounds 0` gives the model's plain round
+//!   trip);
 //! - `generate`: the chain a new shape takes, denoised with z (the code alone: the latent
 //!   space's test): from the model's sketch of z noised to its start timestep when it has
 //!   one (`--start-t`, `--from-noise` choose), else from pure noise.
@@ -24,12 +29,14 @@ use clap::Args;
 use cns_edit_engine::candle_core::{Device, Tensor};
 use cns_edit_engine::data::representation;
 use cns_edit_engine::diffusion::InversionTimestep;
+use cns_edit_engine::edit::EditConfig;
 use cns_edit_engine::geometry::Volume;
 use cns_edit_engine::geometry::components::count_components;
 use cns_edit_engine::measure;
 use cns_edit_engine::measure::SURFACE_TOLERANCE;
 use cns_edit_engine::measure::surface::volume_chamfer;
 use cns_edit_engine::model::ShapeModel;
+use cns_edit_engine::model::coarse_fit::CoarseFitConfig;
 use cns_edit_engine::model::generate::RefineConfig;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -46,6 +53,25 @@ pub struct EvalReconArgs {
     /// Adam steps of z refinement per shape (0: the encoder's code).
     #[arg(long, default_value_t = 0)]
     pub refine_steps: usize,
+    /// Adam steps fitting the coarse volume to the detail decoder before the `fitted`,
+    /// `renoise` and `invert` decodes, as the edit engine's load does (0: the true coarse
+    /// volume, the model's own reconstruction; the code stays the encoder's of the true one).
+    #[arg(long, default_value_t = CoarseFitConfig::default().steps)]
+    pub fit_steps: usize,
+    /// Learning rate of the coarse fit.
+    #[arg(long, default_value_t = CoarseFitConfig::default().lr)]
+    pub fit_lr: f64,
+    /// Rounds correcting the `invert` decode's start towards the (fitted) coarse volume, as
+    /// the edit engine's load does: each inverts again from the start plus what the last
+    /// round's decode missed.
+    #[arg(long, default_value_t = EditConfig::default().inversion_rounds)]
+    pub fit_rounds: usize,
+    /// Half-width, in cells, of the band around the surface the coarse fit compares in.
+    #[arg(long, default_value_t = CoarseFitConfig::default().band)]
+    pub fit_band: f64,
+    /// Weight of the coarse fit's pull back to the true coarse volume.
+    #[arg(long, default_value_t = CoarseFitConfig::default().anchor)]
+    pub fit_anchor: f64,
     /// DDIM steps of the `renoise` and `generate` decodes.
     #[arg(long, default_value_t = 10)]
     pub steps: usize,
@@ -62,10 +88,10 @@ pub struct EvalReconArgs {
     /// than two cells (no 2x2x2 block of solid covers them).
     #[arg(long, default_value_t = 0.25)]
     pub slatted: f64,
-    /// The decodes to run, comma-separated, from `coarse,detail,renoise,invert,generate`
+    /// The decodes to run, comma-separated, from `coarse,detail,fitted,renoise,invert,generate`
     /// (`coarse,detail` needs no denoising: it scores a detail decoder on all shapes in
-    /// seconds).
-    #[arg(long, value_delimiter = ',', default_values_t = MODES.map(String::from))]
+    /// seconds; `fitted` is the coarse fit through the decoder, with `--fit-steps`).
+    #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_MODES.map(String::from))]
     pub modes: Vec<String>,
     /// Write the per-shape numbers and the means as JSON here.
     #[arg(long)]
@@ -73,7 +99,12 @@ pub struct EvalReconArgs {
 }
 
 /// The decodes compared, in report order.
-pub const MODES: [&str; 5] = ["coarse", "detail", "renoise", "invert", "generate"];
+pub const MODES: [&str; 6] = [
+    "coarse", "detail", "fitted", "renoise", "invert", "generate",
+];
+
+/// The decodes run unless `--modes` says otherwise.
+pub const DEFAULT_MODES: [&str; 5] = ["coarse", "detail", "renoise", "invert", "generate"];
 
 /// Scores of one decode of one shape.
 #[derive(Clone, Debug, Serialize)]
@@ -160,6 +191,12 @@ pub fn evaluate(
         steps: args.refine_steps,
         ..RefineConfig::default()
     };
+    let fit = CoarseFitConfig {
+        steps: args.fit_steps,
+        lr: args.fit_lr,
+        band: args.fit_band,
+        anchor: args.fit_anchor,
+    };
     let wants = |mode: &str| args.modes.iter().any(|m| m == mode);
     let samples = args.chamfer_samples;
     let mut out = Vec::with_capacity(indices.len());
@@ -182,16 +219,27 @@ pub fn evaluate(
             scores.push(score("detail", &truth, &with_detail, samples, secs));
         }
 
+        // The coarse volume the decodes below start from: the true one, or its fit.
+        let started = Instant::now();
+        let fitted = model.fit_coarse(&x0, &truth, &fit, |_, _| Ok(()))?;
+        let fit_secs = started.elapsed().as_secs_f64();
+        if wants("fitted") {
+            let started = Instant::now();
+            let decoded = model.decode(&fitted)?;
+            let secs = fit_secs + started.elapsed().as_secs_f64();
+            scores.push(score("fitted", &truth, &decoded, samples, secs));
+        }
+
         // The decodes through the diffusion model share the code z.
         if ["renoise", "invert", "generate"].iter().any(|m| wants(m)) {
             let started = Instant::now();
             let z0 = model.encode(&x0)?;
             let z = model.refine_code(&x0, &z0, &refine, |_, _| Ok(()))?;
-            let code_secs = started.elapsed().as_secs_f64();
+            let code_secs = started.elapsed().as_secs_f64() + fit_secs;
 
             if wants("renoise") {
                 let started = Instant::now();
-                let renoised = model.renoise_denoise(&x0, &z, args.t, 0, args.steps)?;
+                let renoised = model.renoise_denoise(&fitted, &z, args.t, 0, args.steps)?;
                 let renoised = model.decode(&renoised)?;
                 let secs = code_secs + started.elapsed().as_secs_f64();
                 scores.push(score("renoise", &truth, &renoised, samples, secs));
@@ -200,16 +248,26 @@ pub fn evaluate(
             if wants("invert") {
                 let started = Instant::now();
                 let schedule = model.schedule()?;
-                let x_t = schedule
-                    .ddim_invert(
-                        |x, t| model.eps(x, t, &z),
-                        &x0,
-                        args.t,
-                        args.steps,
-                        InversionTimestep::default(),
-                    )
-                    .map_err(|e| anyhow::anyhow!("DDIM inversion: {e}"))?;
-                let inverted = model.decode(&model.denoise(&x_t, args.t, &z, args.steps)?)?;
+                let invert = |x0: &Tensor| {
+                    schedule
+                        .ddim_invert(
+                            |x, t| model.eps(x, t, &z),
+                            x0,
+                            args.t,
+                            args.steps,
+                            InversionTimestep::default(),
+                        )
+                        .map_err(|e| anyhow::anyhow!("DDIM inversion: {e}"))
+                };
+                let mut start = fitted.clone();
+                let mut x_t = invert(&start)?;
+                let mut out = model.denoise(&x_t, args.t, &z, args.steps)?;
+                for _ in 0..args.fit_rounds {
+                    start = (&start + (&fitted - &out)?)?;
+                    x_t = invert(&start)?;
+                    out = model.denoise(&x_t, args.t, &z, args.steps)?;
+                }
+                let inverted = model.decode(&out)?;
                 let secs = code_secs + started.elapsed().as_secs_f64();
                 scores.push(score("invert", &truth, &inverted, samples, secs));
             }
@@ -321,11 +379,12 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
     bar.finish_and_clear();
     let groups = groups(&results, &args.modes, args.slatted);
     println!(
-        "{} validation shapes ({}, never trained on), model {}, refine {} steps, {} DDIM steps, t = {}, generate from {}",
+        "{} validation shapes ({}, never trained on), model {}, refine {} steps, coarse fit {} steps, {} DDIM steps, t = {}, generate from {}",
         count,
         model.config.category,
         dir.display(),
         args.refine_steps,
+        args.fit_steps,
         args.steps,
         args.t,
         chain_start_name(sketch_t)
@@ -364,6 +423,11 @@ pub fn eval_recon(args: &EvalReconArgs) -> Result<()> {
             "model": dir,
             "shapes": count,
             "refine_steps": args.refine_steps,
+            "fit_steps": args.fit_steps,
+            "fit_lr": args.fit_lr,
+            "fit_band": args.fit_band,
+            "fit_anchor": args.fit_anchor,
+            "fit_rounds": args.fit_rounds,
             "ddim_steps": args.steps,
             "t": args.t,
             "generate_sketch_t": sketch_t,

@@ -29,6 +29,7 @@ use crate::data::representation::{self, ShapeLayout};
 use crate::diffusion::{NoiseSchedule, SeededRng, randn, respaced_timesteps};
 use crate::geometry::{TriMesh, Volume, marching_cubes};
 use crate::model::ShapeModel;
+use crate::model::coarse_fit::CoarseFitConfig;
 use crate::model::generate::RefineConfig;
 use crate::ops::symmetry::MirrorAxis;
 use crate::ops::{self, EditTargets, Operation, Region};
@@ -62,6 +63,17 @@ pub struct EditConfig {
     pub x_t_method: XtMethod,
     /// Model calls of the DDIM inversion (when [`XtMethod::DdimInversion`]).
     pub inversion_steps: usize,
+    /// The load's fit of the coarse volume to the detail decoder
+    /// ([`ShapeModel::fit_coarse`]; 0 steps: the shape's own coarse volume), the x0 the
+    /// latent is made to decode to: the true coarse volume decodes to what the detail decoder
+    /// guesses of the finest level, the fitted one to the shape.
+    #[serde(default)]
+    pub coarse_fit: CoarseFitConfig,
+    /// Rounds correcting x_t at load: each decodes the latent, adds what the decode missed of
+    /// x0 to the inversion's start and inverts again (the round trip through the U-Net keeps
+    /// a fitted x0's sharpness only so; one round gets it back).
+    #[serde(default = "default_inversion_rounds")]
+    pub inversion_rounds: usize,
     /// Model calls of the final DDIM decode from t to the clean sample.
     pub decode_steps: usize,
     /// A preview mesh every this many optimisation steps (0: none).
@@ -107,6 +119,8 @@ impl Default for EditConfig {
             // 0.835 by DDIM inversion against 0.645 by forward noising (see the report).
             x_t_method: XtMethod::DdimInversion,
             inversion_steps: 10,
+            coarse_fit: CoarseFitConfig::default(),
+            inversion_rounds: default_inversion_rounds(),
             decode_steps: 10,
             preview_every: 1,
             preview_interval: default_preview_interval(),
@@ -115,6 +129,12 @@ impl Default for EditConfig {
             composite: CompositeSettings::default(),
         }
     }
+}
+
+/// Rounds of the load's x_t correction by default (TRAINING.md, session 29: the second round
+/// adds 0.0006 of IoU on the probe's 16 benches).
+fn default_inversion_rounds() -> usize {
+    1
 }
 
 /// Seconds between the model's previews by default: a few per second.
@@ -283,7 +303,11 @@ impl EditEngine {
             XtMethod::ForwardNoise => 0,
             XtMethod::DdimInversion => self.config.inversion_steps.min(self.config.cns.t + 1),
         };
-        self.config.refine_steps + inversion + self.decode_calls()
+        let rounds = self.config.inversion_rounds;
+        self.config.refine_steps
+            + self.config.coarse_fit.steps
+            + inversion * (1 + rounds)
+            + self.decode_calls() * (1 + rounds)
     }
 
     fn decode_calls(&self) -> usize {
@@ -291,8 +315,9 @@ impl EditEngine {
     }
 
     /// Encodes a TSDF (canonical frame, any resolution: it is the document's shape, and the
-    /// model sees it resampled to [`Self::resolution`]): encoder, z refinement, x_t, then the
-    /// decode of that latent (the reconstruction edits measure the model's change against).
+    /// model sees it resampled to [`Self::resolution`]): encoder, z refinement, the coarse
+    /// fit, x_t (corrected towards the fit), then the decode of that latent (the
+    /// reconstruction edits measure the model's change against).
     /// The state shows `tsdf` itself. `on_step(done, total)` runs before each model call; an
     /// error from it cancels.
     pub fn from_volume(
@@ -329,13 +354,25 @@ impl EditEngine {
                 .denoising_error(&x0, &z0, &model_fit::FIT_TIMESTEPS, model_fit::FIT_SEED)?;
         let shape_energy = self.model.shape_energy(&x0)?;
         let z = self.refine_z(&x0, &z0, &mut || tick(on_step))?;
-        let x_t = self.x_t_of(&x0, &z, &mut || tick(on_step))?;
+        let fitted =
+            self.model
+                .fit_coarse(&x0, &model_input, &self.config.coarse_fit, |_, _| {
+                    tick(on_step)
+                })?;
+        let t = self.config.cns.t;
+        let mut start = fitted.clone();
+        let mut x_t = self.x_t_of(&start, &z, &mut || tick(on_step))?;
+        for _ in 0..self.config.inversion_rounds {
+            let decoded = self.denoise_x0(&x_t, &z, t, &mut || tick(on_step))?;
+            start = (&start + (&fitted - &decoded).map_err(cerr("x_t correction"))?)
+                .map_err(cerr("x_t correction"))?;
+            x_t = self.x_t_of(&start, &z, &mut || tick(on_step))?;
+        }
         let latent = ShapeLatent {
             model: Some(self.model.config.identity()),
-            ..ShapeLatent::from_tensors(&z, &x_t, self.config.cns.t, self.config.cns.seed)?
+            ..ShapeLatent::from_tensors(&z, &x_t, t, self.config.cns.seed)?
         };
-        let model_volume =
-            self.decode_volume(&x_t, &z, self.config.cns.t, &mut || tick(on_step))?;
+        let model_volume = self.decode_volume(&x_t, &z, t, &mut || tick(on_step))?;
         Ok(ShapeState {
             denoising_error: Some(denoising_error),
             shape_energy: Some(shape_energy),
@@ -722,6 +759,17 @@ impl EditEngine {
         t: usize,
         tick: &mut dyn FnMut() -> Result<()>,
     ) -> Result<Volume> {
+        self.model.decode(&self.denoise_x0(x_t, z, t, tick)?)
+    }
+
+    /// The clean coarse volume of `x_t` at `t`: the final decode's DDIM steps.
+    fn denoise_x0(
+        &self,
+        x_t: &Tensor,
+        z: &Tensor,
+        t: usize,
+        tick: &mut dyn FnMut() -> Result<()>,
+    ) -> Result<Tensor> {
         let c = cerr("decode");
         let timesteps = respaced_timesteps(
             self.schedule.num_train_timesteps(),
@@ -740,7 +788,7 @@ impl EditEngine {
                 .map_err(&c)?
                 .sample;
         }
-        self.model.decode(&x)
+        Ok(x)
     }
 }
 

@@ -145,6 +145,47 @@ fn load_edit_and_chain_with_the_tiny_model() {
 }
 
 #[test]
+fn the_load_fits_the_coarse_volume_and_corrects_x_t_towards_it() {
+    // The tiny model's detail decoder is random: its decode of the true coarse volume is the
+    // shape disturbed. The load's fit and the x_t correction bring the latent's decode
+    // closer to the input, each on its own.
+    let input = {
+        let proto = Volume::filled(64, 0.0);
+        Volume::from_fn(64, |i, j, k| {
+            let p = proto.cell_center(i, j, k);
+            let body = primitives::cuboid_sdf(p, Vec3::splat(-0.4), Vec3::splat(0.4));
+            let plate =
+                primitives::cuboid_sdf(p, Vec3::new(-0.6, 0.47, -0.5), Vec3::new(0.6, 0.53, 0.5));
+            body.min(plate).clamp(-0.1, 0.1)
+        })
+    };
+    let iou_with = |steps: usize, rounds: usize| {
+        let e = engine(EditConfig {
+            coarse_fit: CoarseFitConfig {
+                steps,
+                ..CoarseFitConfig::default()
+            },
+            inversion_rounds: rounds,
+            ..quick()
+        });
+        let mut calls = 0;
+        let state = e
+            .from_volume(&input, &mut |_, _| {
+                calls += 1;
+                Ok(())
+            })
+            .expect("loads");
+        assert_eq!(calls, e.load_steps(), "{steps} fit steps, {rounds} rounds");
+        crate::measure::iou(&state.model_volume, &input)
+    };
+    let plain = iou_with(0, 0);
+    let fitted = iou_with(40, 0);
+    let corrected = iou_with(40, 1);
+    assert!(fitted > plain + 0.01, "fit: {plain} -> {fitted}");
+    assert!(corrected > fitted, "correction: {fitted} -> {corrected}");
+}
+
+#[test]
 fn drag_tracks_and_protect_and_inversion_run() {
     let e = engine(EditConfig {
         x_t_method: XtMethod::DdimInversion,

@@ -3,6 +3,7 @@
 //! wavelet coefficients. One file per block kind:
 //!
 //! - [`codec`]: TSDF <-> (x0, z) and x0 -> TSDF through the detail decoder;
+//! - [`coarse_fit`]: the x0 whose decode matches a shape best (Adam through the decode);
 //! - [`config`]: the architecture settings stored beside the weights;
 //! - [`embedding`]: sinusoidal timestep embeddings;
 //! - [`resblock`]: residual blocks conditioned on the timestep and on z;
@@ -12,9 +13,12 @@
 //! - [`generate`]: DDIM decoding from noise or from x_t with z, and the z refinement;
 //! - [`prior`]: a Gaussian over codes for sampling new shapes;
 //! - [`sketch`]: z -> an estimate of the coarse volume, where the sampler starts;
+//! - [`tensor_decode`]: the decode as tensor operations (differentiable in x0), the surface
+//!   weighting of a TSDF error;
 //! - [`weights`]: the model folder (JSON config + safetensors) and [`ShapeModel`].
 
 pub mod attention;
+pub mod coarse_fit;
 pub mod codec;
 pub mod config;
 pub mod detail;
@@ -25,6 +29,7 @@ pub mod generate;
 pub mod prior;
 pub mod resblock;
 pub mod sketch;
+pub mod tensor_decode;
 pub mod unet;
 pub mod weights;
 

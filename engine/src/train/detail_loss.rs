@@ -4,16 +4,17 @@
 //!   however little it adds to the TSDF); what the shipped decoders were first trained on.
 //! - `surface`: the error of the TSDF the bands give, weighted towards the surface. The
 //!   decoder's bands and the true ones go through the same inverse DWT, written as a tensor
-//!   product of one synthesis matrix per axis (so the loss is differentiable and equals
+//!   product of one synthesis matrix per axis ([`TensorIdwt`]: differentiable, and equal to
 //!   [`idwt3`](crate::wavelet::idwt3)), and the cells where the true TSDF is within one cell of
 //!   the surface, which decide the occupancy and so the IoU, weigh [`SURFACE_WEIGHT`] times as
 //!   much as the others. In units of the truncation, squared.
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::data::representation::{Normalization, RepresentationConfig, detail_input_scale};
-use crate::wavelet::{dwt_coeff_len, synthesis_matrix};
+use crate::model::tensor_decode::surface_weights;
+use crate::wavelet::TensorIdwt;
 use crate::{Error, Result};
 
 /// Which loss trains the detail decoder.
@@ -27,18 +28,15 @@ pub enum DetailLoss {
     Surface,
 }
 
-/// How much more a cell within one cell of the true surface counts in the `surface` loss.
-pub const SURFACE_WEIGHT: f64 = 10.0;
+pub use crate::model::tensor_decode::SURFACE_WEIGHT;
 
 /// The `surface` loss of one representation: the synthesis matrix and the band statistics.
 pub struct SurfaceLoss {
-    /// `[2 nc, n]`: the transposed synthesis matrix of one axis.
-    synthesis_t: Tensor,
+    /// The inverse DWT of the finest level.
+    idwt: TensorIdwt,
     /// `[1, 7, 1, 1, 1]`: the bands' standard deviations and means (normalised -> raw).
     std: Tensor,
     mean: Tensor,
-    nc: usize,
-    n: usize,
     input_scale: f64,
     truncation: f64,
     cell: f64,
@@ -48,7 +46,6 @@ impl SurfaceLoss {
     /// The loss for the finest detail level of `rep`, whose bands are normalised by `norm`.
     pub fn new(rep: &RepresentationConfig, norm: &Normalization, device: &Device) -> Result<Self> {
         let n = rep.resolution;
-        let nc = dwt_coeff_len(n, rep.wavelet, rep.mode);
         if norm.channels() != 7 || norm.std.len() != 7 {
             return Err(Error::Invalid(format!(
                 "the detail bands' normalisation has {} channels, the surface loss needs 7",
@@ -56,18 +53,12 @@ impl SurfaceLoss {
             )));
         }
         let cerr = |e| Error::from_candle("surface loss", e);
-        let m = synthesis_matrix(nc, n, rep.wavelet, rep.mode);
-        let synthesis_t = Tensor::from_vec(m, (n, 2 * nc), device)
-            .and_then(|t| t.t())
-            .and_then(|t| t.contiguous())
-            .map_err(cerr)?;
+        let idwt = TensorIdwt::new(n, rep.wavelet, rep.mode, device).map_err(cerr)?;
         let bands = |v: &[f32]| Tensor::from_vec(v.to_vec(), (1, 7, 1, 1, 1), device);
         Ok(Self {
-            synthesis_t,
+            idwt,
             std: bands(&norm.std).map_err(cerr)?,
             mean: bands(&norm.mean).map_err(cerr)?,
-            nc,
-            n,
             input_scale: f64::from(detail_input_scale(rep)),
             truncation: f64::from(rep.truncation),
             cell: 2.0 / n as f64,
@@ -77,27 +68,7 @@ impl SurfaceLoss {
     /// The inverse DWT of one level: `[b, 8, nc, nc, nc]` (approximation, then the bands in
     /// [`DETAIL_KEYS`](crate::wavelet::DETAIL_KEYS) order) -> `[b, n, n, n]`.
     pub fn idwt(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let (b, c, ..) = x.dims5()?;
-        let (nc, n) = (self.nc, self.n);
-        if c != 8 || x.dims()[2..] != [nc; 3] {
-            candle_core::bail!("idwt of {:?}, expected [b, 8, {nc}, {nc}, {nc}]", x.dims());
-        }
-        // Band index = 4 d0 + 2 d1 + d2 (d: detail along that axis). The last axis first, as
-        // idwt3; each pass brings (d, i) of its axis last and multiplies by the matrix.
-        let x = x.reshape(vec![b, 2, 2, 2, nc, nc, nc])?;
-        let x = x.permute([0, 1, 2, 4, 5, 3, 6])?.contiguous()?; // b d0 d1 i0 i1 d2 i2
-        let x = x
-            .reshape((b * 4 * nc * nc, 2 * nc))?
-            .matmul(&self.synthesis_t)?;
-        let x = x.reshape(vec![b, 2, 2, nc, nc, n])?; // b d0 d1 i0 i1 o2
-        let x = x.permute([0, 1, 3, 5, 2, 4])?.contiguous()?; // b d0 i0 o2 d1 i1
-        let x = x
-            .reshape((b * 2 * nc * n, 2 * nc))?
-            .matmul(&self.synthesis_t)?;
-        let x = x.reshape((b, 2, nc, n, n))?; // b d0 i0 o2 o1
-        let x = x.permute([0, 3, 4, 1, 2])?.contiguous()?; // b o2 o1 d0 i0
-        let x = x.reshape((b * n * n, 2 * nc))?.matmul(&self.synthesis_t)?;
-        x.reshape((b, n, n, n))?.permute([0, 3, 2, 1])?.contiguous()
+        self.idwt.forward(x)
     }
 
     /// The loss of the decoder's normalised bands `pred` against `target` (`[b, 7, nc^3]`),
@@ -113,8 +84,7 @@ impl SurfaceLoss {
         let truth = self
             .idwt(&Tensor::cat(&[&approx, &raw_target], 1)?)?
             .detach();
-        let near = truth.abs()?.lt(self.cell)?.to_dtype(DType::F32)?;
-        let weight = ((near * (SURFACE_WEIGHT - 1.0))? + 1.0)?;
+        let weight = surface_weights(&truth, self.cell)?;
         // The inverse DWT is linear: the TSDF error is the transform of the band error.
         let band_error = (pred - target)?.broadcast_mul(&self.std)?;
         let error = self.idwt(&Tensor::cat(&[&input.zeros_like()?, &band_error], 1)?)?;
@@ -127,7 +97,8 @@ impl SurfaceLoss {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::wavelet::{Array3, Coeffs1, Mode, Wavelet, idwt3};
+    use crate::wavelet::{Mode, Wavelet};
+    use candle_core::DType;
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
 
@@ -146,43 +117,6 @@ mod tests {
             mean: (0..7).map(|_| rng.random_range(-0.01..0.01)).collect(),
             std: (0..7).map(|_| rng.random_range(0.001..0.05)).collect(),
         }
-    }
-
-    #[test]
-    fn the_tensor_idwt_is_idwt3() {
-        let mut rng = StdRng::seed_from_u64(3);
-        let n = 16;
-        let loss = SurfaceLoss::new(&rep(n), &norm(&mut rng), &Device::Cpu).expect("loss");
-        let nc = n / 2;
-        let bands: Vec<Vec<f32>> = (0..8)
-            .map(|_| {
-                (0..nc * nc * nc)
-                    .map(|_| rng.random_range(-1.0..1.0))
-                    .collect()
-            })
-            .collect();
-        let array = |v: &Vec<f32>| Array3 {
-            shape: [nc; 3],
-            data: v.clone(),
-        };
-        let coeffs = Coeffs1 {
-            approx: array(&bands[0]),
-            details: std::array::from_fn(|k| array(&bands[k + 1])),
-            shape: [n; 3],
-        };
-        let want = idwt3(&coeffs, Wavelet::Bior68, Mode::Periodization).expect("idwt3");
-        let x = Tensor::from_vec(bands.concat(), (1, 8, nc, nc, nc), &Device::Cpu).expect("x");
-        let got: Vec<f32> = loss
-            .idwt(&x)
-            .and_then(|t| t.flatten_all())
-            .and_then(|t| t.to_vec1())
-            .expect("idwt");
-        let worst = got
-            .iter()
-            .zip(&want.data)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0f32, f32::max);
-        assert!(worst < 1e-5, "tensor idwt differs from idwt3 by {worst}");
     }
 
     #[test]

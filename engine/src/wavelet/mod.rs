@@ -12,6 +12,7 @@
 //!   rules ([`dwt_coeff_len`], [`idwt_len`], [`dwtn_max_level`]); see the table on [`Mode`].
 //! - [`dwt3`] / [`idwt3`]: one level ([`Coeffs1`], subbands keyed like pywt: [`DETAIL_KEYS`]).
 //! - [`wavedec3`] / [`waverec3`]: several levels ([`WaveletCoeffs`], details coarsest first).
+//! - [`TensorIdwt`]: one inverse level as candle tensor operations (differentiable).
 //! - [`position`]: which spatial cells a coefficient is centred on and depends on (the
 //!   transform keeps local support, so operators can address coefficients spatially).
 //!
@@ -28,6 +29,7 @@ pub mod dwt1;
 mod dwt3;
 pub mod filters;
 pub mod position;
+mod tensor_idwt;
 
 #[cfg(test)]
 mod tests;
@@ -39,3 +41,4 @@ pub use dwt3::{
 };
 pub use filters::{FilterBank, Wavelet};
 pub use position::{Support, approx_center, approx_index, approx_support, detail_center};
+pub use tensor_idwt::TensorIdwt;
