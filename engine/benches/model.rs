@@ -291,11 +291,12 @@ struct StepProfile {
 struct LoadTimes {
     /// Encode + refine + the denoising-error check + inversion + decode, seconds.
     load: f64,
-    /// The model calls of the load, for the label.
+    /// The steps of the load (model calls and fit steps), for the label.
     load_calls: usize,
     /// The load's stages, seconds: before the first model call (TSDF resampling, encode, the
-    /// denoising-error check), refinement, inversion, decode (with the detail decoder).
-    stages: [f64; 4],
+    /// denoising-error check), refinement, coarse fit, inversion with its correction rounds,
+    /// decode (with the detail decoder).
+    stages: [f64; 5],
     /// The DDIM decode of the loaded latent from its t + the detail decoder, seconds.
     decode: f64,
     /// Its U-Net calls, and the t it starts from.
@@ -406,7 +407,13 @@ fn edit_profile(model_dir: &Path) -> Result<StepProfile> {
         },
     )
     .map_err(wrap)?;
-    let config_steps = (config.refine_steps, config.inversion_steps);
+    let config_steps = (
+        config.refine_steps,
+        config.coarse_fit.steps,
+        config.inversion_steps,
+        config.inversion_rounds,
+        config.decode_steps,
+    );
     let engine = EditEngine::new(model, config).map_err(wrap)?;
     reset_peak();
     // Load twice, timing the second (the first pays for one-off allocations and page faults).
@@ -422,14 +429,17 @@ fn edit_profile(model_dir: &Path) -> Result<StepProfile> {
         })
         .map_err(wrap)?;
     let load = start.elapsed().as_secs_f64();
-    // Each tick comes before its model call: refinement's first, inversion's and decode's.
-    let (refine, invert) = (config_steps.0, config_steps.1);
+    // Each tick comes before its step: the refinement's first, the coarse fit's, the
+    // inversion's, each correction round's (a decode and an inversion), the final decode's.
+    let (refine, fit, invert, rounds, decode_steps) = config_steps;
     let at = |i: usize| ticks.get(i).copied().unwrap_or(load);
+    let x_t_end = refine + fit + invert + rounds * (decode_steps + invert);
     let stages = [
         at(0),
         at(refine) - at(0),
-        at(refine + invert) - at(refine),
-        load - at(refine + invert),
+        at(refine + fit) - at(refine),
+        at(x_t_end) - at(refine + fit),
+        load - at(x_t_end),
     ];
     let loaded_mib = peak_mib();
     let mut decode_calls = 0;
@@ -523,15 +533,16 @@ fn print_load(p: &StepProfile) {
             (l.decode - timed).max(0.0) * 1e3
         );
         println!(
-            "{:<30} {:>10.1} ms (encode, denoising error, {} refine/inversion/decode calls)",
+            "{:<30} {:>10.1} ms (encode, denoising error, {} refine/fit/inversion/decode steps)",
             "load at 128^3 (shipped)",
             l.load * 1e3,
             l.load_calls
         );
-        let [setup, refine, invert, decode] = l.stages.map(|s| s * 1e3);
+        let [setup, refine, fit, invert, decode] = l.stages.map(|s| s * 1e3);
         println!(
             "  load stages: resample + encode + denoising error {setup:.0} ms, refinement \
-             {refine:.0} ms, inversion {invert:.0} ms, decode + detail {decode:.0} ms"
+             {refine:.0} ms, coarse fit {fit:.0} ms, inversion + correction {invert:.0} ms, \
+             decode + detail {decode:.0} ms"
         );
     }
 }

@@ -10,6 +10,7 @@ use cns_edit_app::engine_link::{self, LoadedModel};
 use cns_edit_app::viewport::adapter;
 use cns_edit_engine::cns::CnsConfig;
 use cns_edit_engine::edit::EditConfig;
+use cns_edit_engine::model::coarse_fit::CoarseFitConfig;
 use eframe::egui;
 use egui_kittest::Harness;
 use glam::Vec3;
@@ -37,6 +38,10 @@ pub fn fast_config() -> EditConfig {
         },
         refine_steps: 2,
         decode_steps: 4,
+        coarse_fit: CoarseFitConfig {
+            steps: 4,
+            ..CoarseFitConfig::default()
+        },
         ..EditConfig::default()
     }
 }

@@ -354,11 +354,9 @@ impl EditEngine {
                 .denoising_error(&x0, &z0, &model_fit::FIT_TIMESTEPS, model_fit::FIT_SEED)?;
         let shape_energy = self.model.shape_energy(&x0)?;
         let z = self.refine_z(&x0, &z0, &mut || tick(on_step))?;
-        let fitted =
-            self.model
-                .fit_coarse(&x0, &model_input, &self.config.coarse_fit, |_, _| {
-                    tick(on_step)
-                })?;
+        let fitted = self
+            .model
+            .fit_coarse(&x0, &tsdf, &self.config.coarse_fit, |_, _| tick(on_step))?;
         let t = self.config.cns.t;
         let mut start = fitted.clone();
         let mut x_t = self.x_t_of(&start, &z, &mut || tick(on_step))?;

@@ -7,6 +7,9 @@
 //! surface (both TSDFs clamped to a narrow band, [`CoarseFitConfig::band`]; cells within one
 //! cell of the true surface weighted [`SURFACE_WEIGHT`](super::tensor_decode::SURFACE_WEIGHT)
 //! times, as in the decoder's own surface loss), with an optional pull back to the start.
+//! The loss is a proxy: the fit keeps the x0 whose decode has the best occupancy IoU with the
+//! shape ([`crate::measure::iou`], the one occupancy test), the true coarse volume's among
+//! them, so it never returns a worse decode than that.
 
 use candle_core::{Tensor, Var};
 use serde::{Deserialize, Serialize};
@@ -52,9 +55,11 @@ impl Default for CoarseFitConfig {
 
 impl ShapeModel {
     /// The normalised coarse volume (`[1, 8, s, s, s]`, from `x0`) whose decode matches
-    /// `truth` (a TSDF at the model's resolution) best after `config.steps` Adam steps on the
-    /// surface loss; `on_step(step, loss)` sees every step (the loss before it) and may stop
-    /// the loop by returning an error. Returns `x0` itself for 0 steps.
+    /// `truth` (a TSDF at any resolution: the decode is sampled at its cells) best: `config.steps` Adam steps on the band
+    /// loss, and of the x0s they pass through (`x0` itself included) the one whose decode has
+    /// the highest occupancy IoU with `truth`. `on_step(step, loss)` sees every step (the loss
+    /// before it) and may stop the loop by returning an error. Returns `x0` itself for 0
+    /// steps.
     pub fn fit_coarse(
         &self,
         x0: &Tensor,
@@ -66,10 +71,10 @@ impl ShapeModel {
             return Ok(x0.detach());
         }
         let rep = &self.config.representation;
-        if truth.n != rep.resolution {
+        if truth.n < 4 {
             return Err(Error::Invalid(format!(
-                "the shape to fit is {}^3, the model works at {}^3",
-                truth.n, rep.resolution
+                "the shape to fit is {}^3, too small to fit",
+                truth.n
             )));
         }
         if !(config.band > 0.0 && config.band.is_finite()) {
@@ -80,17 +85,22 @@ impl ShapeModel {
         }
         let device = x0.device();
         let decoder = TensorDecoder::new(self, device)?;
-        let n = truth.n;
+        // The decode is compared with the shape at the shape's resolution, sampled as a
+        // composite samples it (trilinear); the band and the weights are in the model's cells.
+        let (n, m) = (rep.resolution, truth.n);
         let truncation = f64::from(rep.truncation);
-        let target = Tensor::from_slice(&truth.data, (1, n, n, n), device).map_err(cerr)?;
+        let clip = (config.band * 2.0 / n as f64).min(truncation);
+        let sampler = DecodeSampler::new(n, truth, 4.0 / n as f64, device).map_err(cerr)?;
+        let decode = |x: &Tensor| sampler.sample(&decoder.decode(self, x)?);
+        let target =
+            Tensor::from_slice(&sampler.truth, sampler.truth.len(), device).map_err(cerr)?;
         let weight = surface_weights(&target, 2.0 / n as f64).map_err(cerr)?;
         let total = weight
             .sum_all()
             .and_then(|t| t.to_scalar::<f32>())
             .map_err(cerr)?;
-        let clip = (config.band * 2.0 / n as f64).min(truncation);
-        let target = target.clamp(-clip, clip).map_err(cerr)?;
-        let norm = f64::from(total) * clip * clip;
+        let band = target.clamp(-clip, clip).map_err(cerr)?;
+        let norm = f64::from(total.max(1.0)) * clip * clip;
         let start = x0.detach();
         let var = Var::from_tensor(&start).map_err(cerr)?;
         let mut adam = AdamW::new(
@@ -102,26 +112,166 @@ impl ShapeModel {
             },
         )
         .map_err(cerr)?;
+        let loss_of = |values: &Tensor, x: &Tensor| {
+            let e = (values.clamp(-clip, clip)? - &band)?;
+            let fit = ((e.sqr()? * &weight)?.sum_all()? / norm)?;
+            if config.anchor > 0.0 {
+                fit + ((x - &start)?.sqr()?.mean_all()? * config.anchor)?
+            } else {
+                Ok(fit)
+            }
+        };
+        // The loss is the fit's proxy; what it is for is the occupancy, so the x0 whose
+        // decode has the best IoU with the shape (over the cells compared) is kept, the
+        // start's included. Each step scores the x0 before its update; the last update is
+        // scored after the loop.
+        let iou_of = |values: &Tensor| -> Result<f64> {
+            let values: Vec<f32> = values.to_vec1().map_err(cerr)?;
+            Ok(occupancy_iou(&values, &sampler.truth))
+        };
+        let mut best = (f64::NEG_INFINITY, start.clone());
         for step in 1..=config.steps {
-            let loss = decoder
-                .decode(self, var.as_tensor())
-                .and_then(|tsdf| tsdf.clamp(-clip, clip))
-                .and_then(|tsdf| (tsdf - &target)?.sqr()? * &weight)
-                .and_then(|e| e.sum_all()? / norm)
-                .and_then(|fit| {
-                    if config.anchor > 0.0 {
-                        let pull = (var.as_tensor() - &start)?.sqr()?.mean_all()?;
-                        fit + (pull * config.anchor)?
-                    } else {
-                        Ok(fit)
-                    }
-                })
-                .map_err(cerr)?;
+            let values = decode(var.as_tensor()).map_err(cerr)?;
+            let iou = iou_of(&values)?;
+            if iou > best.0 {
+                best = (iou, var.as_tensor().detach().copy().map_err(cerr)?);
+            }
+            let loss = loss_of(&values, var.as_tensor()).map_err(cerr)?;
             on_step(step, loss.to_scalar::<f32>().map_err(cerr)?)?;
             let grads = loss.backward().map_err(cerr)?;
             adam.step(&grads, config.lr, 1.0).map_err(cerr)?;
         }
-        Ok(var.as_tensor().detach())
+        let last = var.as_tensor().detach();
+        if iou_of(&decode(&last).map_err(cerr)?)? > best.0 {
+            best.1 = last;
+        }
+        // Compared on part of the cells, the choice is checked against the start on all.
+        if !sampler.is_full() {
+            let whole = |x: &Tensor| -> Result<f64> {
+                Ok(crate::measure::iou(&self.decode(x)?.resampled(m), truth))
+            };
+            if whole(&best.1)? < whole(&start)? {
+                return Ok(start);
+            }
+        }
+        Ok(best.1)
+    }
+}
+
+/// Occupancy IoU of two lists of TSDF values (the one occupancy test).
+fn occupancy_iou(a: &[f32], b: &[f32]) -> f64 {
+    let (mut inter, mut union) = (0usize, 0usize);
+    for (&x, &y) in a.iter().zip(b) {
+        let (x, y) = (crate::measure::occupied(x), crate::measure::occupied(y));
+        inter += usize::from(x && y);
+        union += usize::from(x || y);
+    }
+    if union == 0 {
+        1.0
+    } else {
+        inter as f64 / union as f64
+    }
+}
+
+/// Where the fit compares a decode (`n^3`) with the shape (`m^3`): every cell when the two
+/// grids are one; else every cell of the decode against the shape resampled to it (the far
+/// field, what keeps the inside inside) and the shape's own cells within a margin of its
+/// surface, each sampled from the decode trilinearly (as [`Volume::sample`] does) through
+/// eight gathers (where the finer grid places the surface).
+struct DecodeSampler {
+    /// The shape's values at the compared cells, in [`Self::sample`]'s order.
+    truth: Vec<f32>,
+    /// For each of the eight corners: the decode's flat indices and the weights.
+    corners: Vec<(Tensor, Tensor)>,
+}
+
+impl DecodeSampler {
+    fn new(
+        n: usize,
+        truth: &Volume,
+        margin: f64,
+        device: &candle_core::Device,
+    ) -> candle_core::Result<Self> {
+        let m = truth.n;
+        if m == n {
+            return Ok(Self {
+                truth: truth.data.clone(),
+                corners: Vec::new(),
+            });
+        }
+        // Per axis: the output cell's two neighbours in the decode's grid and the weight of
+        // the second (clamped to the centres, as `Volume::sample`).
+        let axis: Vec<(usize, usize, f32)> = (0..m)
+            .map(|o| {
+                let world = (o as f32 + 0.5) / m as f32 * 2.0 - 1.0;
+                let g = ((world + 1.0) * 0.5 * n as f32 - 0.5).clamp(0.0, (n - 1) as f32);
+                let i0 = g.floor() as usize;
+                (i0, (i0 + 1).min(n - 1), g - i0 as f32)
+            })
+            .collect();
+        let mut cells = Vec::new();
+        let mut values = truth.resampled(n).data;
+        for (idx, &v) in truth.data.iter().enumerate() {
+            if f64::from(v.abs()) < margin {
+                cells.push(idx);
+                values.push(v);
+            }
+        }
+        let mut corners = Vec::with_capacity(8);
+        for corner in 0..8usize {
+            let mut index = Vec::with_capacity(cells.len());
+            let mut weight = Vec::with_capacity(cells.len());
+            for &idx in &cells {
+                let (a, b, c) = (idx / (m * m), (idx / m) % m, idx % m);
+                let pick = |(i0, i1, f): (usize, usize, f32), bit: usize| {
+                    if corner >> bit & 1 == 1 {
+                        (i1, f)
+                    } else {
+                        (i0, 1.0 - f)
+                    }
+                };
+                let (i, wi) = pick(axis[a], 2);
+                let (j, wj) = pick(axis[b], 1);
+                let (k, wk) = pick(axis[c], 0);
+                index.push(((i * n + j) * n + k) as u32);
+                weight.push(wi * wj * wk);
+            }
+            let len = index.len();
+            corners.push((
+                Tensor::from_vec(index, len, device)?,
+                Tensor::from_vec(weight, len, device)?,
+            ));
+        }
+        Ok(Self {
+            truth: values,
+            corners,
+        })
+    }
+
+    /// Whether every cell is compared (the two grids are one).
+    fn is_full(&self) -> bool {
+        self.corners.is_empty()
+    }
+
+    /// The decode `[1, n, n, n]`'s values at the compared cells, `[len]` (its own cells
+    /// first, then the shape's near its surface).
+    fn sample(&self, decode: &Tensor) -> candle_core::Result<Tensor> {
+        let flat = decode.flatten_all()?;
+        if self.is_full() {
+            return Ok(flat);
+        }
+        let mut near: Option<Tensor> = None;
+        for (index, weight) in &self.corners {
+            let term = (flat.index_select(index, 0)? * weight)?;
+            near = Some(match near {
+                Some(s) => (s + term)?,
+                None => term,
+            });
+        }
+        match near {
+            Some(near) => Tensor::cat(&[&flat, &near], 0),
+            None => Ok(flat),
+        }
     }
 }
 
@@ -203,6 +353,88 @@ mod tests {
     }
 
     #[test]
+    fn the_sampler_takes_the_decode_as_volume_sample_does() {
+        let n = 8;
+        let decode = Volume::from_fn(n, |i, j, k| {
+            ((i * 7 + j * 3 + k * 5) % 11) as f32 * 0.1 - 0.5 + (i as f32 * 0.3).sin()
+        });
+        let x = Tensor::from_slice(&decode.data, (1, n, n, n), &Device::Cpu).expect("x");
+        for m in [8, 12, 16, 5] {
+            // A shape whose every cell is near its surface: all are compared.
+            let truth = Volume::filled(m, 0.01);
+            let sampler = DecodeSampler::new(n, &truth, 0.1, &Device::Cpu).expect("sampler");
+            assert_eq!(sampler.is_full(), m == n);
+            let got: Vec<f32> = sampler
+                .sample(&x)
+                .and_then(|t| t.to_vec1())
+                .expect("sample");
+            assert_eq!(got.len(), sampler.truth.len());
+            // The decode's own cells, then the shape's (all near its surface here).
+            let want = if m == n {
+                decode.data.clone()
+            } else {
+                [decode.data.clone(), decode.resampled(m).data].concat()
+            };
+            assert_eq!(got.len(), want.len());
+            let worst = got
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{n} -> {m}: differs by {worst}");
+        }
+        // Only the cells within the margin of the shape's surface are compared.
+        let truth = Volume::from_fn(16, |i, _, _| (i as f32 - 7.5) * 0.02);
+        let sampler = DecodeSampler::new(n, &truth, 0.045, &Device::Cpu).expect("sampler");
+        assert_eq!(sampler.truth.len(), n * n * n + 4 * 16 * 16);
+    }
+
+    #[test]
+    fn a_finer_shape_is_fitted_at_its_own_resolution() {
+        // The document's TSDF is finer than the model's: the decode is sampled at its cells,
+        // and the fit improves the decode there.
+        let model = tiny_model();
+        let fine = plated_box(96);
+        let x0 = model
+            .coarse_of(&fine.resampled(64), &Device::Cpu)
+            .expect("x0");
+        let config = CoarseFitConfig {
+            steps: 30,
+            ..CoarseFitConfig::default()
+        };
+        let fitted = model
+            .fit_coarse(&x0, &fine, &config, |_, _| Ok(()))
+            .expect("fits");
+        let at_96 = |x: &Tensor| {
+            let decoded = model.decode(x).expect("decode").resampled(96);
+            crate::measure::iou(&decoded, &fine)
+        };
+        let (before, after) = (at_96(&x0), at_96(&fitted));
+        assert!(after > before + 0.01, "IoU at 96^3 {before} -> {after}");
+    }
+
+    #[test]
+    fn a_fit_that_diverges_returns_the_start() {
+        // At a learning rate far too large every update makes the decode worse: the fit keeps
+        // the true coarse volume, whose decode is the best it saw.
+        let model = tiny_model();
+        let truth = plated_box(64);
+        let x0 = model.coarse_of(&truth, &Device::Cpu).expect("x0");
+        let config = CoarseFitConfig {
+            steps: 5,
+            lr: 50.0,
+            ..CoarseFitConfig::default()
+        };
+        let fitted = model
+            .fit_coarse(&x0, &truth, &config, |_, _| Ok(()))
+            .expect("fits");
+        let moved = (&fitted - &x0)
+            .and_then(|d| d.abs()?.max_all()?.to_scalar::<f32>())
+            .expect("difference");
+        assert_eq!(moved, 0.0, "the diverged fit was kept");
+    }
+
+    #[test]
     fn no_steps_keep_the_coarse_volume_and_bad_settings_are_refused() {
         let model = tiny_model();
         let truth = plated_box(64);
@@ -222,11 +454,11 @@ mod tests {
             steps: 2,
             ..CoarseFitConfig::default()
         };
-        let small = plated_box(32);
+        let tiny = plated_box(3);
         let err = model
-            .fit_coarse(&x0, &small, &config, |_, _| Ok(()))
-            .expect_err("wrong resolution");
-        assert!(err.to_string().contains("32^3"), "{err}");
+            .fit_coarse(&x0, &tiny, &config, |_, _| Ok(()))
+            .expect_err("too small");
+        assert!(err.to_string().contains("3^3"), "{err}");
         for band in [0.0, -1.0, f64::NAN] {
             let bad = CoarseFitConfig { band, ..config };
             let err = model
