@@ -94,8 +94,13 @@ mod imp {
 
 #[cfg(test)]
 mod tests {
+    /// The allocator's settings are the process's: the two tests that change them take turns
+    /// (else one's `tune` can turn mmap back on between the other's tuning and its check).
+    static SETTINGS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
     #[test]
     fn glibc_accepts_the_settings() {
+        let _turn = SETTINGS.lock().unwrap_or_else(|e| e.into_inner());
         let took = super::tune();
         let default = std::env::var_os("CNS_MALLOC").is_some_and(|v| v == "default");
         assert_eq!(
@@ -109,6 +114,7 @@ mod tests {
 
     #[test]
     fn a_training_process_allocates_past_the_mmap_threshold_from_the_heap() {
+        let _turn = SETTINGS.lock().unwrap_or_else(|e| e.into_inner());
         let took = super::tune_for_training();
         let default = std::env::var_os("CNS_MALLOC").is_some_and(|v| v == "default");
         assert_eq!(
