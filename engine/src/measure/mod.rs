@@ -48,6 +48,18 @@ pub fn iou_where_index(a: &Volume, b: &Volume, mut keep: impl FnMut(usize) -> bo
     ratio(inter, union)
 }
 
+/// Occupancy IoU of two lists of TSDF values, pair by pair (1 when neither has an occupied
+/// value): the volumes' IoU for values gathered elsewhere, e.g. a decode sampled at some cells.
+pub fn iou_values(a: &[f32], b: &[f32]) -> f64 {
+    let (mut inter, mut union) = (0usize, 0usize);
+    for (&x, &y) in a.iter().zip(b) {
+        let (x, y) = (occupied(x), occupied(y));
+        inter += usize::from(x && y);
+        union += usize::from(x || y);
+    }
+    ratio(inter, union)
+}
+
 /// Occupancy IoU of `result` over the cells whose centres `p` satisfy `keep` against `input`
 /// sampled at `map(p)` (trilinear sampling of the input): how a moved or turned part matches
 /// where it came from.
@@ -86,7 +98,10 @@ pub fn iou_where(a: &Volume, b: &Volume, mut keep: impl FnMut(Vec3) -> bool) -> 
 
 /// Occupancy IoU of `a` and `b` over every cell.
 pub fn iou(a: &Volume, b: &Volume) -> f64 {
-    iou_where_index(a, b, |_| true)
+    if a.n != b.n || a.data.len() != b.data.len() {
+        return 0.0;
+    }
+    iou_values(&a.data, &b.data)
 }
 
 #[cfg(test)]

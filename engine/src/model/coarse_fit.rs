@@ -127,7 +127,7 @@ impl ShapeModel {
         // scored after the loop.
         let iou_of = |values: &Tensor| -> Result<f64> {
             let values: Vec<f32> = values.to_vec1().map_err(cerr)?;
-            Ok(occupancy_iou(&values, &sampler.truth))
+            Ok(crate::measure::iou_values(&values, &sampler.truth))
         };
         let mut best = (f64::NEG_INFINITY, start.clone());
         for step in 1..=config.steps {
@@ -155,21 +155,6 @@ impl ShapeModel {
             }
         }
         Ok(best.1)
-    }
-}
-
-/// Occupancy IoU of two lists of TSDF values (the one occupancy test).
-fn occupancy_iou(a: &[f32], b: &[f32]) -> f64 {
-    let (mut inter, mut union) = (0usize, 0usize);
-    for (&x, &y) in a.iter().zip(b) {
-        let (x, y) = (crate::measure::occupied(x), crate::measure::occupied(y));
-        inter += usize::from(x && y);
-        union += usize::from(x || y);
-    }
-    if union == 0 {
-        1.0
-    } else {
-        inter as f64 / union as f64
     }
 }
 
