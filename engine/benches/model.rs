@@ -28,7 +28,7 @@ use candle_core::{DType, Device, Module, Result, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use cns_edit_engine::diffusion::{NoiseSchedule, SeededRng, randn};
 use cns_edit_engine::edit::{EditConfig, EditEngine};
-use cns_edit_engine::geometry::{primitives, tsdf};
+use cns_edit_engine::geometry::{Volume, primitives, tsdf};
 use cns_edit_engine::model::flops;
 use cns_edit_engine::model::weights::{ModelConfig, ShapeModel};
 use cns_edit_engine::nn::profile::{self, OpKind};
@@ -305,6 +305,10 @@ struct LoadTimes {
     /// The decode's kernels by kind (seconds per decode, one profiled decode after the timed
     /// ones).
     decode_kinds: Vec<(OpKind, f64)>,
+    /// The coarse fit alone (one profiled fit of the shape's x0 against its 128^3 TSDF):
+    /// seconds, and its kernels by kind.
+    fit: f64,
+    fit_kinds: Vec<(OpKind, f64)>,
 }
 
 /// The kinds' seconds per step since the counters' last reset, over `steps` steps.
@@ -462,6 +466,18 @@ fn edit_profile(model_dir: &Path) -> Result<StepProfile> {
     profile::enable(false);
     profiled?;
     let decode_kinds = kinds_per(1);
+    let x0 = model_x0(&engine, &volume).map_err(wrap)?;
+    profile::reset();
+    profile::enable(true);
+    let fit_start = Instant::now();
+    let fitted =
+        engine
+            .model()
+            .fit_coarse(&x0, &volume, &engine.config().coarse_fit, |_, _| Ok(()));
+    let fit = fit_start.elapsed().as_secs_f64();
+    profile::enable(false);
+    fitted.map_err(wrap)?;
+    let fit_kinds = kinds_per(1);
     let load = Some(LoadTimes {
         load,
         load_calls: engine.load_steps(),
@@ -470,6 +486,8 @@ fn edit_profile(model_dir: &Path) -> Result<StepProfile> {
         decode_calls,
         t: shape.latent.t,
         decode_kinds,
+        fit,
+        fit_kinds,
     });
     let op = Operation::Delete {
         region: Region::Box {
@@ -511,6 +529,13 @@ fn edit_profile(model_dir: &Path) -> Result<StepProfile> {
     })
 }
 
+/// The true coarse volume x0 of `volume` under `engine`'s model (where the load's fit starts).
+fn model_x0(engine: &EditEngine, volume: &Volume) -> cns_edit_engine::Result<Tensor> {
+    let model = engine.model();
+    let n = model.config.representation.resolution;
+    model.coarse_of(&volume.resampled(n), &Device::Cpu)
+}
+
 /// The edit profile's load and decode rows (nothing for a training profile).
 fn print_load(p: &StepProfile) {
     if let Some(l) = &p.load {
@@ -543,6 +568,19 @@ fn print_load(p: &StepProfile) {
             "  load stages: resample + encode + denoising error {setup:.0} ms, refinement \
              {refine:.0} ms, coarse fit {fit:.0} ms, inversion + correction {invert:.0} ms, \
              decode + detail {decode:.0} ms"
+        );
+        let timed: f64 = l.fit_kinds.iter().map(|(_, s)| s).sum();
+        let kinds: Vec<String> = l
+            .fit_kinds
+            .iter()
+            .filter(|(_, s)| *s > 0.0)
+            .map(|(k, s)| format!("{} {:.0}", k.label(), s * 1e3))
+            .collect();
+        println!(
+            "  coarse fit alone {:.0} ms, kernels (ms): {}; other {:.0}",
+            l.fit * 1e3,
+            kinds.join(", "),
+            (l.fit - timed).max(0.0) * 1e3
         );
     }
 }

@@ -14,6 +14,7 @@
 use candle_core::{Tensor, Var};
 use serde::{Deserialize, Serialize};
 
+use super::fit_ops::{BandLoss, Corners, TrilinearGather};
 use super::tensor_decode::{TensorDecoder, surface_weights};
 use super::weights::ShapeModel;
 use crate::geometry::Volume;
@@ -90,17 +91,16 @@ impl ShapeModel {
         let (n, m) = (rep.resolution, truth.n);
         let truncation = f64::from(rep.truncation);
         let clip = (config.band * 2.0 / n as f64).min(truncation);
-        let sampler = DecodeSampler::new(n, truth, 4.0 / n as f64, device).map_err(cerr)?;
+        let sampler = DecodeSampler::new(n, truth, 4.0 / n as f64).map_err(cerr)?;
         let decode = |x: &Tensor| sampler.sample(&decoder.decode(self, x)?);
         let target =
             Tensor::from_slice(&sampler.truth, sampler.truth.len(), device).map_err(cerr)?;
-        let weight = surface_weights(&target, 2.0 / n as f64).map_err(cerr)?;
-        let total = weight
-            .sum_all()
-            .and_then(|t| t.to_scalar::<f32>())
+        let weight: Vec<f32> = surface_weights(&target, 2.0 / n as f64)
+            .and_then(|w| w.to_vec1())
             .map_err(cerr)?;
-        let band = target.clamp(-clip, clip).map_err(cerr)?;
-        let norm = f64::from(total.max(1.0)) * clip * clip;
+        let total: f64 = weight.iter().copied().map(f64::from).sum();
+        let norm = total.max(1.0) * clip * clip;
+        let band = BandLoss::new(&sampler.truth, weight, clip as f32, norm).map_err(cerr)?;
         let start = x0.detach();
         let var = Var::from_tensor(&start).map_err(cerr)?;
         let mut adam = AdamW::new(
@@ -113,8 +113,7 @@ impl ShapeModel {
         )
         .map_err(cerr)?;
         let loss_of = |values: &Tensor, x: &Tensor| {
-            let e = (values.clamp(-clip, clip)? - &band)?;
-            let fit = ((e.sqr()? * &weight)?.sum_all()? / norm)?;
+            let fit = band.apply(values)?;
             if config.anchor > 0.0 {
                 fit + ((x - &start)?.sqr()?.mean_all()? * config.anchor)?
             } else {
@@ -161,27 +160,22 @@ impl ShapeModel {
 /// Where the fit compares a decode (`n^3`) with the shape (`m^3`): every cell when the two
 /// grids are one; else every cell of the decode against the shape resampled to it (the far
 /// field, what keeps the inside inside) and the shape's own cells within a margin of its
-/// surface, each sampled from the decode trilinearly (as [`Volume::sample`] does) through
-/// eight gathers (where the finer grid places the surface).
+/// surface, each sampled from the decode trilinearly (as [`Volume::sample`] does: a
+/// [`TrilinearGather`]), where the finer grid places the surface.
 struct DecodeSampler {
     /// The shape's values at the compared cells, in [`Self::sample`]'s order.
     truth: Vec<f32>,
-    /// For each of the eight corners: the decode's flat indices and the weights.
-    corners: Vec<(Tensor, Tensor)>,
+    /// The decode's cells and the shape's near its surface (`None`: the decode's cells only).
+    gather: Option<TrilinearGather>,
 }
 
 impl DecodeSampler {
-    fn new(
-        n: usize,
-        truth: &Volume,
-        margin: f64,
-        device: &candle_core::Device,
-    ) -> candle_core::Result<Self> {
+    fn new(n: usize, truth: &Volume, margin: f64) -> candle_core::Result<Self> {
         let m = truth.n;
         if m == n {
             return Ok(Self {
                 truth: truth.data.clone(),
-                corners: Vec::new(),
+                gather: None,
             });
         }
         // Per axis: the output cell's two neighbours in the decode's grid and the weight of
@@ -194,20 +188,19 @@ impl DecodeSampler {
                 (i0, (i0 + 1).min(n - 1), g - i0 as f32)
             })
             .collect();
-        let mut cells = Vec::new();
         let mut values = truth.resampled(n).data;
+        let mut points = Vec::new();
         for (idx, &v) in truth.data.iter().enumerate() {
-            if f64::from(v.abs()) < margin {
-                cells.push(idx);
-                values.push(v);
+            if f64::from(v.abs()) >= margin {
+                continue;
             }
-        }
-        let mut corners = Vec::with_capacity(8);
-        for corner in 0..8usize {
-            let mut index = Vec::with_capacity(cells.len());
-            let mut weight = Vec::with_capacity(cells.len());
-            for &idx in &cells {
-                let (a, b, c) = (idx / (m * m), (idx / m) % m, idx % m);
+            values.push(v);
+            let (a, b, c) = (idx / (m * m), (idx / m) % m, idx % m);
+            let mut corners = Corners {
+                index: [0; 8],
+                weight: [0.0; 8],
+            };
+            for corner in 0..8usize {
                 let pick = |(i0, i1, f): (usize, usize, f32), bit: usize| {
                     if corner >> bit & 1 == 1 {
                         (i1, f)
@@ -218,43 +211,28 @@ impl DecodeSampler {
                 let (i, wi) = pick(axis[a], 2);
                 let (j, wj) = pick(axis[b], 1);
                 let (k, wk) = pick(axis[c], 0);
-                index.push(((i * n + j) * n + k) as u32);
-                weight.push(wi * wj * wk);
+                corners.index[corner] = ((i * n + j) * n + k) as u32;
+                corners.weight[corner] = wi * wj * wk;
             }
-            let len = index.len();
-            corners.push((
-                Tensor::from_vec(index, len, device)?,
-                Tensor::from_vec(weight, len, device)?,
-            ));
+            points.push(corners);
         }
         Ok(Self {
             truth: values,
-            corners,
+            gather: Some(TrilinearGather::new(n * n * n, points)?),
         })
     }
 
     /// Whether every cell is compared (the two grids are one).
     fn is_full(&self) -> bool {
-        self.corners.is_empty()
+        self.gather.is_none()
     }
 
     /// The decode `[1, n, n, n]`'s values at the compared cells, `[len]` (its own cells
     /// first, then the shape's near its surface).
     fn sample(&self, decode: &Tensor) -> candle_core::Result<Tensor> {
         let flat = decode.flatten_all()?;
-        if self.is_full() {
-            return Ok(flat);
-        }
-        let mut near: Option<Tensor> = None;
-        for (index, weight) in &self.corners {
-            let term = (flat.index_select(index, 0)? * weight)?;
-            near = Some(match near {
-                Some(s) => (s + term)?,
-                None => term,
-            });
-        }
-        match near {
-            Some(near) => Tensor::cat(&[&flat, &near], 0),
+        match &self.gather {
+            Some(gather) => gather.apply(&flat),
             None => Ok(flat),
         }
     }
@@ -347,7 +325,7 @@ mod tests {
         for m in [8, 12, 16, 5] {
             // A shape whose every cell is near its surface: all are compared.
             let truth = Volume::filled(m, 0.01);
-            let sampler = DecodeSampler::new(n, &truth, 0.1, &Device::Cpu).expect("sampler");
+            let sampler = DecodeSampler::new(n, &truth, 0.1).expect("sampler");
             assert_eq!(sampler.is_full(), m == n);
             let got: Vec<f32> = sampler
                 .sample(&x)
@@ -370,7 +348,7 @@ mod tests {
         }
         // Only the cells within the margin of the shape's surface are compared.
         let truth = Volume::from_fn(16, |i, _, _| (i as f32 - 7.5) * 0.02);
-        let sampler = DecodeSampler::new(n, &truth, 0.045, &Device::Cpu).expect("sampler");
+        let sampler = DecodeSampler::new(n, &truth, 0.045).expect("sampler");
         assert_eq!(sampler.truth.len(), n * n * n + 4 * 16 * 16);
     }
 

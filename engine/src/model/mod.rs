@@ -4,6 +4,7 @@
 //!
 //! - [`codec`]: TSDF <-> (x0, z) and x0 -> TSDF through the detail decoder;
 //! - [`coarse_fit`]: the x0 whose decode matches a shape best (Adam through the decode);
+//! - `fit_ops`: the coarse fit's gather and band loss as fused CPU ops;
 //! - [`config`]: the architecture settings stored beside the weights;
 //! - [`embedding`]: sinusoidal timestep embeddings;
 //! - [`resblock`]: residual blocks conditioned on the timestep and on z;
@@ -24,6 +25,7 @@ pub mod config;
 pub mod detail;
 pub mod embedding;
 pub mod encoder;
+mod fit_ops;
 pub mod flops;
 pub mod generate;
 pub mod prior;
