@@ -137,7 +137,10 @@ fn eval_samples_judges_the_shipped_model_and_keeps_existing_files() {
         assert!((0.0..=1.0).contains(&v), "{key} {v}");
     }
     assert!(report["mmd"].as_f64().expect("mmd") > 0.0, "{report}");
-    assert_eq!(report["eta"], 0.0, "the deterministic chain by default");
+    assert_eq!(
+        report["eta"], 1.0,
+        "the bench model's sampler.json chooses the DDPM posterior's noise"
+    );
     for side in ["sample_parts", "reference_parts"] {
         let share = report[side]["largest_share"].as_f64().expect(side);
         assert!(share > 0.0 && share <= 1.0, "{side}: {report}");

@@ -98,6 +98,7 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
         dataset,
         count: available,
     } = args.validation.load()?;
+    let sampler = args.sampler.with_model_defaults(&dir)?;
     let prior = LatentPrior::load(&dir).with_context(|| {
         format!(
             "the model in {} has no code prior ({PRIOR_FILE}); write one with `cns-edit export-model`",
@@ -124,7 +125,7 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
         .progress_chars("=> "),
     );
     let started = Instant::now();
-    let volumes = sample_volumes(&model, &prior, args.count, &args.sampler, |_| bar.inc(1))?;
+    let volumes = sample_volumes(&model, &prior, args.count, &sampler, |_| bar.inc(1))?;
     let sample_secs = started.elapsed().as_secs_f64() / args.count as f64;
     let samples: Vec<SampledSurface> = volumes
         .iter()
@@ -149,7 +150,7 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
     let quality = sample_quality(&samples, &references)
         .context("neither the samples nor the validation shapes have a surface")?;
     bar.finish_and_clear();
-    print_quality(&quality, &dir, args, sketch_t, sample_secs);
+    print_quality(&quality, &dir, args, &sampler, sketch_t, sample_secs);
     println!(
         "pieces: samples {:.2} solid components, {:.1}% of the solid in the largest ({} of {} with a solid); \
          validation shapes {:.2}, {:.1}%",
@@ -173,7 +174,7 @@ pub fn eval_samples(args: &EvalSamplesArgs) -> Result<()> {
             "references": quality.references,
             "seed": args.sampler.seed,
             "ddim_steps": args.sampler.steps,
-            "eta": args.sampler.eta,
+            "eta": sampler.eta(),
             "guidance": args.sampler.guidance,
             "temperature": args.sampler.temperature,
             "sketch_t": sketch_t,
@@ -197,6 +198,7 @@ fn print_quality(
     q: &SampleQuality,
     dir: &std::path::Path,
     args: &EvalSamplesArgs,
+    sampler: &SamplerArgs,
     sketch_t: Option<usize>,
     secs: f64,
 ) {
@@ -206,11 +208,11 @@ fn print_quality(
          against {} validation shapes, Chamfer of {} surface points:",
         args.count,
         dir.display(),
-        args.sampler.steps,
-        args.sampler.eta,
-        args.sampler.guidance,
-        args.sampler.temperature,
-        args.sampler.seed,
+        sampler.steps,
+        sampler.eta(),
+        sampler.guidance,
+        sampler.temperature,
+        sampler.seed,
         q.references,
         args.points
     );

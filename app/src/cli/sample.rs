@@ -3,7 +3,7 @@
 //! noised to a middle timestep when it has one, else from seeded noise), details added by the
 //! detail decoder. Writes one mesh per shape and a PNG grid of them all.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -14,6 +14,7 @@ use cns_edit_engine::geometry::{Volume, export, marching_cubes};
 use cns_edit_engine::model::ShapeModel;
 use cns_edit_engine::model::generate::CodeGuidance;
 use cns_edit_engine::model::prior::{LatentPrior, PRIOR_FILE};
+use cns_edit_engine::model::sampler_defaults::SamplerDefaults;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::render::{render_grid, save_png};
@@ -47,9 +48,10 @@ pub struct SamplerArgs {
     /// DDIM steps from where the chain starts.
     #[arg(long, default_value_t = 25)]
     pub steps: usize,
-    /// DDIM noise scale: 0 the deterministic chain, 1 the DDPM posterior's noise each step.
-    #[arg(long, default_value_t = 0.0)]
-    pub eta: f64,
+    /// DDIM noise scale: 0 the deterministic chain, 1 the DDPM posterior's noise each step
+    /// (default: the model folder's `sampler.json`, else 0).
+    #[arg(long)]
+    pub eta: Option<f64>,
     /// Code guidance: each step's noise prediction pushed this many times as far along what
     /// the sample's code changes against the prior's mean code (1: none; costs a second U-Net
     /// pass per step).
@@ -105,8 +107,10 @@ impl SamplerArgs {
         if self.steps == 0 {
             bail!("--steps must be at least 1");
         }
-        if !(0.0..=1.0).contains(&self.eta) {
-            bail!("--eta must be between 0 and 1, not {}", self.eta);
+        if let Some(eta) = self.eta
+            && !(0.0..=1.0).contains(&eta)
+        {
+            bail!("--eta must be between 0 and 1, not {eta}");
         }
         if !(self.guidance.is_finite() && self.guidance >= 0.0) {
             bail!("--guidance must be a number >= 0, not {}", self.guidance);
@@ -115,6 +119,22 @@ impl SamplerArgs {
             bail!("--temperature must be in (0, 1], not {}", self.temperature);
         }
         Ok(())
+    }
+
+    /// These settings with the model folder `dir`'s defaults ([`SamplerDefaults`]) where a
+    /// flag was not given: what [`sample_volumes`] and the reports use.
+    pub fn with_model_defaults(&self, dir: &Path) -> Result<Self> {
+        let defaults = SamplerDefaults::load(dir)?;
+        Ok(Self {
+            eta: Some(self.eta.unwrap_or(defaults.eta)),
+            ..*self
+        })
+    }
+
+    /// The DDIM noise scale these settings run with (0 where neither the flag nor a model's
+    /// defaults set it).
+    pub fn eta(&self) -> f64 {
+        self.eta.unwrap_or(0.0)
     }
 }
 
@@ -137,11 +157,12 @@ pub fn sample_volumes(
     let SamplerArgs {
         seed,
         steps,
-        eta,
         guidance,
         temperature,
         start,
+        ..
     } = *sampler;
+    let eta = sampler.eta();
     let sketch_t = start.sketch_t(model)?;
     let device = Device::Cpu;
     let mut rng = SeededRng::new(seed);
@@ -172,6 +193,7 @@ pub fn sample(args: &SampleArgs) -> Result<()> {
     }
     args.sampler.check()?;
     let (dir, model) = crate::assets::load_model(args.model.as_deref(), "bench")?;
+    let sampler = args.sampler.with_model_defaults(&dir)?;
     let prior = LatentPrior::load(&dir).with_context(|| {
         format!(
             "the model in {} has no code prior ({PRIOR_FILE}); write one with `cns-edit export-model`",
@@ -187,7 +209,7 @@ pub fn sample(args: &SampleArgs) -> Result<()> {
             .progress_chars("=> "),
     );
     let started = Instant::now();
-    let volumes = sample_volumes(&model, &prior, args.count, &args.sampler, |_| bar.inc(1))?;
+    let volumes = sample_volumes(&model, &prior, args.count, &sampler, |_| bar.inc(1))?;
     bar.finish_and_clear();
     let secs = started.elapsed().as_secs_f64();
     for (i, v) in volumes.iter().enumerate() {
@@ -217,7 +239,7 @@ mod tests {
         SamplerArgs {
             seed: 0,
             steps: 25,
-            eta,
+            eta: Some(eta),
             guidance,
             temperature,
             start: ChainStartArgs {

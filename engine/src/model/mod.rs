@@ -13,6 +13,7 @@
 //! - [`flops`]: FLOP counts of one pass, for the benchmarks;
 //! - [`generate`]: DDIM decoding from noise or from x_t with z, and the z refinement;
 //! - [`prior`]: a Gaussian over codes for sampling new shapes;
+//! - [`sampler_defaults`]: a model folder's sampler settings (`sampler.json`);
 //! - [`sketch`]: z -> an estimate of the coarse volume, where the sampler starts;
 //! - [`tensor_decode`]: the decode as tensor operations (differentiable in x0), the surface
 //!   weighting of a TSDF error;
@@ -30,6 +31,7 @@ pub mod flops;
 pub mod generate;
 pub mod prior;
 pub mod resblock;
+pub mod sampler_defaults;
 pub mod sketch;
 pub mod tensor_decode;
 pub mod unet;

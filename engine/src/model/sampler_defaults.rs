@@ -1,0 +1,98 @@
+//! A model folder's sampler defaults (`sampler.json`, optional): the settings that `cns-edit
+//! sample` and `eval-samples` take where their flags are not given. What draws the best
+//! samples differs between models (the DDPM posterior's noise helps the bench model and not
+//! the chair model: both TRAINING.md files), so the choice is stored beside the weights it was
+//! measured on. It stays out of `config.json`: it changes how samples are drawn, not what the
+//! networks compute, so a latent's model identity does not depend on it.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// The file in a model folder.
+pub const SAMPLER_FILE: &str = "sampler.json";
+
+/// The sampler settings a model folder chooses; the defaults where it has no file.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SamplerDefaults {
+    /// DDIM noise scale in [0, 1]: 0 the deterministic chain, 1 the DDPM posterior's noise.
+    pub eta: f64,
+}
+
+impl Default for SamplerDefaults {
+    fn default() -> Self {
+        Self { eta: 0.0 }
+    }
+}
+
+impl SamplerDefaults {
+    /// Reads `dir/sampler.json`; the defaults when the folder has none.
+    pub fn load(dir: &Path) -> Result<Self> {
+        let path = dir.join(SAMPLER_FILE);
+        let bytes = match std::fs::read(&path) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Self::default()),
+            Err(e) => return Err(Error::import(&path, format!("cannot read it: {e}"))),
+        };
+        let defaults: Self = crate::strict::from_slice(&bytes)
+            .map_err(|e| Error::import(&path, format!("not valid sampler settings: {e}")))?;
+        if !(0.0..=1.0).contains(&defaults.eta) {
+            return Err(Error::import(
+                &path,
+                format!("`eta` must lie in [0, 1], not {}", defaults.eta),
+            ));
+        }
+        Ok(defaults)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_folder_without_the_file_gets_the_defaults_and_a_file_is_read_strictly() {
+        let dir = tempfile::tempdir().expect("dir");
+        assert_eq!(
+            SamplerDefaults::load(dir.path()).expect("no file"),
+            SamplerDefaults::default()
+        );
+        let path = dir.path().join(SAMPLER_FILE);
+        std::fs::write(&path, r#"{"eta": 1.0}"#).expect("write");
+        assert_eq!(
+            SamplerDefaults::load(dir.path()).expect("read"),
+            SamplerDefaults { eta: 1.0 }
+        );
+        for (text, names) in [
+            (r#"{"etta": 1.0}"#, "eta"),
+            (r#"{"eta": 1.5}"#, "eta"),
+            (r#"{"eta": "#, SAMPLER_FILE),
+        ] {
+            std::fs::write(&path, text).expect("write");
+            let err = SamplerDefaults::load(dir.path()).expect_err(text);
+            let message = err.to_string();
+            assert!(
+                message.contains(SAMPLER_FILE) && message.contains(names),
+                "{text}: {message}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_shipped_models_choose_their_samplers() {
+        let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models");
+        let bench = SamplerDefaults::load(&models.join("bench")).expect("bench");
+        let chair = SamplerDefaults::load(&models.join("chair")).expect("chair");
+        assert_eq!(
+            bench.eta, 1.0,
+            "measured in the bench TRAINING.md, session 30"
+        );
+        assert_eq!(
+            chair.eta, 0.0,
+            "measured in the chair TRAINING.md, session 22"
+        );
+    }
+}
