@@ -4,7 +4,14 @@
 //! every tensor paid its page faults again (a tenth of a training step's samples sat in the
 //! kernel's fault handler, and `munmap`'s TLB shootdowns interrupt the other thread). [`tune`]
 //! raises the `mmap` threshold to glibc's maximum (32 MiB) and keeps up to 1 GiB of freed memory
-//! at the top of the heap, so freed tensors are reused in place, already mapped.
+//! at the top of the heap, so freed tensors are reused in place, already mapped. It also keeps
+//! every thread on the main heap (`M_ARENA_MAX` 1): a rayon worker otherwise allocates from an
+//! arena of its own, whose heaps glibc shrinks (and so unmaps) as tensors are freed, and the
+//! editor's load runs on a worker (`threads::on_pool`). Measured with `perf stat` on the model
+//! benchmark's edit profile (`--only edit`, three interleaved pairs, session 30): 434k-594k page
+//! faults and a load at 128^3 of 2.70 / 3.04 / 3.51 s with the arenas, 92k faults and 2.23 /
+//! 2.31 / 2.53 s on the main heap (in the slow runs the group norms took 2.5x as long: the
+//! faults, not the kernels).
 //!
 //! Call it once, first thing in `main` (the CLI, the editor, the benchmarks); elsewhere
 //! (another libc, tests) it changes nothing. `CNS_MALLOC=default` leaves glibc's defaults, for
@@ -57,8 +64,11 @@ mod imp {
         let mmap = unsafe { libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD) };
         // SAFETY: as above.
         let trim = unsafe { libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD) };
-        let ok = mmap == 1 && trim == 1;
-        tracing::debug!(mmap, trim, "malloc tuned for tensors");
+        // SAFETY: as above; threads that already have an arena keep it, so this is called
+        // first thing in `main`.
+        let arenas = unsafe { libc::mallopt(libc::M_ARENA_MAX, 1) };
+        let ok = mmap == 1 && trim == 1 && arenas == 1;
+        tracing::debug!(mmap, trim, arenas, "malloc tuned for tensors");
         ok
     }
 
