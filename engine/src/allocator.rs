@@ -8,10 +8,10 @@
 //! every thread on the main heap (`M_ARENA_MAX` 1): a rayon worker otherwise allocates from an
 //! arena of its own, whose heaps glibc shrinks (and so unmaps) as tensors are freed, and the
 //! editor's load runs on a worker (`threads::on_pool`). Measured with `perf stat` on the model
-//! benchmark's edit profile (`--only edit`, three interleaved pairs, session 30): 434k-594k page
-//! faults and a load at 128^3 of 2.70 / 3.04 / 3.51 s with the arenas, 92k faults and 2.23 /
-//! 2.31 / 2.53 s on the main heap (in the slow runs the group norms took 2.5x as long: the
-//! faults, not the kernels).
+//! benchmark's edit profile (`--only edit`, five interleaved pairs, session 30): 393k-594k page
+//! faults and a load at 128^3 of 2.69-3.51 s with the arenas, 92k faults and 2.23-2.75 s on
+//! the main heap (in the slow runs the group norms took 2.5x as long: the faults, not the
+//! kernels).
 //!
 //! Call it once, first thing in `main` (the CLI, the editor, the benchmarks); elsewhere
 //! (another libc, tests) it changes nothing. `CNS_MALLOC=default` leaves glibc's defaults, for
@@ -25,8 +25,9 @@
 //! so do the tests that run that command in their own process): a grown decoder's step at batch
 //! 16 on one thread went from 6.6 / 5.9 / 6.5 s to 4.3 / 4.3 / 4.6 s in three interleaved pairs
 //! (the same losses), its peak resident memory from 1.4 to 2.2 GiB (freed blocks stay in the
-//! heap). A thread's arena still maps a block larger than its 64 MiB heaps, whatever the
-//! setting. The editor keeps `mmap` for large blocks: it lives long and its tensors are smaller.
+//! heap). A thread that got an arena of its own before [`tune`] (an arena's heaps hold up to
+//! 64 MiB) still maps a block larger than that, whatever the setting; threads started after it
+//! share the main heap, which has no such limit. The editor keeps `mmap` for large blocks: it lives long and its tensors are smaller.
 
 /// Tunes glibc's `malloc` for large, short-lived tensors (see the module docs). Returns whether
 /// the settings took; a no-op that returns `false` where the C library is not glibc.
@@ -131,8 +132,8 @@ mod tests {
             took,
             !default && cfg!(all(target_os = "linux", target_env = "gnu"))
         );
-        // Blocks over the 32 MiB threshold, from this thread and from another (whose arena's
-        // heaps hold up to 64 MiB).
+        // Blocks over the 32 MiB threshold, from this thread and from another (on the main
+        // heap since `tune`, or in an arena of its own where the harness made one first).
         for len in [10usize << 20, 40 << 20] {
             let v = vec![2u8; len];
             assert_eq!(v.iter().map(|&b| b as usize).sum::<usize>(), 2 * len);

@@ -54,7 +54,7 @@ impl TrilinearGather {
                 points.len()
             );
         }
-        let mut count = vec![0u32; cells + 1];
+        let mut count = vec![0u32; cells];
         for p in &points {
             for &i in &p.index {
                 let Some(c) = count.get_mut(i as usize) else {
@@ -66,7 +66,7 @@ impl TrilinearGather {
         // Exclusive prefix sums: the start of each cell's entries.
         let mut start = Vec::with_capacity(cells + 1);
         let mut sum = 0u32;
-        for &c in &count[..cells] {
+        for &c in &count {
             start.push(sum);
             sum += c;
         }
@@ -465,6 +465,13 @@ mod tests {
         }];
         let err = TrilinearGather::new(10, bad).err().expect("refused");
         assert!(err.to_string().contains("99"), "{err}");
+        // One past the last cell is outside too.
+        let edge = vec![Corners {
+            index: [0, 1, 2, 3, 4, 5, 6, 10],
+            weight: [0.125; 8],
+        }];
+        let err = TrilinearGather::new(10, edge).err().expect("refused");
+        assert!(err.to_string().contains("corner 10"), "{err}");
         let gather = TrilinearGather::new(10, points(10, 3)).expect("gather");
         let wrong = Tensor::zeros(11, DType::F32, &Device::Cpu).expect("zeros");
         assert!(gather.apply(&wrong).is_err());

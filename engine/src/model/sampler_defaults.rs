@@ -37,8 +37,12 @@ impl SamplerDefaults {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Self::default()),
             Err(e) => return Err(Error::import(&path, format!("cannot read it: {e}"))),
         };
-        let defaults: Self = crate::strict::from_slice(&bytes)
-            .map_err(|e| Error::import(&path, format!("not valid sampler settings: {e}")))?;
+        let defaults: Self = crate::strict::from_slice(&bytes).map_err(|e| {
+            Error::import(
+                &path,
+                format!("not valid sampler settings (`eta`: a number in [0, 1]): {e}"),
+            )
+        })?;
         if !(0.0..=1.0).contains(&defaults.eta) {
             return Err(Error::import(
                 &path,
@@ -70,6 +74,7 @@ mod tests {
             (r#"{"etta": 1.0}"#, "eta"),
             (r#"{"eta": 1.5}"#, "eta"),
             (r#"{"eta": "#, SAMPLER_FILE),
+            (r#"{"eta": "1"}"#, "`eta`"),
         ] {
             std::fs::write(&path, text).expect("write");
             let err = SamplerDefaults::load(dir.path()).expect_err(text);
