@@ -536,6 +536,22 @@ fn model_x0(engine: &EditEngine, volume: &Volume) -> cns_edit_engine::Result<Ten
     model.coarse_of(&volume.resampled(n), &Device::Cpu)
 }
 
+/// "kind ms, kind ms; other ms" for the kernels' seconds by kind within `total` seconds (the
+/// kinds that ran, then the time outside every timed kernel).
+fn kernel_summary(kinds: &[(OpKind, f64)], total: f64) -> String {
+    let timed: f64 = kinds.iter().map(|(_, s)| s).sum();
+    let ran: Vec<String> = kinds
+        .iter()
+        .filter(|(_, s)| *s > 0.0)
+        .map(|(k, s)| format!("{} {:.0}", k.label(), s * 1e3))
+        .collect();
+    format!(
+        "{}; other {:.0}",
+        ran.join(", "),
+        (total - timed).max(0.0) * 1e3
+    )
+}
+
 /// The edit profile's load and decode rows (nothing for a training profile).
 fn print_load(p: &StepProfile) {
     if let Some(l) = &p.load {
@@ -545,17 +561,9 @@ fn print_load(p: &StepProfile) {
             l.decode * 1e3,
             l.decode_calls
         );
-        let timed: f64 = l.decode_kinds.iter().map(|(_, s)| s).sum();
-        let kinds: Vec<String> = l
-            .decode_kinds
-            .iter()
-            .filter(|(_, s)| *s > 0.0)
-            .map(|(k, s)| format!("{} {:.0}", k.label(), s * 1e3))
-            .collect();
         println!(
-            "  decode kernels (ms, one profiled decode): {}; other {:.0}",
-            kinds.join(", "),
-            (l.decode - timed).max(0.0) * 1e3
+            "  decode kernels (ms, one profiled decode): {}",
+            kernel_summary(&l.decode_kinds, l.decode)
         );
         println!(
             "{:<30} {:>10.1} ms (encode, denoising error, {} refine/fit/inversion/decode steps)",
@@ -569,18 +577,10 @@ fn print_load(p: &StepProfile) {
              {refine:.0} ms, coarse fit {fit:.0} ms, inversion + correction {invert:.0} ms, \
              decode + detail {decode:.0} ms"
         );
-        let timed: f64 = l.fit_kinds.iter().map(|(_, s)| s).sum();
-        let kinds: Vec<String> = l
-            .fit_kinds
-            .iter()
-            .filter(|(_, s)| *s > 0.0)
-            .map(|(k, s)| format!("{} {:.0}", k.label(), s * 1e3))
-            .collect();
         println!(
-            "  coarse fit alone {:.0} ms, kernels (ms): {}; other {:.0}",
+            "  coarse fit alone {:.0} ms, kernels (ms): {}",
             l.fit * 1e3,
-            kinds.join(", "),
-            (l.fit - timed).max(0.0) * 1e3
+            kernel_summary(&l.fit_kinds, l.fit)
         );
     }
 }
