@@ -27,7 +27,8 @@
 //! (the same losses), its peak resident memory from 1.4 to 2.2 GiB (freed blocks stay in the
 //! heap). A thread that got an arena of its own before [`tune`] (an arena's heaps hold up to
 //! 64 MiB) still maps a block larger than that, whatever the setting; threads started after it
-//! share the main heap, which has no such limit. The editor keeps `mmap` for large blocks: it lives long and its tensors are smaller.
+//! share the main heap, which has no such limit. The editor keeps `mmap` for large blocks: it
+//! lives long and its tensors are smaller.
 
 /// Tunes glibc's `malloc` for large, short-lived tensors (see the module docs). Returns whether
 /// the settings took; a no-op that returns `false` where the C library is not glibc.

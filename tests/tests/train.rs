@@ -599,7 +599,7 @@ fn train_a_sketch_beside_the_shipped_model_and_sample_from_it() {
             seed: 0,
             steps: 2,
             eta: Some(0.0),
-            guidance: 1.0,
+            guidance: Some(1.0),
             temperature: 1.0,
             start: ChainStartArgs {
                 start_t,

@@ -14,7 +14,7 @@ use cns_edit_engine::geometry::{Volume, export, marching_cubes};
 use cns_edit_engine::model::ShapeModel;
 use cns_edit_engine::model::generate::CodeGuidance;
 use cns_edit_engine::model::prior::{LatentPrior, PRIOR_FILE};
-use cns_edit_engine::model::sampler_defaults::SamplerDefaults;
+use cns_edit_engine::model::sampler_defaults::{self, SamplerDefaults};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::render::{render_grid, save_png};
@@ -54,9 +54,9 @@ pub struct SamplerArgs {
     pub eta: Option<f64>,
     /// Code guidance: each step's noise prediction pushed this many times as far along what
     /// the sample's code changes against the prior's mean code (1: none; costs a second U-Net
-    /// pass per step).
-    #[arg(long, default_value_t = 1.0)]
-    pub guidance: f64,
+    /// pass per step; default: the model folder's `sampler.json`, else 1).
+    #[arg(long)]
+    pub guidance: Option<f64>,
     /// The codes' temperature in (0, 1]: their offsets from the prior's mean scaled by it
     /// (1: the fitted prior itself).
     #[arg(long, default_value_t = 1.0)]
@@ -107,13 +107,16 @@ impl SamplerArgs {
         if self.steps == 0 {
             bail!("--steps must be at least 1");
         }
-        if let Some(eta) = self.eta
-            && !(0.0..=1.0).contains(&eta)
-        {
-            bail!("--eta must be between 0 and 1, not {eta}");
-        }
-        if !(self.guidance.is_finite() && self.guidance >= 0.0) {
-            bail!("--guidance must be a number >= 0, not {}", self.guidance);
+        for (flag, problem) in [
+            ("--eta", self.eta.and_then(sampler_defaults::eta_problem)),
+            (
+                "--guidance",
+                self.guidance.and_then(sampler_defaults::guidance_problem),
+            ),
+        ] {
+            if let Some(problem) = problem {
+                bail!("{flag} {problem}");
+            }
         }
         if !(self.temperature > 0.0 && self.temperature <= 1.0) {
             bail!("--temperature must be in (0, 1], not {}", self.temperature);
@@ -127,6 +130,7 @@ impl SamplerArgs {
         let defaults = SamplerDefaults::load(dir)?;
         Ok(Self {
             eta: Some(self.eta.unwrap_or(defaults.eta)),
+            guidance: Some(self.guidance.unwrap_or(defaults.guidance)),
             ..*self
         })
     }
@@ -134,7 +138,13 @@ impl SamplerArgs {
     /// The DDIM noise scale these settings run with (0 where neither the flag nor a model's
     /// defaults set it).
     pub fn eta(&self) -> f64 {
-        self.eta.unwrap_or(0.0)
+        self.eta.unwrap_or(SamplerDefaults::default().eta)
+    }
+
+    /// The code guidance these settings run with (1, none, where neither the flag nor a
+    /// model's defaults set it).
+    pub fn guidance(&self) -> f64 {
+        self.guidance.unwrap_or(SamplerDefaults::default().guidance)
     }
 }
 
@@ -157,12 +167,12 @@ pub fn sample_volumes(
     let SamplerArgs {
         seed,
         steps,
-        guidance,
         temperature,
         start,
         ..
     } = *sampler;
     let eta = sampler.eta();
+    let guidance = sampler.guidance();
     let sketch_t = start.sketch_t(model)?;
     let device = Device::Cpu;
     let mut rng = SeededRng::new(seed);
@@ -240,7 +250,7 @@ mod tests {
             seed: 0,
             steps: 25,
             eta: Some(eta),
-            guidance,
+            guidance: Some(guidance),
             temperature,
             start: ChainStartArgs {
                 start_t: None,
