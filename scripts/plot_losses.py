@@ -4,7 +4,8 @@
 Usage: scripts/plot_losses.py OUT.png LOG.csv[=LABEL] [LOG.csv[=LABEL] ...]
 
 The title names the category: set PLOT_TITLE to change it (default "bench model training on
-CPU").
+CPU"); PLOT_LOSS names the diffusion loss in the legend (default "eps-MSE (weighted t)"; the
+`loss_eps` column holds whichever target the run's model predicts).
 
 Several logs are drawn one after the other on the same step axis (a run continued by
 another trainer). Rows repeated by a resumed run keep their last value; detail losses of 0
@@ -41,6 +42,7 @@ def read(path):
 def main():
     if len(sys.argv) < 3:
         sys.exit(__doc__)
+    loss_name = os.environ.get("PLOT_LOSS", "eps-MSE (weighted t)")
     fig, ax = plt.subplots(figsize=(8, 4), dpi=110)
     colors = ["#4a7bd0", "#2a9d6f", "#8e5bd0"]
     for i, arg in enumerate(sys.argv[2:]):
@@ -51,7 +53,7 @@ def main():
         c = colors[i % len(colors)]
         name = label or path
         ax.plot(steps, eps, color=c, alpha=0.2, lw=0.6)
-        ax.plot(steps, smooth(eps), color=c, lw=1.8, label=f"eps-MSE (weighted t): {name}")
+        ax.plot(steps, smooth(eps), color=c, lw=1.8, label=f"{loss_name}: {name}")
         detail = [(int(r["step"]), float(r["loss_detail"])) for r in rows if float(r["loss_detail"]) > 0]
         if detail:
             ax.plot(
