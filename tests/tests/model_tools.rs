@@ -138,8 +138,9 @@ fn eval_samples_judges_the_shipped_model_and_keeps_existing_files() {
     }
     assert!(report["mmd"].as_f64().expect("mmd") > 0.0, "{report}");
     assert_eq!(
-        report["eta"], 1.0,
-        "the bench model's sampler.json chooses the DDPM posterior's noise"
+        (&report["eta"], &report["guidance"]),
+        (&serde_json::json!(1.0), &serde_json::json!(2.0)),
+        "the bench model's sampler.json chooses the DDPM posterior's noise and code guidance"
     );
     for side in ["sample_parts", "reference_parts"] {
         let share = report[side]["largest_share"].as_f64().expect(side);
