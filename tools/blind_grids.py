@@ -6,7 +6,8 @@
 `cut` splits each 8x8 grid (`cns-edit eval-samples --grid`) into its four 4x4 quarters,
 shuffles the quarters of all the grids together with the seed, saves them as
 `DIR/tile_NN.png` and keeps which is which in `DIR/mapping.json`; a judge is shown the tiles
-only, each judge a folder of their own (another seed). A judge answers one line per tile,
+only, each judge a folder of their own (another seed). Move `mapping.json` out of the folder
+while a judge can read it, and back before `tally`. A judge answers one line per tile,
 `tile_NN: 0110 1000 0001 0000 = 4` (1: the cell reads as the category). `tally` maps each
 judge's answers back through their folder's mapping and prints each grid's count per judge
 and, for two judges, the cells both marked and the cells they agree on.
